@@ -1,0 +1,80 @@
+# Default rig: the docking simulator on the simulated plant (PAPER §1–3).
+# SI units throughout: m, s, V, N, rad, Hz. Channels are numbered 1-6.
+name: docking simulator (simulated plant)
+
+geometry:
+  # Base joints b_n (base frame) and platform joints a'_n (platform frame), metres.
+  # Pairs at 0°, 120°, 240°: base ±26° on r = 1.10 m, platform ±32° on r = 1.00 m. The legs
+  # stand nearly upright, so yaw ±20° (PAPER §6, Figs 17-19) needs only 18-68 mm of stroke
+  # and at most 0.084 m/s of leg speed at 0.5 Hz.
+  base_joints_m:
+    - [ 0.988673, -0.482208,  0.000000]
+    - [ 0.988673,  0.482208,  0.000000]
+    - [-0.076732,  1.097320,  0.000000]
+    - [-0.911941,  0.615112,  0.000000]
+    - [-0.911941, -0.615112,  0.000000]
+    - [-0.076732, -1.097320,  0.000000]
+  platform_joints_m:
+    - [ 0.848048, -0.529919,  0.000000]
+    - [ 0.848048,  0.529919,  0.000000]
+    - [ 0.034899,  0.999391,  0.000000]
+    - [-0.882948,  0.469472,  0.000000]
+    - [-0.882948, -0.469472,  0.000000]
+    - [ 0.034899, -0.999391,  0.000000]
+  mid_stroke_length_m: 1.507333    # l_n0: every leg at mid-stroke at the home pose
+  home:
+    position_m: [0.0, 0.0, 1.5]
+    orientation_rad: [0.0, 0.0, 0.0]
+
+stroke:
+  hard_limit_m: 0.140      # end stops, ±140 mm
+  soft_limit_m: 0.130      # nothing beyond this is ever commanded
+  park_m: -0.120           # leg output at the park position
+
+sensors:                   # stroke_m = gain_m_per_v * volts + offset_m
+  gain_m_per_v: 0.028      # 0-10 V over 280 mm
+  offset_m: -0.140
+
+valves:                    # volts = polarity * (command + null_offset_v), within ±limit_v
+  polarity: 1
+  null_offset_v: 0.0
+  limit_v: 10.0
+
+loop:
+  rate_hz: 1000
+  rt_priority: 80
+  require_realtime: false  # true: refuse to run without SCHED_FIFO and mlockall
+  overrun_fault_count: 5
+
+motion:                    # feasibility of a trajectory (PAPER §2-3)
+  extend_speed_max_m_s: 0.100    # valve delivers 0.107 m/s at 10 V with no load
+  retract_speed_max_m_s: 0.190   # 0.21 m/s at -10 V
+  condition_max: 60
+  ramp_speed_m_s: 0.020          # engage / park ramps
+
+safety:
+  sensor_valid_v: [0.05, 9.95]   # outside: wire break or sensor fault
+  max_jump_m: 0.002              # per tick; more is implausible (2 m/s)
+  tracking_error_max_m: 0.010
+  park_timeout_s: 30
+
+controller:
+  law: fuzzy_mrac          # or: pid
+  reference_model: {wn_rad_s: 15.0, zeta: 1.0}
+  fuzzy_mrac:
+    kp_v_per_m: 300.0
+    ke_per_m: 2000.0
+    kedot_s_per_m: 100.0
+    kc_v: 1.0
+    edot_filter_hz: 50.0
+  pid:
+    kp_v_per_m: 300.0
+    ki_v_per_m_s: 0.0
+    kd_v_s_per_m: 0.0
+    d_filter_hz: 50.0
+  channel_overrides: {}
+
+hal:
+  backend: sim
+  sim:
+    seed: 0

@@ -1,0 +1,15 @@
+"""Hardware abstraction: one small :class:`~hal.base.Backend` interface, one module a backend."""
+
+from hal.base import Backend, HalError, HalInitializationError, HalOperationError, Status
+from hal.registry import available_backends, backend_class, open_backend
+
+__all__ = [
+    "Backend",
+    "HalError",
+    "HalInitializationError",
+    "HalOperationError",
+    "Status",
+    "available_backends",
+    "backend_class",
+    "open_backend",
+]

@@ -1,0 +1,87 @@
+"""Backend registry: built-in names extended from the ``stewartd.backends`` entry points.
+
+A backend's module is imported only when it is chosen, so a missing vendor library breaks
+only that backend (as python-can's ``BACKENDS``).
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import entry_points
+from typing import TYPE_CHECKING
+
+from hal.base import HalInitializationError
+
+if TYPE_CHECKING:
+    from controller.config import RigConfig
+    from hal.base import Backend
+
+ENTRY_POINT_GROUP = "stewartd.backends"
+
+BUILTIN_BACKENDS: dict[str, str] = {
+    "sim": "hal.sim:SimBackend",
+}
+
+# Backends whose parameters are already specified (so rig files for them validate) but whose
+# drivers are not in this build yet.
+PLANNED_PARAMS: dict[str, str] = {
+    "daq": "hal.params:DaqParams",
+    "can": "hal.params:CanParams",
+}
+
+
+class UnknownBackendError(HalInitializationError):
+    """The config names a backend nobody registered."""
+
+
+def available_backends() -> dict[str, str]:
+    """Backend name → ``module:attr``, built-ins first, then installed entry points."""
+    found = dict(BUILTIN_BACKENDS)
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        found.setdefault(ep.name, ep.value)
+    return found
+
+
+def _import(target: str) -> type:
+    module_name, _, attr = target.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise HalInitializationError(f"cannot import {module_name}: {exc}") from exc
+    return getattr(module, attr)
+
+
+def _allowed_text() -> str:
+    names = sorted(set(available_backends()) | set(PLANNED_PARAMS))
+    return "allowed backends: " + ", ".join(names)
+
+
+def backend_class(name: str) -> type[Backend]:
+    """The class registered as ``name``; imported now, not before."""
+    backends = available_backends()
+    if name in backends:
+        return _import(backends[name])
+    if name in PLANNED_PARAMS:
+        raise UnknownBackendError(
+            f"backend {name!r} is specified but its driver is not in this build; "
+            f"available now: {', '.join(sorted(backends))}"
+        )
+    raise UnknownBackendError(f"unknown backend {name!r}; {_allowed_text()}")
+
+
+def params_type(name: str) -> type:
+    """The dataclass schema of backend ``name``'s YAML section."""
+    if not isinstance(name, str):
+        raise UnknownBackendError(f"backend must be a name; {_allowed_text()}")
+    if name in PLANNED_PARAMS and name not in available_backends():
+        return _import(PLANNED_PARAMS[name])
+    if name not in available_backends():
+        raise UnknownBackendError(f"unknown backend; {_allowed_text()}")
+    return backend_class(name).Params
+
+
+def open_backend(config: RigConfig) -> Backend:
+    """Build the configured backend and open it."""
+    backend = backend_class(config.hal.backend)(config)
+    backend.open()
+    return backend
