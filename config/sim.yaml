@@ -4,26 +4,26 @@ name: docking simulator (simulated plant)
 
 geometry:
   # Base joints b_n (base frame) and platform joints a'_n (platform frame), metres.
-  # Pairs at 0°, 120°, 240°: base ±26° on r = 1.10 m, platform ±32° on r = 1.00 m. The legs
-  # stand nearly upright, so yaw ±20° (PAPER §6, Figs 17-19) needs only 18-68 mm of stroke
-  # and at most 0.084 m/s of leg speed at 0.5 Hz.
+  # Pairs at 0°, 120°, 240°: base ±20° on r = 0.90 m, platform ±30° on r = 0.60 m, 2.0 m
+  # high. Long, nearly upright legs keep the paper's yaw ±20° at 0.5 Hz (PAPER §6, Figs
+  # 17-19) inside 31 mm of stroke and 0.087 m/s of leg speed; condition number 18 at home.
   base_joints_m:
-    - [ 0.988673, -0.482208,  0.000000]
-    - [ 0.988673,  0.482208,  0.000000]
-    - [-0.076732,  1.097320,  0.000000]
-    - [-0.911941,  0.615112,  0.000000]
-    - [-0.911941, -0.615112,  0.000000]
-    - [-0.076732, -1.097320,  0.000000]
+    - [ 0.845723, -0.307818,  0.000000]
+    - [ 0.845723,  0.307818,  0.000000]
+    - [-0.156283,  0.886327,  0.000000]
+    - [-0.689440,  0.578509,  0.000000]
+    - [-0.689440, -0.578509,  0.000000]
+    - [-0.156283, -0.886327,  0.000000]
   platform_joints_m:
-    - [ 0.848048, -0.529919,  0.000000]
-    - [ 0.848048,  0.529919,  0.000000]
-    - [ 0.034899,  0.999391,  0.000000]
-    - [-0.882948,  0.469472,  0.000000]
-    - [-0.882948, -0.469472,  0.000000]
-    - [ 0.034899, -0.999391,  0.000000]
-  mid_stroke_length_m: 1.507333    # l_n0: every leg at mid-stroke at the home pose
+    - [ 0.519615, -0.300000,  0.000000]
+    - [ 0.519615,  0.300000,  0.000000]
+    - [ 0.000000,  0.600000,  0.000000]
+    - [-0.519615,  0.300000,  0.000000]
+    - [-0.519615, -0.300000,  0.000000]
+    - [-0.000000, -0.600000,  0.000000]
+  mid_stroke_length_m: 2.026427    # l_n0: every leg at mid-stroke at the home pose
   home:
-    position_m: [0.0, 0.0, 1.5]
+    position_m: [0.0, 0.0, 2.0]
     orientation_rad: [0.0, 0.0, 0.0]
 
 stroke:
