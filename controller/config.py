@@ -16,6 +16,7 @@ from typing import Any, Literal
 import yaml
 
 from controller.schema import (
+    ABSENT,
     N_CHANNELS,
     CrossFieldError,
     Problem,
@@ -220,6 +221,7 @@ class PidGains:
     ki_v_per_m_s: float = num(0.0, ge=0.0, unit="V/(m·s)")
     kd_v_s_per_m: float = num(0.0, ge=0.0, unit="V·s/m")
     d_filter_hz: float = num(50.0, gt=0.0, unit="Hz")
+    i_limit_v: float = num(10.0, gt=0.0, le=10.0, unit="V", doc="anti-windup bound on I")
 
 
 @dataclass(frozen=True)
@@ -382,7 +384,7 @@ def _parse_hal(data: Any, problems: list[Problem]) -> HalConfig | None:
     extra = sorted(set(data) - {"backend", backend})
     for key in extra:
         allowed = f"unknown key; allowed: backend, and the section named by backend ({backend!r})"
-        problems.append(Problem(f"hal.{key}", key, allowed))
+        problems.append(Problem(f"hal.{key}", ABSENT, allowed))
     try:
         cls = params_type(backend)
     except UnknownBackendError as exc:
@@ -421,6 +423,10 @@ def _check_consistency(config: RigConfig, source: str) -> None:
         )
     if problems:
         raise ConfigError([pr.render(source) for pr in problems])
+    if config.controller.fuzzy_tables is not None:
+        from controller.law import tables_for
+
+        tables_for(config)
 
 
 def _yaml_message(exc: yaml.YAMLError) -> str:

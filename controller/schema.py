@@ -22,6 +22,9 @@ Vec3 = tuple[float, float, float]
 Six = tuple[float, float, float, float, float, float]
 
 
+ABSENT = type("Absent", (), {"__repr__": lambda self: "<absent>"})()
+
+
 @dataclass(frozen=True)
 class Problem:
     """One thing wrong with a configuration: where, what was found, what is allowed."""
@@ -31,7 +34,10 @@ class Problem:
     allowed: str
 
     def render(self, source: str) -> str:
-        return f"{source}: {self.path or '<top>'}: got {_show(self.value)}; {self.allowed}"
+        where = f"{source}: {self.path or '<top>'}"
+        if self.value is ABSENT:
+            return f"{where}: {self.allowed}"
+        return f"{where}: got {_show(self.value)}; {self.allowed}"
 
 
 class CrossFieldError(ValueError):
@@ -203,7 +209,8 @@ class _Walker:
         fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
         for key in value:
             if key not in fields:
-                self.fail(_join(path, str(key)), key, f"unknown key; allowed: {_field_list(cls)}")
+                allowed = f"unknown key; allowed: {_field_list(cls)}"
+                self.fail(_join(path, str(key)), ABSENT, allowed)
         kwargs = {}
         for name, f in fields.items():
             sub = _join(path, name)
@@ -216,7 +223,7 @@ class _Walker:
             elif dataclasses.is_dataclass(hints[name]):
                 kwargs[name] = self.record(sub, {}, hints[name])
             else:
-                kwargs[name] = self.fail(sub, None, "missing required key")
+                kwargs[name] = self.fail(sub, ABSENT, "missing required key")
         if any(v is _MISSING for v in kwargs.values()):
             return _MISSING
         try:

@@ -1,0 +1,167 @@
+"""``stewartd``: the command line. User mistakes print a message and exit 2, never a traceback."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import math
+import sys
+from collections.abc import Sequence
+
+from controller.config import ConfigError, RigConfig, load
+
+DEFAULT_CONFIG = "config/sim.yaml"
+EXIT_USAGE = 2
+
+BENCHES = {
+    "kinematics": "controller.bench_kinematics",
+    "control": "controller.bench_control",
+    "plant": "hal.bench_plant",
+    "timing": "controller.bench_timing",
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``stewartd`` console script."""
+    args = _parser().parse_args(argv)
+    try:
+        return int(args.handler(args) or 0)
+    except ConfigError as exc:
+        for line in exc.lines:
+            print(line, file=sys.stderr)
+        print("configuration refused; nothing was started", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        return 130
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="stewartd", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    check = sub.add_parser("check-config", help="validate a rig file and print its summary")
+    check.add_argument("file")
+    check.set_defaults(handler=_check_config)
+
+    motion = sub.add_parser("check-motion", help="feasibility of a named motion on a rig")
+    motion.add_argument("name", nargs="?", default="demo")
+    _config_option(motion)
+    motion.set_defaults(handler=_check_motion)
+
+    run = sub.add_parser("run", help="run the controller daemon")
+    _config_option(run)
+    run.add_argument(
+        "--motion", default="demo", help="motion to play after engaging ('none': hold)"
+    )
+    run.add_argument("--duration", type=float, default=None, metavar="S",
+                     help="seconds to play the motion (default: its length)")  # fmt: skip
+    run.add_argument("--service", action="store_true",
+                     help="service mode: stay up and wait for commands and signals")  # fmt: skip
+    run.add_argument("--lockstep", action="store_true", help="simulated clock, as fast as possible")
+    run.set_defaults(handler=_run)
+
+    safe = sub.add_parser("safe-outputs", help="write the null valve command once (ExecStopPost)")
+    _config_option(safe)
+    safe.set_defaults(handler=_safe_outputs)
+
+    bench = sub.add_parser("bench", help="benchmarks: " + ", ".join(BENCHES))
+    bench.add_argument("which", choices=sorted(BENCHES))
+    _config_option(bench)
+    bench.add_argument("rest", nargs=argparse.REMAINDER, help="options of that benchmark")
+    bench.set_defaults(handler=_bench)
+    return parser
+
+
+def _config_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", default=DEFAULT_CONFIG, metavar="FILE",
+                        help=f"rig file (default {DEFAULT_CONFIG})")  # fmt: skip
+
+
+def _check_config(args: argparse.Namespace) -> int:
+    config = load(args.file)
+    print("OK")
+    print(summary(config))
+    return 0
+
+
+def _check_motion(args: argparse.Namespace) -> int:
+    from controller.feasibility import check_motion
+    from controller.motions import MOTION_NAMES, make_motion
+
+    config = load(args.config)
+    if args.name not in MOTION_NAMES:
+        print(f"unknown motion {args.name!r}; known: {', '.join(MOTION_NAMES)}", file=sys.stderr)
+        return EXIT_USAGE
+    motion = make_motion(args.name, config)
+    result = check_motion(config, motion)
+    print(f"{motion.name} ({motion.description}, {motion.duration_s:g} s): {result.report()}")
+    return 0 if result.ok else 1
+
+
+def _run(args: argparse.Namespace) -> int:
+    from controller import daemon
+
+    return daemon.run(
+        args.config,
+        motion=None if args.motion == "none" else args.motion,
+        duration_s=args.duration,
+        lockstep=args.lockstep,
+        service=args.service,
+    )
+
+
+def _safe_outputs(args: argparse.Namespace) -> int:
+    from controller import daemon
+
+    return daemon.safe_outputs(args.config)
+
+
+def _bench(args: argparse.Namespace) -> int:
+    module = importlib.import_module(BENCHES[args.which])
+    return module.run(args.config, list(args.rest))
+
+
+def summary(config: RigConfig) -> str:
+    """A one-screen description of a validated rig."""
+    from controller.kinematics import Kinematics
+
+    kin = Kinematics(config.geometry)
+    home = config.geometry.home
+    g = config.controller
+    law = g.fuzzy_mrac if g.law == "fuzzy_mrac" else g.pid
+    gains = ", ".join(f"{k}={v:g}" for k, v in law.__dict__.items())
+    overrides = ", ".join(str(ch) for ch in sorted(g.channel_overrides)) or "none"
+    lo, hi = config.safety.sensor_valid_v
+    lines = [
+        f"rig        {config.name}  ({config.source})",
+        f"backend    {config.hal.backend}",
+        f"loop       {config.loop.rate_hz:g} Hz, SCHED_FIFO priority {config.loop.rt_priority}"
+        f"{', real time required' if config.loop.require_realtime else ''}",
+        f"home       r = {_vec(home.position_m, 1e3)} mm, θ = "
+        f"{_vec(home.orientation_rad, 180 / math.pi)}°",
+        f"legs       l0 = {_vec(config.geometry.mid_stroke_length_m, 1e3)} mm, "
+        f"cond(J) at home = {kin.condition_number(home.as_tuple()):.1f}",
+        f"stroke     hard ±{config.stroke.hard_limit_m * 1e3:g} mm, soft "
+        f"±{config.stroke.soft_limit_m * 1e3:g} mm, park {config.stroke.park_m * 1e3:+g} mm",
+        f"speeds     extend ≤ {config.motion.extend_speed_max_m_s:g} m/s, retract ≤ "
+        f"{config.motion.retract_speed_max_m_s:g} m/s, ramps {config.motion.ramp_speed_m_s:g} m/s",
+        f"sensors    gain {_vec(config.sensors.gain_m_per_v, 1e3)} mm/V, offset "
+        f"{_vec(config.sensors.offset_m, 1e3)} mm, valid {lo:g}–{hi:g} V",
+        f"valves     polarity {list(config.valves.polarity)}, null "
+        f"{_vec(config.valves.null_offset_v, 1)} V, limit {_vec(config.valves.limit_v, 1)} V",
+        f"safety     tracking ≤ {config.safety.tracking_error_max_m * 1e3:g} mm, jump ≤ "
+        f"{config.safety.max_jump_m * 1e3:g} mm/tick, {config.loop.overrun_fault_count} "
+        f"overruns in a row fault",
+        f"controller {g.law}: {gains}; per-channel overrides: {overrides}",
+    ]
+    return "\n".join(lines)
+
+
+def _vec(values: Sequence[float], scale: float) -> str:
+    if len(set(values)) == 1:
+        return f"{values[0] * scale:g} (all)"
+    return "[" + ", ".join(f"{v * scale:.4g}" for v in values) + "]"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
