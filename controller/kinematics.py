@@ -71,6 +71,9 @@ class Kinematics:
         self._jac = [[0.0] * N_LEGS for _ in range(N_LEGS)]
         self._res = [0.0] * N_LEGS
         self._step = [0.0] * N_LEGS
+        self._rot_np = np.empty((3, 3))
+        self._legs_np = np.empty((N_LEGS, 3))
+        self._len_np = np.empty(N_LEGS)
 
     # ---- inverse kinematics -------------------------------------------------------------
 
@@ -85,6 +88,23 @@ class Kinematics:
             ly = r10 * ax + r11 * ay + r12 * az + y - by
             lz = r20 * ax + r21 * ay + r22 * az + z - bz
             out[n] = math.sqrt(lx * lx + ly * ly + lz * lz) - mid[n]
+
+    def leg_outputs_np_into(self, pose: Sequence[float], out: np.ndarray) -> None:
+        """The same as :meth:`leg_outputs_into`, vectorised over the legs with numpy.
+
+        Allocation-free (every step writes into preallocated scratch), but each numpy call
+        costs about a microsecond, so for six legs this is slower than the plain-float form;
+        kept as the measured baseline of ``stewartd bench kinematics``.
+        """
+        self._rot_np.flat[:] = rotation(pose[3], pose[4], pose[5])
+        legs = self._legs_np
+        np.matmul(self._platform_np, self._rot_np.T, out=legs)
+        legs += pose[:3]
+        legs -= self._base_np
+        np.square(legs, out=legs)
+        np.sum(legs, axis=1, out=self._len_np)
+        np.sqrt(self._len_np, out=self._len_np)
+        np.subtract(self._len_np, self._mid_np, out=out)
 
     def leg_outputs(self, pose: Sequence[float]) -> list[float]:
         """p_n(q) (m) as a new list (convenience; not for the cyclic path)."""
