@@ -374,7 +374,8 @@ def _parse_or_collect(cls: type, data: Any, path: str, problems: list[Problem]) 
 
 
 def _parse_hal(data: Any, problems: list[Problem]) -> HalConfig | None:
-    from hal.registry import UnknownBackendError, params_type
+    from hal.base import HalInitializationError
+    from hal.registry import params_type
 
     data = {} if data is None else data
     if not isinstance(data, dict):
@@ -387,7 +388,7 @@ def _parse_hal(data: Any, problems: list[Problem]) -> HalConfig | None:
         problems.append(Problem(f"hal.{key}", ABSENT, allowed))
     try:
         cls = params_type(backend)
-    except UnknownBackendError as exc:
+    except HalInitializationError as exc:
         problems.append(Problem("hal.backend", backend, str(exc)))
         return None
     params = _parse_or_collect(cls, data.get(backend) or {}, f"hal.{backend}", problems)
