@@ -194,7 +194,11 @@ class Kinematics:
             worst = 0.0
             for n in range(N_LEGS):
                 res[n] -= measured_p[n]
-                worst = max(worst, abs(res[n]))
+                a = abs(res[n])
+                if not a <= worst:  # also catches NaN, which max() would drop
+                    worst = a
+                    if a != a:
+                        break
             if worst < tolerance_m:
                 return ForwardResult(True, iteration, worst)
             if iteration == max_iterations or not math.isfinite(worst):

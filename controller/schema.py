@@ -96,8 +96,17 @@ def vectors(count: int, *, unit: str = "", doc: str = "") -> Any:
 
 
 def _show(value: Any) -> str:
-    text = repr(value)
+    text = repr(_rounded(value))
     return text if len(text) <= 80 else text[:77] + "..."
+
+
+def _rounded(value: Any) -> Any:
+    """Floats to 10 significant digits, so messages do not show binary noise."""
+    if isinstance(value, float) and math.isfinite(value):
+        return float(f"{value:.10g}")
+    if isinstance(value, list | tuple):
+        return [_rounded(v) for v in value]
+    return value
 
 
 def _bounds_text(meta: Mapping[str, Any]) -> str:

@@ -1,0 +1,89 @@
+# Example rig file: the docking simulator on an Advantech-style 16-bit DAQ card (comedilib).
+# Copy to /etc/stewartd/rig.yaml and enter the rig's own calibration.
+# SI units throughout: m, s, V, N, rad, Hz. Channels are numbered 1-6.
+name: docking simulator (DAQ card)
+
+geometry:
+  # Base joints b_n (base frame) and platform joints a'_n (platform frame), metres.
+  # Pairs at 0°, 120°, 240°: base ±20° on r = 0.90 m, platform ±30° on r = 0.60 m, 2.0 m
+  # high. Long, nearly upright legs keep the paper's yaw ±20° at 0.5 Hz (PAPER §6, Figs
+  # 17-19) inside 31 mm of stroke and 0.087 m/s of leg speed; condition number 18 at home.
+  base_joints_m:
+    - [ 0.845723, -0.307818,  0.000000]
+    - [ 0.845723,  0.307818,  0.000000]
+    - [-0.156283,  0.886327,  0.000000]
+    - [-0.689440,  0.578509,  0.000000]
+    - [-0.689440, -0.578509,  0.000000]
+    - [-0.156283, -0.886327,  0.000000]
+  platform_joints_m:
+    - [ 0.519615, -0.300000,  0.000000]
+    - [ 0.519615,  0.300000,  0.000000]
+    - [ 0.000000,  0.600000,  0.000000]
+    - [-0.519615,  0.300000,  0.000000]
+    - [-0.519615, -0.300000,  0.000000]
+    - [-0.000000, -0.600000,  0.000000]
+  mid_stroke_length_m: 2.026427    # l_n0: every leg at mid-stroke at the home pose
+  home:
+    position_m: [0.0, 0.0, 2.0]
+    orientation_rad: [0.0, 0.0, 0.0]
+
+stroke:
+  hard_limit_m: 0.140      # end stops, ±140 mm
+  soft_limit_m: 0.130      # nothing beyond this is ever commanded
+  park_m: -0.120           # leg output at the park position
+
+sensors:                   # stroke_m = gain_m_per_v * volts + offset_m, per channel
+  gain_m_per_v: [0.02801, 0.02799, 0.02800, 0.02802, 0.02798, 0.02800]
+  offset_m: [-0.1403, -0.1398, -0.1400, -0.1401, -0.1399, -0.1402]
+
+valves:                    # volts = polarity * (command + null_offset_v), within ±limit_v
+  polarity: 1
+  null_offset_v: [0.03, -0.02, 0.00, 0.05, -0.04, 0.01]   # measured at zero flow
+  limit_v: 10.0
+
+loop:
+  rate_hz: 1000
+  rt_priority: 80
+  require_realtime: true   # on the rig PC: refuse to run without SCHED_FIFO and mlockall
+  cpu: 1                   # the isolated core
+  overrun_fault_count: 5
+
+motion:                    # feasibility of a trajectory (PAPER §2-3)
+  extend_speed_max_m_s: 0.100    # valve delivers 0.107 m/s at 10 V with no load
+  retract_speed_max_m_s: 0.190   # 0.21 m/s at -10 V
+  condition_max: 60
+  ramp_speed_m_s: 0.020          # engage / park ramps
+
+safety:
+  sensor_valid_v: [0.05, 9.95]   # outside: wire break or sensor fault
+  max_jump_m: 0.002              # per tick; more is implausible (2 m/s)
+  tracking_error_max_m: 0.010
+  park_timeout_s: 30
+
+controller:
+  law: fuzzy_mrac          # or: pid
+  reference_model: {wn_rad_s: 15.0, zeta: 1.0}
+  fuzzy_mrac:
+    kp_v_per_m: 300.0
+    ke_per_m: 2000.0
+    kedot_s_per_m: 100.0
+    kc_v: 1.0
+    edot_filter_hz: 50.0
+  pid:
+    kp_v_per_m: 300.0
+    ki_v_per_m_s: 0.0
+    kd_v_s_per_m: 0.0
+    d_filter_hz: 50.0
+  channel_overrides: {}
+
+hal:
+  backend: daq
+  daq:
+    device: /dev/comedi0
+    ai_subdevice: 0          # 16-bit A/D, 0-10 V range
+    ao_subdevice: 1          # 16-bit D/A, ±10 V range
+    ai_channels: [0, 1, 2, 3, 4, 5]
+    ao_channels: [0, 1, 2, 3, 4, 5]
+    ai_range: 0
+    ao_range: 0
+    aref: ground

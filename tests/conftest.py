@@ -1,0 +1,30 @@
+"""Shared fixtures: the default rig file, as text, as data and as a validated config."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+import yaml
+
+from controller.config import RigConfig, load
+
+ROOT = Path(__file__).resolve().parents[1]
+SIM_YAML = ROOT / "config" / "sim.yaml"
+
+
+@pytest.fixture(scope="session")
+def sim_config() -> RigConfig:
+    return load(SIM_YAML)
+
+
+@pytest.fixture(scope="session")
+def _sim_data() -> dict:
+    return yaml.safe_load(SIM_YAML.read_text())
+
+
+@pytest.fixture
+def sim_data(_sim_data: dict) -> dict:
+    """The default rig file as plain data, a fresh copy for each test to mutate."""
+    return copy.deepcopy(_sim_data)
