@@ -86,10 +86,29 @@ def check_pose(config: RigConfig, pose: tuple[float, ...] | list[float]) -> Feas
     return check_trajectory(config, np.zeros(1), np.asarray([pose], dtype=float), "pose")
 
 
-def check_motion(config: RigConfig, motion: Motion, sample_hz: float = 1000.0) -> Feasibility:
-    """Sample ``motion`` over its whole duration and check it."""
-    times = np.arange(0.0, motion.duration_s + 0.5 / sample_hz, 1.0 / sample_hz)
-    return check_trajectory(config, times, motion.sample_batch(times), motion.space)
+def check_motion(config: RigConfig, motion: Motion) -> Feasibility:
+    """Sample ``motion`` at the loop rate and check what the legs are asked to do.
+
+    The legs follow the reference model's output y_m, not the raw reference (PAPER §4), so
+    the leg references go through Gm first: a 10 mm step is then a smooth 0.055 m/s move,
+    while a 2 Hz sine still asks for more than the valve has.
+    """
+    from controller.refmodel import RefModel
+
+    period = config.loop.period_s
+    times = np.arange(0.0, motion.duration_s + 0.5 * period, period)
+    values = motion.sample_batch(times)
+    legs = (
+        Kinematics(config.geometry).leg_outputs_batch(values) if motion.space == "pose" else values
+    )
+    rm = config.controller.reference_model
+    model = RefModel(rm.wn_rad_s, rm.zeta, period)
+    model.reset(legs[0])
+    demanded = np.empty_like(legs)
+    for k, row in enumerate(legs):
+        demanded[k] = model.y_m
+        model.step(row)
+    return check_trajectory(config, times, demanded, "legs")
 
 
 def check_trajectory(

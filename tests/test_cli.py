@@ -47,7 +47,7 @@ def test_check_motion_accepts_a_feasible_motion(capsys) -> None:
 
 
 def test_check_motion_explains_an_infeasible_motion(capsys) -> None:
-    assert main(["check-motion", "leg1_sine_10mm_2hz", "--config", SIM]) == 1
+    assert main(["check-motion", "leg1_square_10mm", "--config", SIM]) == 1
     assert "leg 1 at t = " in capsys.readouterr().out
 
 

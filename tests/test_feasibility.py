@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from controller.feasibility import check_motion, check_pose, check_trajectory
 from controller.motions import make_motion
@@ -56,10 +57,24 @@ def test_demo_motion_fits_the_default_rig(sim_config) -> None:
     assert check_motion(sim_config, make_motion("demo", sim_config)).ok
 
 
-def test_10mm_at_2hz_is_refused_because_it_saturates_the_valve(sim_config) -> None:
-    result = check_motion(sim_config, make_motion("leg1_sine_10mm_2hz", sim_config))
-    assert not result.ok
-    assert {v.leg for v in result.violations} == {1}
+def test_raw_10mm_at_2hz_is_refused_because_it_saturates_the_valve(sim_config) -> None:
+    motion = make_motion("leg1_sine_10mm_2hz", sim_config)
+    t = np.arange(0.0, motion.duration_s, 1e-3)
+    result = check_trajectory(sim_config, t, motion.sample_batch(t), "legs")
+    assert {(v.kind, v.leg) for v in result.violations} == {("speed", 1)}
+    assert "extending at 0.126 m/s" in result.violations[0].message()
+
+
+def test_motion_is_judged_by_what_the_reference_model_asks_of_the_legs(sim_config) -> None:
+    """A 10 mm step is infinitely fast as a reference, but Gm turns it into 0.055 m/s."""
+    result = check_motion(sim_config, make_motion("step_10mm", sim_config))
+    assert result.ok
+    assert max(result.peak_extend_speed_m_s) == pytest.approx(0.010 * 15 / np.e, rel=0.01)
+
+
+def test_20mm_jump_of_the_square_wave_is_too_fast_even_through_the_model(sim_config) -> None:
+    result = check_motion(sim_config, make_motion("leg1_square_10mm", sim_config))
+    assert [(v.kind, v.leg) for v in result.violations] == [("speed", 1)]
 
 
 def test_unreachable_leg_outputs_are_reported(sim_config) -> None:
