@@ -239,6 +239,10 @@ class _LoopGoneError(Exception):
     """The loop process died or hung; it is gone and the valves were nulled."""
 
 
+class _StartFailedError(Exception):
+    """The loop process ended before it was READY (its messages say why); valves nulled."""
+
+
 def _name(enum: type, value: int) -> str:
     try:
         return enum(value).name
@@ -296,6 +300,8 @@ class _Companion:
             code = self._serve(plan)
         except _LoopGoneError:
             code = EXIT_LOOP_DIED
+        except _StartFailedError:
+            code = EXIT_FAULT
         finally:
             self._reap()
         self._drain()
@@ -307,7 +313,7 @@ class _Companion:
     def _serve(self, plan: _Plan | None) -> int:
         started = self._wait(lambda: self.state != LoopState.OFF, None, until_fault=False)
         if not started and self.stop_signal is None:
-            self.log.error("loop_start_timeout", messages=self.shared.read_messages())
+            self.log.error("loop_start_timeout")
             self._kill_and_null("loop did not become ready")
             return EXIT_FAULT
         result = EXIT_OK
@@ -365,7 +371,7 @@ class _Companion:
         self._drain()
         code = self.proc.exitcode
         if code != 0:
-            self.log.error("loop_exit", exitcode=code, messages=self.shared.read_messages())
+            self.log.error("loop_exit", exitcode=code)
             _null_valves(self.config, self.log, reason=f"loop exit code {code}")
             return EXIT_FAULT
         self.log.info("loop_exit", exitcode=0)
@@ -474,17 +480,22 @@ class _Companion:
             raise _LoopGoneError
 
     def _on_loop_died(self) -> None:
+        """The loop process ended without SHUTDOWN: before READY it failed to start."""
         code = self.proc.exitcode
         cause = f"signal {_name(signal.Signals, -code)}" if code < 0 else f"exit code {code}"
         self._drain()
+        if not self.ready_sent:
+            self.fault_text = f"the loop failed to start ({cause}; its messages are logged)"
+            self.log.error("loop_start_failed", detail=f"loop process ended ({cause})")
+            _null_valves(self.config, self.log, reason="loop failed to start")
+            raise _StartFailedError
         self._report_loop_died(f"loop process ended unasked ({cause})", exitcode=code)
-        self.log.warning("loop_messages", messages=self.shared.read_messages())
         _null_valves(self.config, self.log, reason="loop died")
         raise _LoopGoneError
 
     def _report_loop_died(self, detail: str, **fields: Any) -> None:
         self.state, self.fault = int(LoopState.FAULT), int(FaultCode.LOOP_DIED)
-        self.fault_text = detail
+        self.fault_text = f"FAULT LOOP_DIED: {detail}"
         message = fault_message(FaultCode.LOOP_DIED)
         self.log.error("fault", code="LOOP_DIED", message=message, detail=detail, **fields)
         self.notifier.status(f"FAULT LOOP_DIED: {detail}")
@@ -521,7 +532,7 @@ class _Companion:
             log.info("state", state=_name(LoopState, a), previous=_name(LoopState, b))
         elif code == EventCode.FAULT:
             leg = f" (leg {b})" if b else ""
-            self.fault_text = f"{_name(FaultCode, a)}{leg}: {fault_message(a)}"
+            self.fault_text = f"FAULT {_name(FaultCode, a)}{leg}: {fault_message(a)}"
             log.error(
                 "fault", code=_name(FaultCode, a), message=fault_message(a), leg=b, value=value
             )
@@ -572,8 +583,8 @@ class _Companion:
         elif code == EXIT_OK:
             outcome = "parked, valves null, exit 0"
         else:
-            fault = self.fault_text or f"{_name(FaultCode, self.fault)}"
-            outcome = f"FAULT {fault}; valves null, exit {code}"
+            fault = self.fault_text or f"FAULT {_name(FaultCode, self.fault)}"
+            outcome = f"{fault}; valves null, exit {code}"
         stats = self.shared.stats()
         report = format_report(title, self.summary, stats, self.lockstep)
         return f"{report}\nresult: {outcome}"

@@ -10,6 +10,7 @@ faults and state changes reach these logs through the event ring.
 from __future__ import annotations
 
 import logging
+import math
 import sys
 from typing import IO, Any
 
@@ -33,6 +34,7 @@ def configure(stream: IO[str] | None = None, level: str = "info") -> None:
             structlog.processors.add_log_level,
             structlog.processors.TimeStamper(fmt="iso", utc=True, key="ts"),
             structlog.processors.format_exc_info,
+            _finite_numbers,
             structlog.processors.JSONRenderer(default=_plain),
         ],
         wrapper_class=structlog.make_filtering_bound_logger(_LEVELS[level]),
@@ -44,6 +46,14 @@ def configure(stream: IO[str] | None = None, level: str = "info") -> None:
 def get_logger(name: str = "stewartd", **fields: Any) -> Any:
     """A bound logger whose records carry ``logger=name`` and ``fields``."""
     return structlog.get_logger().bind(logger=name, **fields)
+
+
+def _finite_numbers(logger: Any, method: str, record: dict[str, Any]) -> dict[str, Any]:
+    """NaN and ±inf are not JSON: top-level non-finite floats become "nan", "inf", "-inf"."""
+    for key, value in record.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            record[key] = str(value)
+    return record
 
 
 def _plain(value: Any) -> Any:

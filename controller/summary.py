@@ -10,6 +10,7 @@ Not real-time: companion process only.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -88,6 +89,10 @@ def _histogram(seconds: np.ndarray) -> np.ndarray:
     return np.bincount(np.clip(us, 0, HIST_BINS - 1).astype(np.int64), minlength=HIST_BINS)
 
 
+def _us(value: float) -> str:
+    return f"{value:.0f} µs" if math.isfinite(value) else "n/a"
+
+
 def format_report(
     title: str, summary: TelemetrySummary, stats: dict[str, Any], lockstep: bool = False
 ) -> str:
@@ -114,11 +119,11 @@ def format_report(
     wake = (
         "wake latency not measured (lockstep)"
         if lockstep
-        else f"wake latency p50 {t['wake_p50_us']:.0f} µs, p99 {t['wake_p99_us']:.0f} µs"
+        else f"wake latency p50 {_us(t['wake_p50_us'])}, p99 {_us(t['wake_p99_us'])}"
     )
     lines.append(
-        f"  {wake}; tick compute p50 {t['compute_p50_us']:.0f} µs, "
-        f"p99 {t['compute_p99_us']:.0f} µs "
+        f"  {wake}; tick compute p50 {_us(t['compute_p50_us'])}, "
+        f"p99 {_us(t['compute_p99_us'])} "
         f"({summary.rows} telemetry rows, {stats.get('telemetry_dropped', 0)} dropped)"
     )
     return "\n".join(lines)

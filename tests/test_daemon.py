@@ -316,6 +316,27 @@ def test_watchdog_is_not_pinged_without_watchdog_usec(
     assert "WATCHDOG=1" not in sent
 
 
+def failing_loop(config_path: str, shared_name: str, lockstep: bool) -> int:
+    """A loop process that cannot open its backend (run in the spawned child)."""
+    from controller.shm import Shared
+
+    shared = Shared.attach(shared_name)
+    shared.post_message("loop: cannot start the 'sim' backend: no device (test)")
+    shared.close()
+    return 3
+
+
+def test_loop_that_fails_to_start_is_reported_and_exits_1(capsys: Any) -> None:
+    code = daemon.run(SIM, service=True, loop_main=f"{__name__}:failing_loop")
+    records = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert code == daemon.EXIT_FAULT
+    events = [r["event"] for r in records]
+    assert "ready" not in events
+    assert "loop_start_failed" in events
+    assert any("no device (test)" in r.get("text", "") for r in records)
+    assert [r["reason"] for r in records if r["event"] == "valves_null"] == ["loop failed to start"]
+
+
 # ---- safe outputs -------------------------------------------------------------------------
 
 
@@ -391,3 +412,10 @@ def test_logs_are_one_json_object_per_line(capsys: Any) -> None:
     assert record["leg"] == 3
     assert record["level"] == "info"
     assert record["ts"].endswith("Z")
+
+
+def test_non_finite_numbers_are_logged_as_strings_not_invalid_json(capsys: Any) -> None:
+    logs.configure()
+    logs.get_logger("test").info("odd", p99_us=float("nan"), value=float("-inf"))
+    record = json.loads(capsys.readouterr().out)
+    assert (record["p99_us"], record["value"]) == ("nan", "-inf")

@@ -94,6 +94,10 @@ def test_stop_post_writes_safe_outputs_for_the_same_config() -> None:
     assert post.split("--config", 1)[1].split()[0] == config
 
 
+def test_service_mode_so_a_restart_never_moves_the_rig_by_itself() -> None:
+    assert "--service" in value("ExecStart").split()
+
+
 def test_restarts_on_failure_within_a_start_limit() -> None:
     assert value("Restart") == "on-failure"
     assert int(value("StartLimitBurst", "Unit")) >= 1
