@@ -51,10 +51,11 @@ from controller.shm import (
     Command,
     EventCode,
     FaultCode,
-    LoopState,
     Reject,
     Shared,
 )
+from controller.states import FAULT as S_FAULT
+from controller.states import OFF as S_OFF
 from controller.states import POSE, RATE_LIMITED, Sequencer
 from controller.stats import N_STAGES, Stats
 
@@ -160,7 +161,8 @@ class Loop:
         self.period_ns = round(config.loop.period_s * 1e9)
         self.overrun_limit = config.loop.overrun_fault_count
         self.park_timeout_s = config.safety.park_timeout_s
-        self.plant_in_write = config.hal.backend == "sim" or getattr(backend, "simulated", False)
+        # The simulated rig models sensors in read() and the plant in write(): not ours.
+        self.simulated = config.hal.backend == "sim" or getattr(backend, "simulated", False)
         # array('d') for the loop's own float access, numpy views of the same memory for the
         # backend (numpy scalars would make every later operation ~10x slower).
         self.volts_f = array.array("d", bytes(8 * N_LEGS))
@@ -187,7 +189,7 @@ class Loop:
         except Exception:
             backend.close()
             raise
-        self.shared.set_state(LoopState.OFF, FaultCode.NONE)
+        self.shared.set_state(S_OFF, FaultCode.NONE)
 
     # ---- in-process conveniences (not real-time) ---------------------------------------
 
@@ -295,11 +297,9 @@ class Loop:
         st[1] = now()
         self.sensors.to_metres_into(self.volts_f, y)
         st[2] = now()
-        if sup.check_inputs(status, self.volts_f, y) or (
-            sup.faulted and seq.state != LoopState.FAULT
-        ):
+        if sup.check_inputs(status, self.volts_f, y) or (sup.faulted and seq.state != S_FAULT):
             self._on_fault()
-        elif seq.state == LoopState.OFF:
+        elif seq.state == S_OFF:
             seq.start()
         st[3] = now()
         self._setpoint()
@@ -324,7 +324,7 @@ class Loop:
         st[8] = now()
         self._telemetry()
         st[9] = now()
-        self.stats.record_tick(st, st[8] - st[7] if self.plant_in_write else 0)
+        self.stats.record_tick(st, st[1] - st[0] + st[8] - st[7] if self.simulated else 0)
         self.ticks += 1
 
     def _setpoint(self) -> None:
@@ -358,7 +358,7 @@ class Loop:
             seq.finish_reference(demand & RATE_LIMITED)
         sup.check_reference(seq.r)
         sup.clamp_reference(seq.r)
-        if sup.faulted and seq.state != LoopState.FAULT:
+        if sup.faulted and seq.state != S_FAULT:
             self._on_fault()
 
     def _command(self, cmd: int, arg: float) -> None:
@@ -368,7 +368,7 @@ class Loop:
                 self._on_fault()
             return
         if cmd == Command.ACK:
-            if seq.state != LoopState.FAULT:
+            if seq.state != S_FAULT:
                 self._event(EventCode.REJECTED, cmd, Reject.WRONG_STATE, arg)
             else:
                 code = sup.fault
@@ -384,7 +384,7 @@ class Loop:
 
     def _on_fault(self) -> None:
         sup = self.supervisor
-        if self.seq.state != LoopState.FAULT:
+        if self.seq.state != S_FAULT:
             self._event(EventCode.FAULT, sup.fault, sup.channel, sup.value)
             self.seq.enter_fault()
 
@@ -402,7 +402,7 @@ class Loop:
         row[COL_MOTION] = seq.motion
         row[COL_WAKE] = self.wake_ns * 1e-9
         st = self.stamps
-        plant = st[8] - st[7] if self.plant_in_write else 0
+        plant = st[1] - st[0] + st[8] - st[7] if self.simulated else 0
         row[COL_COMPUTE] = (st[8] - st[0] - plant) * 1e-9
         for n in range(N_LEGS):
             row[COL_R + n] = r[n]

@@ -28,6 +28,7 @@ if TYPE_CHECKING:
     from controller.config import RigConfig
 
 N_LEGS = 6
+NO_FAULT = 0  # FaultCode.NONE as a plain int (IntEnum member lookup costs ~100 ns)
 
 
 class Supervisor:
@@ -57,11 +58,11 @@ class Supervisor:
 
     @property
     def faulted(self) -> bool:
-        return self.fault != FaultCode.NONE
+        return self.fault != NO_FAULT
 
     def trip(self, code: int, channel: int = 0, value: float = 0.0) -> bool:
         """Latch ``code`` unless a fault is already latched; True if newly latched."""
-        if self.fault != FaultCode.NONE:
+        if self.fault != NO_FAULT:
             return False
         self.fault, self.channel, self.value = code, channel, value
         return True
@@ -83,7 +84,7 @@ class Supervisor:
 
     def acknowledge(self) -> bool:
         """Clear the latch if the cause is gone; True if cleared (or nothing latched)."""
-        if self.fault == FaultCode.NONE:
+        if self.fault == NO_FAULT:
             return True
         if self.cause_present():
             return False
@@ -166,7 +167,7 @@ class Supervisor:
 
     def clamp_command(self, y_m: Sequence[float], u_v: MutableSequence[float]) -> None:
         """Soft-stroke and voltage limit of the commands in place; all zero when faulted."""
-        if self.fault != FaultCode.NONE:
+        if self.fault != NO_FAULT:
             for n in range(N_LEGS):
                 u_v[n] = 0.0
             return

@@ -32,10 +32,24 @@ if TYPE_CHECKING:
     from controller.safety import Supervisor
 
 N_LEGS = 6
+# Plain-int aliases of LoopState / SetpointMode: an IntEnum member lookup costs ~100 ns in
+# Python 3.11, and the cyclic path compares states many times a tick.
+OFF, READY, ENGAGING, ENGAGED, PARKING, FAULT = (
+    int(s)
+    for s in (
+        LoopState.OFF,
+        LoopState.READY,
+        LoopState.ENGAGING,
+        LoopState.ENGAGED,
+        LoopState.PARKING,
+        LoopState.FAULT,
+    )
+)
+SP_POSE, SP_LEGS = int(SetpointMode.POSE), int(SetpointMode.LEGS)
 PARK_SETTLE_M = 0.002  # every leg this close to park ends PARKING …
 PARK_SETTLE_S = 2.0  # … or this long after the ramp ended, whichever comes first
 HOME_TOLERANCE_M = 0.0005  # PLAY needs the reference this close to home (motions start there)
-ACTIVE = (LoopState.ENGAGING, LoopState.ENGAGED, LoopState.PARKING)
+ACTIVE = (ENGAGING, ENGAGED, PARKING)
 POSE = 1  # demand flag: self.pose holds a pose whose leg outputs go to self.target
 RATE_LIMITED = 2  # demand flag: self.r follows self.target at the setpoint speed limits
 
@@ -63,7 +77,7 @@ class Sequencer:
         self.step_up = config.motion.extend_speed_max_m_s * self.dt
         self.step_down = config.motion.retract_speed_max_m_s * self.dt
         self.home_legs = kinematics.leg_outputs(config.geometry.home.as_tuple())
-        self.state = LoopState.OFF
+        self.state = OFF
         self.motion = -1
         self.shutdown = False
         self.finished = False
@@ -90,17 +104,17 @@ class Sequencer:
 
     def start(self) -> None:
         """OFF → READY once the sensors are live (the first tick)."""
-        if self.state == LoopState.OFF:
-            self._set(LoopState.READY)
+        if self.state == OFF:
+            self._set(READY)
 
     def command(self, cmd: int, arg: float, t_s: float, y_m: Sequence[float]) -> int:
         """Apply one operator command; 0 if accepted, else a Reject reason. RT safe."""
         state = self.state
         if cmd == Command.ENGAGE:
-            if state != LoopState.READY or self.shutdown:
+            if state != READY or self.shutdown:
                 return Reject.WRONG_STATE
             self._ramp(t_s, y_m, self.home_legs)
-            self._set(LoopState.ENGAGING)
+            self._set(ENGAGING)
             return 0
         if cmd == Command.PARK:
             return self._park(t_s, y_m)
@@ -118,16 +132,16 @@ class Sequencer:
 
     def _park(self, t_s: float, y_m: Sequence[float]) -> int:
         state = self.state
-        if state == LoopState.PARKING:
+        if state == PARKING:
             return 0
-        if state not in (LoopState.READY, LoopState.ENGAGING, LoopState.ENGAGED):
+        if state not in (READY, ENGAGING, ENGAGED):
             return Reject.WRONG_STATE
-        start = self.r if state != LoopState.READY else y_m
+        start = self.r if state != READY else y_m
         self.motion = -1
         for n in range(N_LEGS):
             self._sample[n] = self.park_m
         self._ramp(t_s, start, self._sample)
-        self._set(LoopState.PARKING)
+        self._set(PARKING)
         return 0
 
     def _play(self, index: int, t_s: float) -> int:
@@ -135,7 +149,7 @@ class Sequencer:
             return Reject.NO_MOTIONS
         if not 0 <= index < len(self.motions):
             return Reject.BAD_ARG
-        if self.state != LoopState.ENGAGED or self.motion >= 0 or self.shutdown:
+        if self.state != ENGAGED or self.motion >= 0 or self.shutdown:
             return Reject.WRONG_STATE
         for n in range(N_LEGS):
             if abs(self.r[n] - self.home_legs[n]) > HOME_TOLERANCE_M:
@@ -154,23 +168,23 @@ class Sequencer:
         if self.shutdown:
             return
         self.shutdown, self.shutdown_t = True, t_s
-        if self.state in (LoopState.ENGAGING, LoopState.ENGAGED):
+        if self.state in (ENGAGING, ENGAGED):
             self._park(t_s, y_m)
-        elif self.state != LoopState.PARKING:
+        elif self.state != PARKING:
             self.finished = True
 
     def enter_fault(self) -> None:
         """Any state → FAULT (the latch itself lives in the supervisor)."""
         if self.motion >= 0:
             self._end_motion()
-        self._set(LoopState.FAULT)
+        self._set(FAULT)
         if self.shutdown:
             self.finished = True
 
     def acknowledged(self) -> None:
         """FAULT → READY after the supervisor cleared its latch."""
-        if self.state == LoopState.FAULT:
-            self._set(LoopState.READY)
+        if self.state == FAULT:
+            self._set(READY)
 
     # ---- reference -----------------------------------------------------------------------
 
@@ -205,18 +219,18 @@ class Sequencer:
         then the caller finishes with :meth:`finish_reference`.
         """
         state, r = self.state, self.r
-        if state == LoopState.ENGAGING:
+        if state == ENGAGING:
             if self._ramp_into(t_s, r):
                 self._target[:] = self.home_legs
-                self._set(LoopState.ENGAGED)
+                self._set(ENGAGED)
             return 0
-        if state == LoopState.PARKING:
+        if state == PARKING:
             if self._ramp_into(t_s, r) and self._settled(t_s, y_m):
-                self._set(LoopState.READY)
+                self._set(READY)
                 if self.shutdown:
                     self.finished = True
             return 0
-        if state == LoopState.ENGAGED:
+        if state == ENGAGED:
             if self.motion >= 0:
                 return self._motion_into(t_s, r)
             return self._follow(mode, setpoint)
@@ -263,13 +277,13 @@ class Sequencer:
 
     def _follow(self, mode: int, setpoint: Sequence[float]) -> int:
         """Rate-limited tracking of the setpoint slot (or of the last target, home at first)."""
-        if mode != SetpointMode.POSE and mode != SetpointMode.LEGS:
+        if mode != SP_POSE and mode != SP_LEGS:
             return RATE_LIMITED
         for n in range(N_LEGS):
             if not math.isfinite(setpoint[n]):  # math.cos(inf) would raise in the IK
                 self.supervisor.trip(FaultCode.KINEMATICS, n + 1, 0.0)
                 return 0
-        if mode == SetpointMode.POSE:
+        if mode == SP_POSE:
             pose = self.pose
             for n in range(N_LEGS):
                 pose[n] = setpoint[n]

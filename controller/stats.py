@@ -44,6 +44,9 @@ _COMPUTE = _WAKE + WAKE_BINS
 _STAGE_HIST = _COMPUTE + COMPUTE_BINS
 N_WORDS = _STAGE_HIST + N_STAGES * STAGE_BINS
 NBYTES = 8 * N_WORDS
+_STAGE_SLOTS = tuple(
+    (_STAGE_SUM + k, _STAGE_MAX + k, _STAGE_HIST + k * STAGE_BINS) for k in range(N_STAGES)
+)
 
 
 class Stats:
@@ -82,18 +85,22 @@ class Stats:
         """One tick from its N_STAGES + 1 stage boundary times. Real-time safe.
 
         ``plant_ns`` is time spent inside the backend that is not the controller's (the
-        simulated plant integrates inside ``write``); it is removed from the compute figure.
+        simulated plant and sensors run inside ``read``/``write``); it is removed from the
+        compute figure.
         """
         mv = self._mv
         mv[TICKS] += 1
-        for k in range(N_STAGES):
-            dt = stamps_ns[k + 1] - stamps_ns[k]
-            mv[_STAGE_SUM + k] += dt
-            if dt > mv[_STAGE_MAX + k]:
-                mv[_STAGE_MAX + k] = dt
+        prev = stamps_ns[0]
+        for k, (total, worst, hist) in enumerate(_STAGE_SLOTS):
+            now = stamps_ns[k + 1]
+            dt = now - prev
+            prev = now
+            mv[total] += dt
+            if dt > mv[worst]:
+                mv[worst] = dt
             us = dt // 1000
-            mv[_STAGE_HIST + k * STAGE_BINS + (us if us < STAGE_BINS else STAGE_BINS - 1)] += 1
-        compute = stamps_ns[N_STAGES] - stamps_ns[0] - plant_ns
+            mv[hist + (us if us < STAGE_BINS else STAGE_BINS - 1)] += 1
+        compute = prev - stamps_ns[0] - plant_ns
         us = compute // 1000
         mv[_COMPUTE + (us if 0 <= us < COMPUTE_BINS else COMPUTE_BINS - 1)] += 1
         if compute > mv[COMPUTE_MAX_NS]:

@@ -1,0 +1,147 @@
+"""``stewartd bench timing``: the 1 kHz loop in real time on the simulated rig (a benchmark).
+
+Runs the whole loop (sim backend, law, supervisor, telemetry into a shared region) in a
+child process, engaged and playing the demo motion over and over, twice:
+
+1. baseline: no real-time set-up, plain relative ``time.sleep`` to each deadline, gc on;
+2. real time: :func:`controller.rt.enter_realtime` (SCHED_FIFO, mlockall, affinity, timer
+   slack 1 ns, gc frozen) and the absolute-deadline sleep plus spin of ``RealClock``.
+
+Prints missed deadlines, overruns, wake latency p50/p99/p99.9/max, tick compute p50/p99
+(excluding the simulated plant, which runs inside the backend's ``write``), per-stage times,
+and the baseline/real-time ratio of the wake-latency tail. Floors (this 2-core machine):
+zero misses, wake p99 ≤ 20 µs, compute p99 ≤ 150 µs; exit status 1 if one is not met.
+SCHED_FIFO needs root, CAP_SYS_NICE or LimitRTPRIO; mlockall needs CAP_IPC_LOCK or
+LimitMEMLOCK; without them the real-time run degrades to the baseline and says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import time
+from typing import Any
+
+from controller.shm import Command, Shared
+
+FLOOR_MISSES = 0
+FLOOR_WAKE_P99_US = 20.0
+FLOOR_COMPUTE_P99_US = 150.0
+
+
+class SleepClock:
+    """The baseline: relative ``time.sleep`` to the deadline, no spin."""
+
+    lockstep = False
+
+    def __init__(self) -> None:
+        self.now_ns = time.monotonic_ns
+
+    def wait_until(self, deadline_ns: int) -> None:
+        delay = deadline_ns - time.monotonic_ns()
+        if delay > 0:
+            time.sleep(delay * 1e-9)
+
+
+def _child(config_path: str, shared_name: str, seconds: float, realtime: bool) -> None:
+    """Loop process of one run: engage, repeat the demo, stop after ``seconds``."""
+    from controller import rt
+    from controller.config import load
+    from controller.loop import Loop, RealClock
+    from controller.motions import MOTION_NAMES
+    from hal.registry import backend_class
+
+    shared = Shared.attach(shared_name)
+    config = load(config_path)
+    clock: Any = RealClock(config.loop.spin_s) if realtime else SleepClock()
+    loop = Loop(config, backend_class(config.hal.backend)(config), clock, shared=shared)
+    demo = MOTION_NAMES.index("demo")
+    try:
+        if realtime:
+            report = rt.enter_realtime(config.loop)
+            for warning in report.warnings:
+                shared.post_message(warning)
+            shared.mark_started(report.complete, False)
+        else:
+            shared.mark_started(False, False)
+        loop.request(Command.ENGAGE)
+        chunk = round(config.loop.rate_hz / 10)
+        for _ in range(round(seconds * 10)):
+            if loop.seq.motion < 0:
+                loop.request(Command.PLAY, demo)
+            loop.run(max_ticks=chunk)
+    finally:
+        rt.thaw_gc()
+        loop.close()
+        shared.close()
+
+
+def _measure(config_path: str, seconds: float, realtime: bool) -> tuple[dict, list[str]]:
+    ctx = multiprocessing.get_context("spawn")
+    with Shared.create(telemetry_rows=4096, event_slots=4096) as shared:
+        proc = ctx.Process(target=_child, args=(config_path, shared.name, seconds, realtime))
+        proc.start()
+        proc.join(seconds + 60.0)
+        if proc.is_alive():
+            proc.kill()
+            raise RuntimeError("benchmark child did not finish")
+        if proc.exitcode != 0:
+            raise RuntimeError(f"benchmark child failed with exit code {proc.exitcode}")
+        return shared.stats(), shared.read_messages()
+
+
+def _row(label: str, base: Any, real: Any, unit: str = "") -> str:
+    return f"  {label:<28} {base!s:>14} {real!s:>14} {unit}"
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.1f}"
+
+
+def report(base: dict, real: dict, seconds: float, rate_hz: float, notes: list[str]) -> bool:
+    """Print the comparison; True when every floor is met."""
+    print(f"timing bench: {seconds:g} s at {rate_hz:g} Hz on the simulated rig (demo motion)")
+    print(_row("", "baseline", "real time"))
+    print(_row("ticks", base["ticks"], real["ticks"]))
+    print(_row("missed deadlines", base["misses"], real["misses"]))
+    print(_row("overruns", base["overruns"], real["overruns"]))
+    for q in ("p50", "p99", "p99.9", "max"):
+        print(_row(f"wake latency {q}", _fmt(base["wake_us"][q]), _fmt(real["wake_us"][q]), "µs"))
+    for q in ("p50", "p99", "max"):
+        b, r = base["compute_us"][q], real["compute_us"][q]
+        print(_row(f"tick compute {q}", _fmt(b), _fmt(r), "µs (excl. plant)"))
+    ratio = base["wake_us"]["p99.9"] / max(real["wake_us"]["p99.9"], 1.0)
+    print(f"  wake latency p99.9 ratio baseline / real time: {ratio:.1f}x")
+    print("  per-stage (real time)        mean    p99     max  µs")
+    for name, s in real["stages"].items():
+        print(f"    {name:<24} {s['mean_us']:7.1f} {s['p99_us']:6.0f} {s['max_us']:7.1f}")
+    for note in notes:
+        print(f"  real-time set-up warning: {note}")
+    wake_p99, compute_p99 = real["wake_us"]["p99"], real["compute_us"]["p99"]
+    checks = (
+        ("zero missed deadlines", real["misses"] <= FLOOR_MISSES),
+        (f"wake latency p99 ≤ {FLOOR_WAKE_P99_US:g} µs", wake_p99 <= FLOOR_WAKE_P99_US),
+        (f"tick compute p99 ≤ {FLOOR_COMPUTE_P99_US:g} µs", compute_p99 <= FLOOR_COMPUTE_P99_US),
+    )
+    for text, ok in checks:
+        print(f"  floor {text}: {'met' if ok else 'NOT met'}")
+    return all(ok for _, ok in checks)
+
+
+def run(config_path: str, argv: list[str]) -> int:
+    """CLI entry: ``stewartd bench timing [--seconds N] [--baseline-seconds M]``."""
+    from controller.config import ConfigError, load
+
+    parser = argparse.ArgumentParser(prog="stewartd bench timing", description=__doc__)
+    parser.add_argument("--seconds", type=float, default=60.0, help="real-time run (s)")
+    parser.add_argument("--baseline-seconds", type=float, default=10.0, help="baseline (s)")
+    args = parser.parse_args(argv)
+    try:
+        config = load(config_path)
+    except ConfigError as exc:
+        print("\n".join(exc.lines))
+        return 2
+    base, _ = _measure(config_path, args.baseline_seconds, realtime=False)
+    real, notes = _measure(config_path, args.seconds, realtime=True)
+    ok = report(base, real, args.seconds, config.loop.rate_hz, notes)
+    return 0 if ok else 1
