@@ -568,7 +568,10 @@ class _Companion:
     def _stats_fields(self) -> dict[str, Any]:
         stats = self.shared.stats()
         fields = {k: stats[k] for k in ("ticks", "overruns", "misses", "telemetry_dropped")}
-        return {**fields, **self.summary.timing_us()}
+        timing = self.summary.timing_us()
+        if self.lockstep:  # simulated clock: there is no wake-up to measure
+            timing = {k: v for k, v in timing.items() if not k.startswith("wake")}
+        return {**fields, **timing}
 
     def _report(self, plan: _Plan, code: int) -> str:
         pace = "lockstep" if self.lockstep else "real time"

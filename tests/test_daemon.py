@@ -190,6 +190,19 @@ def test_run_engages_plays_parks_and_prints_the_summary(daemons: Callable[..., D
     assert "result: parked, valves null, exit 0" in report
 
 
+def test_a_fault_during_the_run_is_reported_and_exits_1(
+    daemons: Callable[..., Daemon], tmp_path: Path
+) -> None:
+    fault = "    seed: 0\n    faults:\n      - {kind: sensor_break, channel: 3, at_s: 2.0}"
+    rig = write_rig(tmp_path, "    seed: 0", fault)
+    d = daemons("--config", rig, "--motion", "demo", "--duration", "5", "--lockstep")
+    assert d.finish() == daemon.EXIT_FAULT
+    faults = d.events("fault")
+    assert [(r["code"], r["leg"]) for r in faults] == [("SENSOR_RANGE", 3)]
+    assert "PARKING" not in [r["state"] for r in d.events("state")]
+    assert "result: FAULT SENSOR_RANGE (leg 3)" in "".join(d.text)
+
+
 # ---- SIGTERM ------------------------------------------------------------------------------
 
 
