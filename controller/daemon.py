@@ -271,6 +271,7 @@ class _Companion:
         self.stop_signal: int | None = None
         self.shutdown_sent = self.ready_sent = self.motion_done = False
         self.fault_text: str | None = None
+        self.timed_out: str | None = None
         self._hb, self._hb_at = 0, time.monotonic()
         self._ping_hb, self._ping_at = -1, -math.inf
         self._status_at = time.monotonic()
@@ -331,13 +332,23 @@ class _Companion:
         c = self.config
         engage_s = 2 * c.stroke.hard_limit_m / c.motion.ramp_speed_m_s + 5.0
         self._send(Command.ENGAGE)
-        engaged = self._wait(lambda: self.state == LoopState.ENGAGED, engage_s)
+        engaged = self._step("engage", lambda: self.state == LoopState.ENGAGED, engage_s)
         if engaged and plan.motion is None:
             self._wait(lambda: False, None)
         elif engaged and self._play(plan.motion, plan.duration_s):
             self._send(Command.PARK)
-            self._wait(lambda: self.state == LoopState.READY, c.safety.park_timeout_s)
-        return EXIT_FAULT if self.state == LoopState.FAULT else EXIT_OK
+            self._step("park", lambda: self.state == LoopState.READY, c.safety.park_timeout_s)
+        return EXIT_FAULT if self.state == LoopState.FAULT or self.timed_out else EXIT_OK
+
+    def _step(self, what: str, done: Callable[[], bool], timeout_s: float) -> bool:
+        """:meth:`_wait`, logging a timeout (not a stop signal or fault) as an error."""
+        if self._wait(done, timeout_s):
+            return True
+        if self.stop_signal is None and self.state != LoopState.FAULT:
+            self.timed_out = what
+            self.fault_text = f"{what} did not finish within {timeout_s:g} s"
+            self.log.error("timeout", step=what, timeout_s=timeout_s)
+        return False
 
     def _play(self, name: str, duration_s: float | None) -> bool:
         """PLAY for ``duration_s`` of loop time (STOP_MOTION if cut short); False if aborted."""
@@ -346,8 +357,10 @@ class _Companion:
         first, ticks = self.shared.heartbeat(), run_s * self.config.loop.rate_hz
         self.motion_done = False
         self._send(Command.PLAY, motion_index(name))
-        played = self._wait(
-            lambda: self.motion_done or self.shared.heartbeat() - first >= ticks, 3 * run_s + 10.0
+        played = self._step(
+            "motion",
+            lambda: self.motion_done or self.shared.heartbeat() - first >= ticks,
+            3 * run_s + 10.0,
         )
         if played and not self.motion_done:
             self._send(Command.STOP_MOTION)
