@@ -47,7 +47,7 @@ class SimParams:
     """``hal.sim``: the simulated plant (defaults: PAPER Table 1 and the 1000 kg payload)."""
 
     seed: int = num(0, ge=0, doc="seed of the sensor noise")
-    coupling: bool = False
+    coupling: bool = True
     initial_stroke_m: Six = per_channel(0.0, ge=-1.0, le=1.0, unit="m", doc="legs at open()")
     cylinder: CylinderParams = field(default_factory=CylinderParams)
     platform: PlatformParams = field(default_factory=PlatformParams)

@@ -1,10 +1,59 @@
-"""Rigid platform carried by the six legs (being built; coupling off until then)."""
+"""The moving platform: one rigid body under gravity carried by the six legs.
+
+What F_l is (PAPER §3 "Decision"): the cylinder model is linear about the static load at
+home, and its Mt = 200 kg is the leg's equivalent moving mass *including* its share of the
+payload (6 × 200 kg = the default 1200 kg: 1000 kg payload + 200 kg moving platform). So the
+load force a leg sees is the force it exerts on the platform minus what the linear model
+already contains::
+
+    F_l,n = f_n − f0_n − (Mt − m_leg)·p̈_n
+
+with f_n the leg force pushing on the platform along the leg (N), f0_n its static value at
+the home pose and m_leg the cylinder's own moving mass (``leg_mass_kg``; default 0: all of
+Mt is payload share). F_l therefore carries the pose-dependent weight distribution, the
+inertial cross-coupling of the legs through the platform, gyroscopic and centripetal terms;
+external disturbances on a leg (:mod:`hal.sim_faults`) are added on top.
+
+Why implicit: the platform's inertia seen from one leg is up to ten times Mt (the legs stand
+nearly upright, so sway and yaw need large leg forces for small strokes), so feeding back
+forces computed from the previous tick's accelerations is an unstable delayed algebraic
+loop. Instead each tick solves for the end-of-tick twist ν⁺ = (v_o, ω) of the platform and
+the six held load forces together: each leg's exact-ZOH step is affine in its held F_l
+(v⁺_n = v_free,n + b_n·F_l,n, :class:`hal.sim_cylinder.Cylinders`), the platform obeys
+Newton–Euler with a backward difference, M·(ν⁺ − ν)/h + bias = Jᵀ·f + w_g, and the legs
+follow the platform, v⁺_n = J_n·ν⁺ + h·κ_n (κ_n the velocity-product part of p̈_n). That
+gives one 6×6 symmetric positive definite system (M/h − Jᵀ·D·J)·ν⁺ = rhs, with
+D_n = 1/b_n + (Mt − m_leg)/h ≤ 0, solved by Cholesky. A leg held at an end stop or jammed is
+a stiff constraint (b_n → −h/(10⁴·Mt)). The pose is advanced with the trapezoidal twist and
+pulled back onto the legs' strokes (Baumgarte, a fraction of the drift per tick) so the
+platform pose and the sensors never disagree by more than micrometres.
+
+Everything per tick is plain floats in preallocated lists (for 6×6 work numpy's per-call
+overhead costs more than the maths, see ``stewartd bench plant``): real-time safe.
+"""
 
 from __future__ import annotations
 
+import math
+from collections.abc import MutableSequence, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Literal
 
+import numpy as np
+
+from controller.kinematics import Kinematics
 from controller.schema import Vec3, num
+from hal.sim_linalg import spd_solve, sub_jtdj, symv
+
+if TYPE_CHECKING:
+    from controller.config import RigConfig
+    from hal.sim_cylinder import Cylinders
+
+N_LEGS = 6
+_DRIFT_GAIN = 0.2
+_RIGID = 1e4
+_ZERO = (0.0, 0.0, 0.0)
+_ZEROS = (0.0,) * N_LEGS
 
 
 @dataclass(frozen=True)
@@ -16,8 +65,262 @@ class PlatformParams:
     inertia_kg_m2: Vec3 = (250.0, 250.0, 420.0)
     leg_mass_kg: float = num(0.0, ge=0.0, unit="kg", doc="cylinder's own moving mass")
     gravity_m_s2: float = num(9.80665, ge=0.0, unit="m/s²")
+    static_load: Literal["home", "pose"] = "pose"
+
+
+def _cross(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
 class Platform:
-    def __init__(self, config, params) -> None:
-        raise NotImplementedError("platform coupling is not built yet; set hal.sim.coupling: false")
+    """Pose, twist and leg forces of the platform; steps the cylinders with it coupled.
+
+    Public state: ``position_m`` (3), ``rotation`` (9, row-major R), ``twist`` (6: v_o in
+    m/s, ω in rad/s, base frame), ``leg_force_n`` (f_n, N, > 0 pushes the platform),
+    ``load_force_n`` (F_l,n from the platform, N), ``static_force_n`` (f0_n at home, N),
+    ``dynamic_force_n`` (f_n minus its static part, N), ``drift_m`` (legs' y minus the
+    platform pose's leg outputs, m).
+    """
+
+    def __init__(self, config: RigConfig, params: Any) -> None:
+        plat: PlatformParams = params.platform
+        cyl = params.cylinder
+        self.kin = Kinematics(config.geometry)
+        self.h = config.loop.period_s
+        self.mass = plat.mass_kg
+        self.com_local = tuple(float(x) for x in plat.com_m)
+        self.inertia_local = tuple(float(x) for x in plat.inertia_kg_m2)
+        self.gravity = (0.0, 0.0, -plat.gravity_m_s2)
+        self.static_at_pose = plat.static_load == "pose"
+        self.share_kg = cyl.mt_kg - plat.leg_mass_kg
+        self.rigid_b = -self.h / (_RIGID * cyl.mt_kg)
+        self.position_m = [0.0, 0.0, 0.0]
+        self.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+        self.twist = [0.0] * 6
+        self.dynamic_force_n = [0.0] * N_LEGS
+        self.load_force_n = [0.0] * N_LEGS
+        self.drift_m = [0.0] * N_LEGS
+        self._jac = [[0.0] * 6 for _ in range(N_LEGS)]
+        self._a = [0.0] * 36
+        self._rhs = [0.0] * 6
+        self._g = [0.0] * N_LEGS
+        self._d = [0.0] * N_LEGS
+        self._total = [0.0] * N_LEGS
+        self.static_force_n = tuple(self._static_forces(self.kin.home))
+
+    # ---- set-up (not real-time) ----------------------------------------------------------
+
+    def _static_forces(self, pose: Sequence[float]) -> list[float]:
+        """Leg forces f (N) holding the platform still at ``pose``: Jᵀ·f = −w_g."""
+        r = np.array(self._rot_of(pose)).reshape(3, 3)
+        c = r @ np.array(self.com_local)
+        weight = self.mass * np.array(self.gravity)
+        wrench = np.concatenate([weight, np.cross(c, weight)])
+        jac = np.array(self._twist_jacobian(pose))
+        return [float(f) for f in np.linalg.solve(jac.T, -wrench)]
+
+    @staticmethod
+    def _rot_of(pose: Sequence[float]) -> tuple[float, ...]:
+        from controller.kinematics import rotation
+
+        return rotation(pose[3], pose[4], pose[5])
+
+    def _twist_jacobian(self, pose: Sequence[float]) -> list[list[float]]:
+        rot = self._rot_of(pose)
+        rows = []
+        for n, a in enumerate(self.kin.platform):
+            w = [sum(rot[3 * i + j] * a[j] for j in range(3)) for i in range(3)]
+            leg = [pose[i] + w[i] - self.kin.base[n][i] for i in range(3)]
+            length = math.sqrt(sum(x * x for x in leg))
+            u = [x / length for x in leg]
+            rows.append(u + list(_cross(w, u)))
+        return rows
+
+    def reset(self, stroke_m: Sequence[float]) -> None:
+        """Platform at rest at the pose whose leg outputs are ``stroke_m``."""
+        pose = list(self.kin.home)
+        for _ in range(20):
+            if self.kin.forward(stroke_m, pose, max_iterations=20).converged:
+                break
+        self.position_m[:] = [float(x) for x in pose[:3]]
+        self.rotation[:] = self._rot_of(pose)
+        self.twist[:] = [0.0] * 6
+        for n in range(N_LEGS):
+            self.dynamic_force_n[n] = 0.0
+            self.load_force_n[n] = self.drift_m[n] = 0.0
+
+    # ---- per tick (real-time safe) -------------------------------------------------------
+
+    def pose_into(self, out: MutableSequence[float]) -> None:
+        """(x, y, z, θx, θy, θz) of the platform (m, rad; R = Rz·Ry·Rx)."""
+        r = self.rotation
+        out[0], out[1], out[2] = self.position_m
+        out[3] = math.atan2(r[7], r[8])
+        out[4] = -math.asin(max(-1.0, min(1.0, r[6])))
+        out[5] = math.atan2(r[3], r[0])
+
+    @property
+    def leg_force_n(self) -> tuple[float, ...]:
+        """f_n (N, > 0 pushes the platform): static part at home (or at the current pose with
+        ``static_load: pose``) plus ``dynamic_force_n``. Not real-time."""
+        static = self._static_forces(self.pose) if self.static_at_pose else self.static_force_n
+        return tuple(float(s + d) for s, d in zip(static, self.dynamic_force_n, strict=True))
+
+    @property
+    def pose(self) -> tuple[float, ...]:
+        out = [0.0] * 6
+        self.pose_into(out)
+        return tuple(out)
+
+    def step(self, legs: Cylinders, u_v: Sequence[float], external_n: Sequence[float]) -> None:
+        """Advance platform and legs one period, coupled; ``external_n`` adds to F_l."""
+        h = self.h
+        legs.prepare(u_v)
+        self._geometry(legs)
+        self._assemble(legs, external_n)
+        self._solve()
+        nu = self._rhs
+        jac, g, total, share, v_old = self._jac, self._g, self._total, self.share_kg, legs.v_m_s
+        for n in range(N_LEGS):
+            row = jac[n]
+            v_new = (
+                row[0] * nu[0] + row[1] * nu[1] + row[2] * nu[2]
+                + row[3] * nu[3] + row[4] * nu[4] + row[5] * nu[5] + g[n]
+            )  # fmt: skip
+            b = legs.dv_dF[n]
+            if b != 0.0:
+                load = (v_new - legs.v_free_m_s[n]) / b - external_n[n]
+            else:
+                load = (v_new - legs.v_free_m_s[n]) / self.rigid_b
+            self.load_force_n[n] = load
+            self.dynamic_force_n[n] = load + share * (v_new - v_old[n]) / h
+            total[n] = load + external_n[n]
+        legs.finish(total)
+        self._advance_pose(nu)
+
+    def _geometry(self, legs: Cylinders) -> None:
+        """Jacobian rows, velocity-product terms κ and drift, at the start of the tick."""
+        r, (x, y, z) = self.rotation, self.position_m
+        vx, vy, vz, wx, wy, wz = self.twist
+        h, gain = self.h, _DRIFT_GAIN / self.h
+        base, mid = self.kin.base, self.kin.mid_length
+        for n, (ax, ay, az) in enumerate(self.kin.platform):
+            px = r[0] * ax + r[1] * ay + r[2] * az
+            py = r[3] * ax + r[4] * ay + r[5] * az
+            pz = r[6] * ax + r[7] * ay + r[8] * az
+            bx, by, bz = base[n]
+            lx, ly, lz = x + px - bx, y + py - by, z + pz - bz
+            length = math.sqrt(lx * lx + ly * ly + lz * lz)
+            ux, uy, uz = lx / length, ly / length, lz / length
+            row = self._jac[n]
+            row[0], row[1], row[2] = ux, uy, uz
+            row[3], row[4], row[5] = py * uz - pz * uy, pz * ux - px * uz, px * uy - py * ux
+            # joint velocity va = v_o + ω × w and centripetal ω × (ω × w)
+            cx, cy, cz = wy * pz - wz * py, wz * px - wx * pz, wx * py - wy * px
+            ax_, ay_, az_ = vx + cx, vy + cy, vz + cz
+            along = ux * ax_ + uy * ay_ + uz * az_
+            across = (ax_ * ax_ + ay_ * ay_ + az_ * az_ - along * along) / length
+            cen = ux * (wy * cz - wz * cy) + uy * (wz * cx - wx * cz) + uz * (wx * cy - wy * cx)
+            drift = legs.y_m[n] - (length - mid[n])
+            self.drift_m[n] = drift
+            self._g[n] = h * (across + cen) - gain * drift
+
+    def _assemble(self, legs: Cylinders, external_n: Sequence[float]) -> None:
+        """A = M/h − Jᵀ·D·J (flat, lower triangle) and rhs = M·ν/h − bias + Jᵀ·(f0 + e) + w_g."""
+        inv_h, m, r = 1.0 / self.h, self.mass, self.rotation
+        cl, il = self.com_local, self.inertia_local
+        cx = r[0] * cl[0] + r[1] * cl[1] + r[2] * cl[2]
+        cy = r[3] * cl[0] + r[4] * cl[1] + r[5] * cl[2]
+        cz = r[6] * cl[0] + r[7] * cl[1] + r[8] * cl[2]
+        # I_c = R·diag(il)·Rᵀ about the centre of mass, base frame
+        i00 = il[0] * r[0] * r[0] + il[1] * r[1] * r[1] + il[2] * r[2] * r[2]
+        i11 = il[0] * r[3] * r[3] + il[1] * r[4] * r[4] + il[2] * r[5] * r[5]
+        i22 = il[0] * r[6] * r[6] + il[1] * r[7] * r[7] + il[2] * r[8] * r[8]
+        i10 = il[0] * r[3] * r[0] + il[1] * r[4] * r[1] + il[2] * r[5] * r[2]
+        i20 = il[0] * r[6] * r[0] + il[1] * r[7] * r[1] + il[2] * r[8] * r[2]
+        i21 = il[0] * r[6] * r[3] + il[1] * r[7] * r[4] + il[2] * r[8] * r[5]
+        # M/h: [[m·1, −m[c]×], [m[c]×, I_c + m(|c|²·1 − c·cᵀ)]] / h, lower triangle
+        a, mh = self._a, m * inv_h
+        cc = cx * cx + cy * cy + cz * cz
+        a[0] = a[7] = a[14] = mh
+        a[6] = a[12] = a[13] = 0.0
+        a[18], a[19], a[20] = 0.0, -mh * cz, mh * cy
+        a[24], a[25], a[26] = mh * cz, 0.0, -mh * cx
+        a[30], a[31], a[32] = -mh * cy, mh * cx, 0.0
+        a[21] = (i00 + m * (cc - cx * cx)) * inv_h
+        a[27] = (i10 - m * cy * cx) * inv_h
+        a[28] = (i11 + m * (cc - cy * cy)) * inv_h
+        a[33] = (i20 - m * cz * cx) * inv_h
+        a[34] = (i21 - m * cz * cy) * inv_h
+        a[35] = (i22 + m * (cc - cz * cz)) * inv_h
+        nu, rhs = self.twist, self._rhs
+        symv(a, nu, rhs)
+        wx, wy, wz = nu[3], nu[4], nu[5]
+        # bias: centripetal m·ω×(ω×c) and gyroscopic ω×(I_c·ω)
+        ux, uy, uz = wy * cz - wz * cy, wz * cx - wx * cz, wx * cy - wy * cx
+        px, py, pz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+        jx = i00 * wx + i10 * wy + i20 * wz
+        jy = i10 * wx + i11 * wy + i21 * wz
+        jz = i20 * wx + i21 * wy + i22 * wz
+        gx, gy, gz = _ZERO if self.static_at_pose else self.gravity
+        fx, fy, fz = m * (gx - px), m * (gy - py), m * (gz - pz)
+        rhs[0] += fx
+        rhs[1] += fy
+        rhs[2] += fz
+        rhs[3] += cy * fz - cz * fy - (wy * jz - wz * jy)
+        rhs[4] += cz * fx - cx * fz - (wz * jx - wx * jz)
+        rhs[5] += cx * fy - cy * fx - (wx * jy - wy * jx)
+        share_h, rigid_b = self.share_kg * inv_h, self.rigid_b
+        d, jac, g = self._d, self._jac, self._g
+        f0 = _ZEROS if self.static_at_pose else self.static_force_n
+        for n in range(N_LEGS):
+            b = legs.dv_dF[n]
+            v_free = legs.v_free_m_s[n] + b * external_n[n]
+            if b == 0.0:
+                b = rigid_b
+            d[n] = 1.0 / b + share_h
+            e = (g[n] - v_free) / b + share_h * (g[n] - legs.v_m_s[n]) + f0[n]
+            row = jac[n]
+            rhs[0] += row[0] * e
+            rhs[1] += row[1] * e
+            rhs[2] += row[2] * e
+            rhs[3] += row[3] * e
+            rhs[4] += row[4] * e
+            rhs[5] += row[5] * e
+        sub_jtdj(a, jac, d)
+
+    def _solve(self) -> None:
+        """Cholesky solve of the SPD system in place: ``_rhs`` becomes ν⁺."""
+        spd_solve(self._a, self._rhs)
+
+    def _advance_pose(self, nu: Sequence[float]) -> None:
+        """Trapezoidal twist: r += h·(v + v⁺)/2, R ← exp(h·(ω + ω⁺)/2 ×)·R; ν ← ν⁺."""
+        h2 = 0.5 * self.h
+        tw, pos, r = self.twist, self.position_m, self.rotation
+        for i in range(3):
+            pos[i] += h2 * (tw[i] + nu[i])
+        kx, ky, kz = h2 * (tw[3] + nu[3]), h2 * (tw[4] + nu[4]), h2 * (tw[5] + nu[5])
+        for i in range(6):
+            tw[i] = nu[i]
+        theta2 = kx * kx + ky * ky + kz * kz
+        if theta2 == 0.0:
+            return
+        theta = math.sqrt(theta2)
+        if theta < 1e-4:
+            s, c1 = 1.0 - theta2 / 6.0, 0.5 - theta2 / 24.0
+        else:
+            s, c1 = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+        # Rodrigues: E = 1 + s·K + c1·K², K = [k]×
+        e00, e11, e22 = (
+            1.0 - c1 * (ky * ky + kz * kz),
+            1.0 - c1 * (kx * kx + kz * kz),
+            1.0 - c1 * (kx * kx + ky * ky),
+        )
+        e01, e10 = c1 * kx * ky - s * kz, c1 * kx * ky + s * kz
+        e02, e20 = c1 * kx * kz + s * ky, c1 * kx * kz - s * ky
+        e12, e21 = c1 * ky * kz - s * kx, c1 * ky * kz + s * kx
+        for j in range(3):
+            r0, r1, r2 = r[j], r[3 + j], r[6 + j]
+            r[j] = e00 * r0 + e01 * r1 + e02 * r2
+            r[3 + j] = e10 * r0 + e11 * r1 + e12 * r2
+            r[6 + j] = e20 * r0 + e21 * r1 + e22 * r2

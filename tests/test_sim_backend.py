@@ -98,7 +98,7 @@ def test_write_before_enable_holds_null_and_says_not_enabled():
     sim = SimBackend(CONFIG)
     sim.open()
     assert sim.write(np.full(6, 5.0)) == Status.NOT_ENABLED
-    assert sim.stroke_m == (0.0,) * 6 and sim.time_s == pytest.approx(1e-3)
+    assert max(map(abs, sim.stroke_m)) < 1e-12 and sim.time_s == pytest.approx(1e-3)
 
 
 def test_read_and_write_on_a_closed_backend_report_failure():
@@ -142,7 +142,7 @@ def test_open_resets_the_plant():
 def test_nan_command_is_treated_as_null():
     sim = backend()
     sim.run(np.full(6, np.nan), 0.1)
-    assert sim.stroke_m == (0.0,) * 6
+    assert max(map(abs, sim.stroke_m)) < 1e-12
 
 
 def test_sim_params_default_to_table_1():
