@@ -8,11 +8,25 @@ already contains::
 
     F_l,n = f_n − f0_n − (Mt − m_leg)·p̈_n
 
-with f_n the leg force pushing on the platform along the leg (N), f0_n its static value at
-the home pose and m_leg the cylinder's own moving mass (``leg_mass_kg``; default 0: all of
-Mt is payload share). F_l therefore carries the pose-dependent weight distribution, the
-inertial cross-coupling of the legs through the platform, gyroscopic and centripetal terms;
-external disturbances on a leg (:mod:`hal.sim_faults`) are added on top.
+with f_n the leg force pushing on the platform along the leg (N), f0_n its static part and
+m_leg the cylinder's own moving mass (``leg_mass_kg``; default 0: all of Mt is payload share).
+External disturbances on a leg (:mod:`hal.sim_faults`) are added on top.
+
+``static_load`` says what f0_n is:
+
+- ``home`` (PAPER §3 "Decision" read literally): the static leg force at the home pose, so
+  F_l also carries the change of weight distribution with pose. Measured consequence on the
+  default geometry (long, nearly upright legs: ∂p/∂θz = ±0.046 m/rad): gravity's geometric
+  stiffness (+3.1 kN·m/rad in yaw, destabilising) acts through the linear model's leak
+  Kc/Ap², so at null the platform twists and sways away from home (linearised growth
+  +2.4 rad/s in yaw, +2.2 rad/s in sway; same at 1 ms and 0.2 ms steps, so physical, not
+  numerical), and leg P gains of a few hundred V/m do not hold the paper's yaw motion.
+- ``pose`` (the default): the static leg force at the *current* pose, so F_l carries the
+  inertial, centripetal and gyroscopic forces and the disturbances, and the weight is held
+  at every pose. This is the same argument as the paper's Decision ("at null the chambers
+  are closed and hold the load") applied to every slowly changing load: a real leg's oil
+  column holds a static load with a stiffness (4βAp²/Vt ≈ 66 MN/m) that makes the
+  geometric effect negligible, while the linear model would leak it away.
 
 Why implicit: the platform's inertia seen from one leg is up to ten times Mt (the legs stand
 nearly upright, so sway and yaw need large leg forces for small strokes), so feeding back
@@ -106,7 +120,9 @@ class Platform:
         self._g = [0.0] * N_LEGS
         self._d = [0.0] * N_LEGS
         self._total = [0.0] * N_LEGS
-        self.static_force_n = tuple(self._static_forces(self.kin.home))
+        mid_stroke = list(self.kin.home)
+        self.kin.forward([0.0] * N_LEGS, mid_stroke, tolerance_m=1e-13, max_iterations=30)
+        self.static_force_n = tuple(self._static_forces(mid_stroke))
 
     # ---- set-up (not real-time) ----------------------------------------------------------
 
@@ -139,9 +155,7 @@ class Platform:
     def reset(self, stroke_m: Sequence[float]) -> None:
         """Platform at rest at the pose whose leg outputs are ``stroke_m``."""
         pose = list(self.kin.home)
-        for _ in range(20):
-            if self.kin.forward(stroke_m, pose, max_iterations=20).converged:
-                break
+        self.kin.forward(stroke_m, pose, tolerance_m=1e-13, max_iterations=30)
         self.position_m[:] = [float(x) for x in pose[:3]]
         self.rotation[:] = self._rot_of(pose)
         self.twist[:] = [0.0] * 6
