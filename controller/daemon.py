@@ -23,13 +23,15 @@ import contextlib
 import importlib
 import math
 import multiprocessing
+import os
 import select
 import signal
 import socket
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import IO, Any
 
 from controller import logs
@@ -110,6 +112,9 @@ def run(
 def safe_outputs(config_path: str) -> int:
     """Open the configured backend, write the null command once, close (``ExecStopPost``).
 
+    Run by systemd after the service stopped, it first ends processes the service left in its
+    cgroup (:func:`_end_leftovers`), so that the null command is the last write.
+
     Returns 0 when the valves are at null, 1 when that could not be done, 2 on a bad config.
     """
     logs.configure()
@@ -117,7 +122,68 @@ def safe_outputs(config_path: str) -> int:
     if config is None:
         return EXIT_CONFIG
     log = logs.get_logger("stewartd.safe_outputs")
+    _end_leftovers(log)
     return EXIT_OK if _null_valves(config, log, reason="safe-outputs") else EXIT_FAULT
+
+
+def _end_leftovers(
+    log: Any,
+    environ: Mapping[str, str] = os.environ,
+    self_cgroup: Path = Path("/proc/self/cgroup"),
+    cgroup_root: Path = Path("/sys/fs/cgroup"),
+) -> list[int]:
+    """As ``ExecStopPost`` (``$SERVICE_RESULT`` set), SIGKILL what the service left running.
+
+    With ``KillMode=mixed`` systemd runs ExecStopPost *before* it kills processes left after
+    the main one exited (after a watchdog kill, a loop process may still be ticking), so the
+    null command would not be the last write. Only processes of our own ``*.service`` cgroup
+    (v2) are touched; anywhere else this does nothing. Returns the PIDs it ended.
+    """
+    if "SERVICE_RESULT" not in environ:
+        return []
+    log.info(
+        "stop_post",
+        service_result=environ.get("SERVICE_RESULT"),
+        exit_code=environ.get("EXIT_CODE"),
+        exit_status=environ.get("EXIT_STATUS"),
+    )
+    procs = _cgroup_procs(self_cgroup, cgroup_root)
+    others = [pid for pid in procs or () if pid != os.getpid()]
+    for pid in others:
+        with contextlib.suppress(ProcessLookupError, PermissionError):
+            os.kill(pid, signal.SIGKILL)
+    deadline = time.monotonic() + 2.0
+    while others and time.monotonic() < deadline and any(_running(p) for p in others):
+        time.sleep(0.02)
+    if others:
+        log.warning("leftovers_killed", pids=others)
+    return others
+
+
+def _cgroup_procs(self_cgroup: Path, cgroup_root: Path) -> list[int] | None:
+    """PIDs in this process's cgroup-v2 group if it is a ``.service`` group, else None."""
+    try:
+        lines = self_cgroup.read_text().splitlines()
+    except OSError:
+        return None
+    path = next((line[3:] for line in lines if line.startswith("0::")), "")
+    if not path.endswith(".service"):
+        return None
+    for root in (cgroup_root, cgroup_root / "unified"):
+        try:
+            text = (root / path.lstrip("/") / "cgroup.procs").read_text()
+        except OSError:
+            continue
+        return [int(pid) for pid in text.split()]
+    return None
+
+
+def _running(pid: int) -> bool:
+    """True while ``pid`` exists and is not a zombie."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return False
 
 
 def _load_or_explain(config_path: str) -> RigConfig | None:

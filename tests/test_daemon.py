@@ -402,6 +402,47 @@ def test_safe_outputs_with_a_bad_config_exits_2(tmp_path: Path, capsys: Any) -> 
     assert "valves.polarity" in capsys.readouterr().err
 
 
+@pytest.fixture
+def leftover(tmp_path: Path) -> Iterator[tuple[subprocess.Popen, Path, Path]]:
+    """A process listed in a fake cgroup-v2 tree, as a loop process left behind would be."""
+    proc = subprocess.Popen(["sleep", "60"])
+    group = "system.slice/stewartd.service"
+    (tmp_path / "cg" / group).mkdir(parents=True)
+    (tmp_path / "cg" / group / "cgroup.procs").write_text(f"{os.getpid()}\n{proc.pid}\n")
+    (tmp_path / "self_cgroup").write_text(f"0::/{group}\n")
+    yield proc, tmp_path / "self_cgroup", tmp_path / "cg"
+    proc.kill()
+    proc.wait()
+
+
+def test_stop_post_ends_what_the_service_left_in_its_cgroup(
+    leftover: tuple[subprocess.Popen, Path, Path],
+) -> None:
+    proc, self_cgroup, root = leftover
+    log = logs.get_logger("test")
+    env = {"SERVICE_RESULT": "watchdog"}
+    assert daemon._end_leftovers(log, env, self_cgroup, root) == [proc.pid]
+    assert proc.wait(5) == -signal.SIGKILL
+
+
+def test_outside_systemd_stop_post_touches_no_process(
+    leftover: tuple[subprocess.Popen, Path, Path],
+) -> None:
+    proc, self_cgroup, root = leftover
+    assert daemon._end_leftovers(logs.get_logger("test"), {}, self_cgroup, root) == []
+    assert proc.poll() is None
+
+
+def test_a_cgroup_that_is_not_a_service_is_left_alone(
+    leftover: tuple[subprocess.Popen, Path, Path],
+) -> None:
+    proc, self_cgroup, root = leftover
+    self_cgroup.write_text("0::/user.slice/session-1.scope\n")
+    env = {"SERVICE_RESULT": "success"}
+    assert daemon._end_leftovers(logs.get_logger("test"), env, self_cgroup, root) == []
+    assert proc.poll() is None
+
+
 def test_summary_tracking_error_is_reference_minus_measured_while_engaged() -> None:
     from controller import shm
     from controller.summary import TelemetrySummary
