@@ -167,7 +167,7 @@ class SimBackend(Backend):
         for n in range(N_LEGS):
             if faults.sensor_broken[n]:
                 volts = 0.0
-            elif faults.sensor_stuck[n]:
+            elif faults.sensor_is_stuck[n]:
                 volts = faults.sensor_hold_v[n]
                 if volts != volts:
                     volts = faults.sensor_hold_v[n] = self._last_v[n]
@@ -202,7 +202,7 @@ class SimBackend(Backend):
                 volts = 0.0
             volts = limit if volts > limit else (-limit if volts < -limit else volts)
             cmd = pol[n] * volts - null[n] + faults.valve_offset_v[n]
-            if faults.valve_stuck[n]:
+            if faults.valve_is_stuck[n]:
                 held = faults.valve_hold_v[n]
                 if held != held:
                     held = faults.valve_hold_v[n] = u[n]

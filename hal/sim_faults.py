@@ -55,8 +55,8 @@ class FaultSpec:
 class Faults:
     """The live fault state of six channels, driven by a list of :class:`FaultSpec`.
 
-    Read by the backend every tick: ``force_n`` (N), ``sensor_broken``, ``sensor_stuck``
-    with ``sensor_hold_v`` (NaN = capture the next reading), ``valve_stuck`` with
+    Read by the backend every tick: ``force_n`` (N), ``sensor_broken``, ``sensor_is_stuck``
+    with ``sensor_hold_v`` (NaN = capture the next reading), ``valve_is_stuck`` with
     ``valve_hold_v`` (NaN = capture the current command), ``valve_offset_v``, ``jammed``.
     """
 
@@ -66,9 +66,9 @@ class Faults:
         self.now_s = 0.0
         self.force_n = [0.0] * N_LEGS
         self.sensor_broken = [False] * N_LEGS
-        self.sensor_stuck = [False] * N_LEGS
+        self.sensor_is_stuck = [False] * N_LEGS
         self.sensor_hold_v = [math.nan] * N_LEGS
-        self.valve_stuck = [False] * N_LEGS
+        self.valve_is_stuck = [False] * N_LEGS
         self.valve_hold_v = [math.nan] * N_LEGS
         self.valve_offset_v = [0.0] * N_LEGS
         self.jammed = [False] * N_LEGS
@@ -150,7 +150,7 @@ class Faults:
         self.now_s = t_s
         if t_s < self._next_change_s:
             return
-        was_sensor, was_valve = self.sensor_stuck, self.valve_stuck
+        was_sensor, was_valve = self.sensor_is_stuck, self.valve_is_stuck
         nxt = math.inf
         for n in range(N_LEGS):
             self.force_n[n] = 0.0
@@ -169,7 +169,7 @@ class Faults:
                 nxt = min(nxt, spec.until_s)
             self._activate(spec, spec.channel - 1, sensor_now, valve_now, was_sensor, was_valve)
         for n in range(N_LEGS):
-            self.sensor_stuck[n], self.valve_stuck[n] = sensor_now[n], valve_now[n]
+            self.sensor_is_stuck[n], self.valve_is_stuck[n] = sensor_now[n], valve_now[n]
         self._next_change_s = nxt
 
     def _activate(self, spec, n, sensor_now, valve_now, was_sensor, was_valve) -> None:
