@@ -51,8 +51,8 @@ class TelemetrySummary:
         if len(rows) == 0:
             return
         self.rows += len(rows)
-        self._wake += _histogram(rows[:, shm.COL_WAKE])
-        self._compute += _histogram(rows[:, shm.COL_COMPUTE])
+        _histogram_into(self._wake, rows[:, shm.COL_WAKE])
+        _histogram_into(self._compute, rows[:, shm.COL_COMPUTE])
         tracked = rows[rows[:, shm.COL_STATE] == shm.LoopState.ENGAGED]
         if len(tracked) == 0:
             return
@@ -84,9 +84,11 @@ class TelemetrySummary:
         }
 
 
-def _histogram(seconds: np.ndarray) -> np.ndarray:
+def _histogram_into(hist: np.ndarray, seconds: np.ndarray) -> None:
+    """Add durations (s) to a 1 µs histogram; the last bin takes everything longer."""
     us = seconds[np.isfinite(seconds)] * 1e6
-    return np.bincount(np.clip(us, 0, HIST_BINS - 1).astype(np.int64), minlength=HIST_BINS)
+    counts = np.bincount(np.clip(us, 0, HIST_BINS - 1).astype(np.int64))
+    hist[: len(counts)] += counts
 
 
 def _us(value: float) -> str:
