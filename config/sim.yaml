@@ -76,5 +76,24 @@ controller:
 
 hal:
   backend: sim
-  sim:
-    seed: 0
+  sim:                     # the simulated plant (hal/sim.py, hal/sim_*.py)
+    seed: 0                # seeds the sensor noise: runs are reproducible
+    coupling: true         # false: six independent paper cylinders (single-channel studies)
+    initial_stroke_m: 0.0  # legs at rest here on open()
+    sensor_noise_v: 0.0    # Gaussian noise σ per channel, V (0.0002 V ≈ 6 µm)
+    adc_bits: 16           # readings quantised over sensors.full_scale_v
+    cylinder:              # PAPER Table 1, SI units
+      ku_m3_per_v_s: 2.10e-5
+      kc_m5_per_n_s: 1.67e-10
+      vt_m3: 3.50e-4
+      mt_kg: 200.0
+      beta_pa: 1.50e9
+      ap_extend_m2: 1.96e-3
+      ap_retract_m2: 1.00e-3
+      valve_lag_s: 0.0     # first-order valve lag, s (0: none)
+    platform:              # rigid body in the platform frame
+      mass_kg: 1200.0      # 1000 kg payload + 200 kg moving platform (= 6 × Mt)
+      com_m: [0.0, 0.0, 0.25]
+      inertia_kg_m2: [250.0, 250.0, 420.0]   # principal, about the centre of mass
+      static_load: pose    # or home; see hal/sim_platform.py for why pose
+    faults: []             # e.g. - {kind: force, channel: 1, at_s: 1.0, value: 2000.0}
