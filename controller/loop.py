@@ -313,9 +313,13 @@ class Loop:
             self.channels.update(seq.r, y, u)
         self._was_active = active
         st[6] = now()
-        if active and sup.check_tracking(self.channels.ym_m, y):
-            self._on_fault()
-        sup.clamp_command(y, u)
+        if active:
+            if sup.check_tracking(self.channels.ym_m, y):
+                self._on_fault()
+            sup.clamp_command(y, u)
+        else:
+            for n in range(N_LEGS):
+                u[n] = 0.0
         st[7] = now()
         self.valves.to_volts_into(u, self.valve_f)
         if sup.check_write(self.backend.write(self.valve_v)):
