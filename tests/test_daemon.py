@@ -11,6 +11,7 @@ import contextlib
 import json
 import os
 import queue
+import re
 import signal
 import socket
 import subprocess
@@ -129,11 +130,14 @@ def datagrams(sock: socket.socket, seconds: float) -> list[str]:
     return out
 
 
-def write_rig(tmp_path: Path, old: str, new: str) -> str:
-    text = Path(SIM).read_text()
-    assert old in text
+def write_rig(tmp_path: Path, key: str, value: str) -> str:
+    """config/sim.yaml with the value of its one ``key:`` line replaced (flow YAML)."""
+    text, count = re.subn(
+        rf"^(\s*{re.escape(key)}:)[^#\n]*", rf"\g<1> {value} ", Path(SIM).read_text(), flags=re.M
+    )
+    assert count == 1, f"{key}: appears {count} times in {SIM}"
     path = tmp_path / "rig.yaml"
-    path.write_text(text.replace(old, new))
+    path.write_text(text)
     return str(path)
 
 
@@ -141,7 +145,7 @@ def write_rig(tmp_path: Path, old: str, new: str) -> str:
 
 
 def test_bad_config_refuses_to_start_with_a_clear_message_and_exit_2(tmp_path: Path) -> None:
-    rig = write_rig(tmp_path, "rate_hz: 1000", "rate_hz: 1000000")
+    rig = write_rig(tmp_path, "rate_hz", "1000000")
     result = subprocess.run(
         [*CLI, "run", "--config", rig], cwd=ROOT, capture_output=True, text=True, timeout=60
     )
@@ -193,8 +197,7 @@ def test_run_engages_plays_parks_and_prints_the_summary(daemons: Callable[..., D
 def test_a_fault_during_the_run_is_reported_and_exits_1(
     daemons: Callable[..., Daemon], tmp_path: Path
 ) -> None:
-    fault = "    seed: 0\n    faults:\n      - {kind: sensor_break, channel: 3, at_s: 2.0}"
-    rig = write_rig(tmp_path, "    seed: 0", fault)
+    rig = write_rig(tmp_path, "faults", "[{kind: sensor_break, channel: 3, at_s: 2.0}]")
     d = daemons("--config", rig, "--motion", "demo", "--duration", "5", "--lockstep")
     assert d.finish() == daemon.EXIT_FAULT
     faults = d.events("fault")
@@ -398,7 +401,7 @@ def test_safe_outputs_on_the_simulated_rig() -> None:
 
 
 def test_safe_outputs_with_a_bad_config_exits_2(tmp_path: Path, capsys: Any) -> None:
-    assert daemon.safe_outputs(write_rig(tmp_path, "polarity: 1", "polarity: 3")) == 2
+    assert daemon.safe_outputs(write_rig(tmp_path, "polarity", "3")) == 2
     assert "valves.polarity" in capsys.readouterr().err
 
 
