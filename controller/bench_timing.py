@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import multiprocessing
 import time
+from dataclasses import replace
 from typing import Any
 
 from controller.shm import Command, Shared
@@ -43,7 +44,9 @@ class SleepClock:
             time.sleep(delay * 1e-9)
 
 
-def _child(config_path: str, shared_name: str, seconds: float, realtime: bool) -> None:
+def _child(
+    config_path: str, shared_name: str, seconds: float, realtime: bool, spin_s: float | None
+) -> None:
     """Loop process of one run: engage, repeat the demo, stop after ``seconds``."""
     from controller import rt
     from controller.config import load
@@ -53,6 +56,8 @@ def _child(config_path: str, shared_name: str, seconds: float, realtime: bool) -
 
     shared = Shared.attach(shared_name)
     config = load(config_path)
+    if spin_s is not None:
+        config = replace(config, loop=replace(config.loop, spin_s=spin_s))
     clock: Any = RealClock(config.loop.spin_s) if realtime else SleepClock()
     loop = Loop(config, backend_class(config.hal.backend)(config), clock, shared=shared)
     demo = MOTION_NAMES.index("demo")
@@ -76,10 +81,13 @@ def _child(config_path: str, shared_name: str, seconds: float, realtime: bool) -
         shared.close()
 
 
-def _measure(config_path: str, seconds: float, realtime: bool) -> tuple[dict, list[str]]:
+def _measure(
+    config_path: str, seconds: float, realtime: bool, spin_s: float | None = None
+) -> tuple[dict, list[str]]:
     ctx = multiprocessing.get_context("spawn")
     with Shared.create(telemetry_rows=4096, event_slots=4096) as shared:
-        proc = ctx.Process(target=_child, args=(config_path, shared.name, seconds, realtime))
+        args = (config_path, shared.name, seconds, realtime, spin_s)
+        proc = ctx.Process(target=_child, args=args)
         proc.start()
         proc.join(seconds + 60.0)
         if proc.is_alive():
@@ -98,9 +106,12 @@ def _fmt(x: float) -> str:
     return f"{x:.1f}"
 
 
-def report(base: dict, real: dict, seconds: float, rate_hz: float, notes: list[str]) -> bool:
+def report(
+    base: dict, real: dict, seconds: float, rate_hz: float, spin_us: float, notes: list[str]
+) -> bool:
     """Print the comparison; True when every floor is met."""
     print(f"timing bench: {seconds:g} s at {rate_hz:g} Hz on the simulated rig (demo motion)")
+    print(f"  real time: sleep to {spin_us:g} µs before each deadline, then spin")
     print(_row("", "baseline", "real time"))
     print(_row("ticks", base["ticks"], real["ticks"]))
     print(_row("missed deadlines", base["misses"], real["misses"]))
@@ -135,6 +146,7 @@ def run(config_path: str, argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="stewartd bench timing", description=__doc__)
     parser.add_argument("--seconds", type=float, default=60.0, help="real-time run (s)")
     parser.add_argument("--baseline-seconds", type=float, default=10.0, help="baseline (s)")
+    parser.add_argument("--spin-us", type=float, help="override loop.spin_s (µs)")
     args = parser.parse_args(argv)
     try:
         config = load(config_path)
@@ -142,6 +154,8 @@ def run(config_path: str, argv: list[str]) -> int:
         print("\n".join(exc.lines))
         return 2
     base, _ = _measure(config_path, args.baseline_seconds, realtime=False)
-    real, notes = _measure(config_path, args.seconds, realtime=True)
-    ok = report(base, real, args.seconds, config.loop.rate_hz, notes)
+    spin_s = None if args.spin_us is None else args.spin_us * 1e-6
+    real, notes = _measure(config_path, args.seconds, realtime=True, spin_s=spin_s)
+    spin_us = (config.loop.spin_s if spin_s is None else spin_s) * 1e6
+    ok = report(base, real, args.seconds, config.loop.rate_hz, spin_us, notes)
     return 0 if ok else 1

@@ -137,7 +137,8 @@ class Sequencer:
         if state not in (READY, ENGAGING, ENGAGED):
             return Reject.WRONG_STATE
         start = self.r if state != READY else y_m
-        self.motion = -1
+        if self.motion >= 0:
+            self._end_motion()
         for n in range(N_LEGS):
             self._sample[n] = self.park_m
         self._ramp(t_s, start, self._sample)
