@@ -146,7 +146,7 @@ class Cylinders:
         self.v_free_m_s = [0.0] * N_LEGS
         self.dv_dF = [0.0] * N_LEGS
         self._free = [[0.0] * 4 for _ in range(N_LEGS)]
-        self._bf = [(0.0, 0.0, 0.0, 0.0)] * N_LEGS
+        self._bf = [[0.0] * 4 for _ in range(N_LEGS)]
 
     def reset(self, y_m: Sequence[float]) -> None:
         """Put every leg at rest at stroke ``y_m`` (clipped to the stops), spool at null."""
@@ -180,11 +180,13 @@ class Cylinders:
                 free[2] = decay * p + gain * drive
                 self.held[n] = True
                 self.dv_dF[n] = 0.0
-                self._bf[n] = (0.0, 0.0, 0.0, 0.0)
+                bf = self._bf[n]
+                bf[0] = bf[1] = bf[2] = bf[3] = 0.0
             else:
                 self.held[n] = False
                 self.dv_dF[n] = c[19]
-                self._bf[n] = (c[17], c[19], c[21], c[23])
+                bf = self._bf[n]
+                bf[0], bf[1], bf[2], bf[3] = c[17], c[19], c[21], c[23]
             self.v_free_m_s[n] = free[1]
 
     def finish(self, force_n: Sequence[float]) -> None:
