@@ -147,3 +147,44 @@ def test_nan_command_is_treated_as_null():
 
 def test_sim_params_default_to_table_1():
     assert SimParams().cylinder.mt_kg == 200.0 and SimParams().cylinder.ap_extend_m2 == 1.96e-3
+
+
+def test_real_time_pacing_gives_the_same_trajectory_as_lockstep():
+    import time
+
+    def trace(pause_s: float) -> np.ndarray:
+        sim = backend(sensor_noise_v=(0.001,) * 6, seed=5)
+        rows = []
+        for k in range(40):
+            sim.write(np.full(6, 4.0 * np.cos(k / 7.0)))
+            if pause_s:
+                time.sleep(pause_s)
+            rows.append(read(sim))
+        return np.array(rows)
+
+    assert np.array_equal(trace(0.0), trace(0.001))
+
+
+def test_wrong_valve_polarity_on_the_rig_shows_as_motion_the_wrong_way():
+    sim = backend(valve_polarity=(-1, 1, 1, 1, 1, 1), coupling=False)
+    sim.run(np.full(6, 2.0), 0.2)
+    assert sim.stroke_m[0] < -0.003 and sim.stroke_m[1] > 0.003
+
+
+def test_coupled_legs_stop_at_the_end_stops_without_penetration():
+    sim = backend(initial_stroke_m=(0.12,) * 6)
+    highest = 0.0
+    for _ in range(1000):
+        sim.write(np.full(6, 10.0))
+        highest = max(highest, *sim.stroke_m)
+    assert highest == 0.14 and sim.stroke_m == (0.14,) * 6
+    assert max(map(abs, sim.platform.drift_m)) < 1e-6
+
+
+def test_each_channel_uses_its_own_sensor_calibration():
+    gains = (0.028, 0.030, 0.026, -0.028, 0.028, 0.028)
+    offsets = (-0.140, -0.150, -0.130, 0.140, -0.100, -0.140)
+    sensors = replace(CONFIG.sensors, gain_m_per_v=gains, offset_m=offsets)
+    sim = backend(replace(CONFIG, sensors=sensors), initial_stroke_m=(0.02,) * 6)
+    expected = [(y - o) / g for y, o, g in zip(sim.stroke_m, offsets, gains, strict=True)]
+    assert np.allclose(read(sim), expected, atol=10.0 / 65535)
