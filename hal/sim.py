@@ -18,7 +18,14 @@ Signal chain, per channel n (0–5):
   quantised to ``adc_bits`` over ``full_scale_v`` and clipped to it → sensor faults.
 
 ``read``/``write`` are real-time safe: plain floats in preallocated lists, no allocation,
-no logging, never raise.
+no logging, never raise (``tests/test_sim_realtime.py`` checks it under tracemalloc).
+
+For tests and tools (not real-time): ``reset(stroke_m)`` puts the rig at rest anywhere;
+``faults`` schedules disturbances and faults in simulated time (``external_force``,
+``sensor_break``, ``sensor_stuck``, ``valve_stuck``, ``valve_offset``, ``leg_jam``,
+``clear``; see :mod:`hal.sim_faults`); ``plant`` (legs), ``platform`` (pose, twist, leg
+forces), ``stroke_m``, ``valve_command_v``, ``time_s`` and ``ticks`` expose the truth
+behind the readings; ``run(valve_v, seconds)`` holds a command.
 """
 
 from __future__ import annotations
