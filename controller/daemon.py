@@ -337,7 +337,8 @@ class _Companion:
         self.stop_signal: int | None = None
         self.shutdown_sent = self.ready_sent = self.motion_done = False
         self.fault_text: str | None = None
-        self.timed_out: str | None = None
+        self.failed = False
+        self.rejected: tuple[int, int] | None = None
         self._hb, self._hb_at = 0, time.monotonic()
         self._ping_hb, self._ping_at = -1, -math.inf
         self._status_at = time.monotonic()
@@ -391,30 +392,19 @@ class _Companion:
         return self._shutdown() or result
 
     def _run_plan(self, plan: _Plan) -> int:
-        """ENGAGE → PLAY → (STOP_MOTION) → PARK; EXIT_FAULT if a fault latched meanwhile.
+        """ENGAGE → PLAY → (STOP_MOTION) → PARK; EXIT_FAULT on a fault, rejection or timeout.
 
         Without a motion it holds home until a stop signal (then SHUTDOWN parks).
         """
         c = self.config
         engage_s = 2 * c.stroke.hard_limit_m / c.motion.ramp_speed_m_s + 5.0
-        self._send(Command.ENGAGE)
-        engaged = self._step("engage", lambda: self.state == LoopState.ENGAGED, engage_s)
+        engaged = self._ask(Command.ENGAGE, lambda: self.state == LoopState.ENGAGED, engage_s)
         if engaged and plan.motion is None:
             self._wait(lambda: False, None)
         elif engaged and self._play(plan.motion, plan.duration_s):
-            self._send(Command.PARK)
-            self._step("park", lambda: self.state == LoopState.READY, c.safety.park_timeout_s)
-        return EXIT_FAULT if self.state == LoopState.FAULT or self.timed_out else EXIT_OK
-
-    def _step(self, what: str, done: Callable[[], bool], timeout_s: float) -> bool:
-        """:meth:`_wait`, logging a timeout (not a stop signal or fault) as an error."""
-        if self._wait(done, timeout_s):
-            return True
-        if self.stop_signal is None and self.state != LoopState.FAULT:
-            self.timed_out = what
-            self.fault_text = f"{what} did not finish within {timeout_s:g} s"
-            self.log.error("timeout", step=what, timeout_s=timeout_s)
-        return False
+            park_s = c.safety.park_timeout_s
+            self._ask(Command.PARK, lambda: self.state == LoopState.READY, park_s)
+        return EXIT_FAULT if self.state == LoopState.FAULT or self.failed else EXIT_OK
 
     def _play(self, name: str, duration_s: float | None) -> bool:
         """PLAY for ``duration_s`` of loop time (STOP_MOTION if cut short); False if aborted."""
@@ -422,15 +412,33 @@ class _Companion:
         run_s = length_s if duration_s is None else min(duration_s, length_s)
         first, ticks = self.shared.heartbeat(), run_s * self.config.loop.rate_hz
         self.motion_done = False
-        self._send(Command.PLAY, motion_index(name))
-        played = self._step(
-            "motion",
+        played = self._ask(
+            Command.PLAY,
             lambda: self.motion_done or self.shared.heartbeat() - first >= ticks,
             3 * run_s + 10.0,
+            arg=motion_index(name),
         )
         if played and not self.motion_done:
             self._send(Command.STOP_MOTION)
         return played
+
+    def _ask(
+        self, cmd: Command, done: Callable[[], bool], timeout_s: float, arg: float = 0.0
+    ) -> bool:
+        """Send ``cmd``, wait for ``done()``; a rejection or timeout fails the run (logged)."""
+        self.rejected = None
+        self._send(cmd, arg)
+        if self._wait(lambda: done() or self.rejected is not None, timeout_s):
+            if self.rejected is None:
+                return True
+            self.fault_text = f"the loop rejected {cmd.name} ({_name(Reject, self.rejected[1])})"
+        elif self.stop_signal is None and self.state != LoopState.FAULT:
+            self.fault_text = f"{cmd.name} did not finish within {timeout_s:g} s"
+        else:
+            return False
+        self.failed = True
+        self.log.error("run_failed", step=cmd.name, detail=self.fault_text)
+        return False
 
     def _shutdown(self) -> int:
         """SHUTDOWN (the loop parks, nulls, exits); wait for the process within the timeout."""
@@ -466,16 +474,19 @@ class _Companion:
         until_stop: bool = True,
         until_fault: bool = True,
     ) -> bool:
-        """Poll until ``done()``; False on timeout, a stop signal or a latched fault."""
+        """Poll until ``done()``; False on timeout, a stop signal or a latched fault.
+
+        A fault or stop signal seen in the same poll as ``done()`` wins.
+        """
         deadline = math.inf if timeout_s is None else time.monotonic() + timeout_s
         while True:
             self._poll()
-            if done():
-                return True
-            if until_stop and self.stop_signal is not None:
-                return False
             if until_fault and self.state == LoopState.FAULT:
                 return False
+            if until_stop and self.stop_signal is not None:
+                return False
+            if done():
+                return True
             if time.monotonic() > deadline or (
                 self.state == LoopState.OFF and time.monotonic() > self.start_deadline
             ):
@@ -623,6 +634,7 @@ class _Companion:
             self.motion_done = True
             log.info("motion_done", motion=self._motion_name(a))
         elif code == EventCode.REJECTED:
+            self.rejected = (a, b)
             log.warning(
                 "command_rejected", command=_name(Command, a), reason=_name(Reject, b), arg=value
             )

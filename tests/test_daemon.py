@@ -353,6 +353,37 @@ def test_loop_that_fails_to_start_is_reported_and_exits_1(capsys: Any) -> None:
     assert [r["reason"] for r in records if r["event"] == "valves_null"] == ["loop failed to start"]
 
 
+def rejecting_loop(config_path: str, shared_name: str, lockstep: bool) -> int:
+    """A loop process that engages at once but rejects PLAY (run in the spawned child)."""
+    from controller.shm import Command, EventCode, LoopState, Reject, Shared
+
+    shared, state, tick = Shared.attach(shared_name), LoopState.READY, 0
+    shared.mark_started(False, lockstep)
+    while True:
+        tick += 1
+        shared.set_state(state, 0)
+        shared.beat()
+        cmd, arg = shared.poll_command() or (Command.NONE, 0.0)
+        if cmd == Command.ENGAGE:
+            state = LoopState.ENGAGED
+        elif cmd == Command.PLAY:
+            shared.push_event(tick, EventCode.REJECTED, Command.PLAY, Reject.BAD_ARG, arg)
+        elif cmd == Command.SHUTDOWN:
+            shared.mark_exited(0)
+            shared.close()
+            return 0
+        time.sleep(0.001)
+
+
+def test_a_rejected_command_ends_the_run_with_exit_1(capsys: Any) -> None:
+    code = daemon.run(SIM, motion="demo", loop_main=f"{__name__}:rejecting_loop")
+    out = capsys.readouterr().out
+    records = [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+    assert code == daemon.EXIT_FAULT
+    assert [r["command"] for r in records if r["event"] == "command_rejected"] == ["PLAY"]
+    assert "result: the loop rejected PLAY (BAD_ARG)" in out
+
+
 # ---- safe outputs -------------------------------------------------------------------------
 
 
