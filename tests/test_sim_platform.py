@@ -164,3 +164,21 @@ def test_jammed_leg_stops_the_platform_moving_along_it():
     sim.run(np.full(6, 3.0), 0.3)
     assert sim.stroke_m[0] == 0.0
     assert abs(sim.platform.drift_m[0]) < 1e-5
+
+
+def test_coupled_step_agrees_with_five_times_finer_steps():
+    """0.25 % measured, the same as the exact-ZOH legs alone (the sampled command differs)."""
+
+    def strokes(rate_hz: float) -> np.ndarray:
+        config = replace(CONFIG, loop=replace(CONFIG.loop, rate_hz=rate_hz))
+        sim = backend(config=config)
+        u = np.zeros(6)
+        for k in range(round(0.6 * rate_hz)):
+            t = k / rate_hz
+            for n in range(6):
+                u[n] = 5.0 * math.sin(2 * math.pi * 2.0 * t + n)
+            sim.write(u)
+        return np.array(sim.stroke_m)
+
+    coarse, fine = strokes(1000.0), strokes(5000.0)
+    assert np.max(np.abs(coarse - fine)) < 0.005 * np.max(np.abs(fine))
