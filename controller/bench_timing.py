@@ -81,6 +81,29 @@ def _child(
         shared.close()
 
 
+def _cpu_jiffies() -> tuple[int, int, int] | None:
+    """(busy, idle, steal) jiffies of all CPUs from /proc/stat, or None off Linux."""
+    try:
+        with open("/proc/stat", encoding="ascii") as f:
+            fields = [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = (fields + [0] * 8)[:8]
+    return user + nice + system + irq + softirq, idle + iowait, steal
+
+
+def machine_load(before: tuple | None, after: tuple | None) -> str:
+    """How busy the machine was between two :func:`_cpu_jiffies` samples (for the report)."""
+    if before is None or after is None:
+        return "machine load: unknown"
+    busy, idle, steal = (a - b for a, b in zip(after, before, strict=True))
+    total = max(busy + idle + steal, 1)
+    return (
+        f"machine during the run: {100 * busy / total:.0f}% of all CPUs busy (this loop "
+        f"included), {100 * steal / total:.0f}% stolen by the hypervisor"
+    )
+
+
 def _measure(
     config_path: str, seconds: float, realtime: bool, spin_s: float | None = None
 ) -> tuple[dict, list[str]]:
@@ -88,14 +111,16 @@ def _measure(
     with Shared.create(telemetry_rows=4096, event_slots=4096) as shared:
         args = (config_path, shared.name, seconds, realtime, spin_s)
         proc = ctx.Process(target=_child, args=args)
+        before = _cpu_jiffies()
         proc.start()
         proc.join(seconds + 60.0)
+        load = machine_load(before, _cpu_jiffies())
         if proc.is_alive():
             proc.kill()
             raise RuntimeError("benchmark child did not finish")
         if proc.exitcode != 0:
             raise RuntimeError(f"benchmark child failed with exit code {proc.exitcode}")
-        return shared.stats(), shared.read_messages()
+        return shared.stats(), [*shared.read_messages(), load]
 
 
 def _row(label: str, base: Any, real: Any, unit: str = "") -> str:
@@ -127,7 +152,7 @@ def report(
     for name, s in real["stages"].items():
         print(f"    {name:<24} {s['mean_us']:7.1f} {s['p99_us']:6.0f} {s['max_us']:7.1f}")
     for note in notes:
-        print(f"  real-time set-up warning: {note}")
+        print(f"  {note}" if note.startswith("machine") else f"  real-time set-up warning: {note}")
     wake_p99, compute_p99 = real["wake_us"]["p99"], real["compute_us"]["p99"]
     checks = (
         ("zero missed deadlines", real["misses"] <= FLOOR_MISSES),

@@ -78,6 +78,9 @@ EXIT_REALTIME = 5  # loop.require_realtime and a real-time step was refused
 EXIT_PARENT_DIED = 6  # the companion vanished; parked (or nulled) and left
 
 
+_LEG_COLUMNS = tuple((COL_R + n, COL_Y + n, COL_YM + n, COL_U + n) for n in range(N_LEGS))
+
+
 class Clock(Protocol):
     lockstep: bool
 
@@ -356,13 +359,13 @@ class Loop:
     def _kinematics(self) -> None:
         """Pose → leg outputs, setpoint rate limit, reference checks and soft limit."""
         seq, sup, demand = self.seq, self.supervisor, self.demand
-        if demand & POSE:
-            self.kin.leg_outputs_into(seq.pose, seq.target)
-        if demand:
-            seq.finish_reference(demand & RATE_LIMITED)
-        sup.check_reference(seq.r)
-        sup.clamp_reference(seq.r)
-        if sup.faulted and seq.state != S_FAULT:
+        if demand & RATE_LIMITED:
+            if demand & POSE:
+                self.kin.leg_outputs_into(seq.pose, seq.target)
+            seq.finish_reference(RATE_LIMITED)
+        elif demand & POSE:
+            self.kin.leg_outputs_into(seq.pose, seq.r)
+        if sup.limit_reference(seq.r) or (sup.faulted and seq.state != S_FAULT):
             self._on_fault()
 
     def _command(self, cmd: int, arg: float) -> None:
@@ -408,16 +411,9 @@ class Loop:
         st = self.stamps
         plant = st[1] - st[0] + st[8] - st[7] if self.simulated else 0
         row[COL_COMPUTE] = (st[8] - st[0] - plant) * 1e-9
-        for n in range(N_LEGS):
-            row[COL_R + n] = r[n]
-            row[COL_Y + n] = y[n]
-            row[COL_YM + n] = ym[n]
-            row[COL_U + n] = u[n]
-        shared = self.shared
-        shared.write_telemetry(row)
-        shared.set_state(seq.state, self.supervisor.fault)
-        shared.set_tick(self.ticks)
-        shared.beat()
+        for n, (cr, cy, cym, cu) in enumerate(_LEG_COLUMNS):
+            row[cr], row[cy], row[cym], row[cu] = r[n], y[n], ym[n], u[n]
+        self.shared.publish(row, seq.state, self.supervisor.fault, self.ticks)
 
 
 def _default_channels(config: RigConfig) -> Channels:

@@ -158,6 +158,16 @@ class Supervisor:
 
     # ---- clamps --------------------------------------------------------------------------
 
+    def limit_reference(self, r_m: MutableSequence[float]) -> bool:
+        """:meth:`check_reference` then :meth:`clamp_reference` in one pass; True if a new latch."""
+        soft, hard, tripped = self.soft_m, self.hard_m, False
+        for n in range(N_LEGS):
+            r = r_m[n]
+            if not abs(r) <= hard and not tripped:
+                tripped = self.trip(FaultCode.KINEMATICS, n + 1, r if math.isfinite(r) else 0.0)
+            r_m[n] = soft if r > soft else (-soft if r < -soft else (r if r == r else 0.0))
+        return tripped
+
     def clamp_reference(self, r_m: MutableSequence[float]) -> None:
         """Limit each leg reference to ±soft limit, in place."""
         soft = self.soft_m

@@ -282,6 +282,18 @@ class Shared:
         self._tel_flat[k : k + N_COLUMNS] = row
         self._hdr[H_TEL_HEAD] = head + 1
 
+    def publish(self, row: Any, state: int, fault: int, tick: int) -> None:
+        """The end of a tick in one call: telemetry row, state, tick number, heartbeat."""
+        hdr = self._hdr
+        head = hdr[H_TEL_HEAD]
+        k = N_COLUMNS * (head % self.telemetry_rows)
+        self._tel_flat[k : k + N_COLUMNS] = row
+        hdr[H_TEL_HEAD] = head + 1
+        hdr[H_STATE] = state
+        hdr[H_FAULT] = fault
+        hdr[H_TICK] = tick
+        hdr[H_HEARTBEAT] += 1
+
     def commit_telemetry(self) -> None:
         self._hdr[H_TEL_HEAD] += 1
 

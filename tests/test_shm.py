@@ -216,3 +216,11 @@ def test_drained_telemetry_is_float64():
     with Shared.create(telemetry_rows=4, event_slots=4) as shared:
         shared.write_telemetry(_row(1))
         assert shared.drain_telemetry().dtype == np.float64
+
+
+def test_publish_ends_a_tick_with_row_state_tick_and_heartbeat(pair):
+    loop, companion = pair
+    loop.publish(_row(7), LoopState.ENGAGED, FaultCode.NONE, 7)
+    assert companion.drain_telemetry()[0, COL_TICK] == 7
+    assert companion.state() == (LoopState.ENGAGED, FaultCode.NONE)
+    assert (companion.tick(), companion.heartbeat()) == (7, 1)
