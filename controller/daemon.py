@@ -1,4 +1,4 @@
-"""The companion process: ``stewartd run`` and ``stewartd safe-outputs``.
+"""The companion process: ``stewartd run`` (``safe_outputs`` is re-exported for the CLI).
 
 ``run`` validates the config, creates the shared region (:mod:`controller.shm`), starts the
 1 ms loop process (multiprocessing "spawn": a fresh interpreter with no other busy thread, so
@@ -6,11 +6,13 @@ the GIL never delays a tick) and then does all the non-real-time work here, poll
 20 ms with a ``select`` timeout (never spinning): it logs each event the loop pushes, drains
 telemetry into the run summary, tells systemd READY/STATUS/STOPPING, pings the watchdog only
 while the loop's heartbeat advances, and turns SIGTERM/SIGINT into a SHUTDOWN command (park
-within ``safety.park_timeout_s``, valves null, exit 0). A second signal sends ESTOP.
+within ``safety.park_timeout_s``, valves null, exit 0; :mod:`controller.signals`). A second
+signal sends ESTOP.
 
 If the loop process dies, or its heartbeat stops for ``stall_timeout_s`` (it is killed then),
-the companion opens the backend itself, writes the null command, reports fault LOOP_DIED and
-exits :data:`EXIT_LOOP_DIED`. Nothing in this module is real-time safe; none of it runs in the
+the companion opens the backend itself and writes the null command
+(:func:`controller.safe_outputs.null_valves`), reports fault LOOP_DIED and exits
+:data:`EXIT_LOOP_DIED`. Nothing in this module is real-time safe; none of it runs in the
 loop process except :func:`_loop_entry`, which only sets signals and calls the loop.
 
 Exit codes: 0 clean; 1 fault (latched during a demo, loop failed to start or to stop, valves
@@ -19,24 +21,21 @@ not nulled); 2 bad configuration or arguments (nothing started); 3 loop died or 
 
 from __future__ import annotations
 
-import contextlib
 import importlib
 import math
 import multiprocessing
-import os
 import select
 import signal
-import socket
 import sys
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import IO, Any
 
 from controller import logs
-from controller.config import ConfigError, RigConfig, load
+from controller.config import RigConfig
 from controller.motions import MOTION_NAMES, make_motion, motion_index
+from controller.safe_outputs import load_or_explain, null_valves, safe_outputs
 from controller.sdnotify import Notifier
 from controller.shm import (
     Command,
@@ -47,9 +46,8 @@ from controller.shm import (
     Shared,
     fault_message,
 )
+from controller.signals import STOP_SIGNALS, SignalPipe, children_ignore_stop_signals
 from controller.summary import TelemetrySummary, format_report
-from hal.base import HalError, Status
-from hal.registry import open_backend
 
 __all__ = [
     "EXIT_CONFIG",
@@ -65,7 +63,6 @@ LOOP_MAIN = "controller.loop:loop_process_main"
 POLL_S = 0.02
 STATUS_EVERY_S = 10.0
 SHUTDOWN_MARGIN_S = 5.0
-STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 def run(
@@ -91,7 +88,7 @@ def run(
     as hung. ``loop_main`` ("module:function") is the loop process's entry point.
     """
     logs.configure()
-    config = _load_or_explain(config_path)
+    config = load_or_explain(config_path)
     if config is None:
         return EXIT_CONFIG
     problem = _argument_problem(motion, duration_s)
@@ -100,100 +97,13 @@ def run(
         return EXIT_CONFIG
     notifier = Notifier.from_environ()
     try:
-        with _SignalPipe() as signals, Shared.create() as shared:
+        with SignalPipe() as signals, Shared.create() as shared:
             companion = _Companion(config, shared, notifier, signals, stall_timeout_s)
             companion.start(loop_main, config_path, lockstep, start_timeout_s)
             plan = None if service else _Plan(motion, duration_s)
             return companion.main(plan, out or sys.stdout)
     finally:
         notifier.close()
-
-
-def safe_outputs(config_path: str) -> int:
-    """Open the configured backend, write the null command once, close (``ExecStopPost``).
-
-    Run by systemd after the service stopped, it first ends processes the service left in its
-    cgroup (:func:`_end_leftovers`), so that the null command is the last write.
-
-    Returns 0 when the valves are at null, 1 when that could not be done, 2 on a bad config.
-    """
-    logs.configure()
-    config = _load_or_explain(config_path)
-    if config is None:
-        return EXIT_CONFIG
-    log = logs.get_logger("stewartd.safe_outputs")
-    _end_leftovers(log)
-    return EXIT_OK if _null_valves(config, log, reason="safe-outputs") else EXIT_FAULT
-
-
-def _end_leftovers(
-    log: Any,
-    environ: Mapping[str, str] = os.environ,
-    self_cgroup: Path = Path("/proc/self/cgroup"),
-    cgroup_root: Path = Path("/sys/fs/cgroup"),
-) -> list[int]:
-    """As ``ExecStopPost`` (``$SERVICE_RESULT`` set), SIGKILL what the service left running.
-
-    With ``KillMode=mixed`` systemd runs ExecStopPost *before* it kills processes left after
-    the main one exited (after a watchdog kill, a loop process may still be ticking), so the
-    null command would not be the last write. Only processes of our own ``*.service`` cgroup
-    (v2) are touched; anywhere else this does nothing. Returns the PIDs it ended.
-    """
-    if "SERVICE_RESULT" not in environ:
-        return []
-    log.info(
-        "stop_post",
-        service_result=environ.get("SERVICE_RESULT"),
-        exit_code=environ.get("EXIT_CODE"),
-        exit_status=environ.get("EXIT_STATUS"),
-    )
-    procs = _cgroup_procs(self_cgroup, cgroup_root)
-    others = [pid for pid in procs or () if pid != os.getpid()]
-    for pid in others:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.kill(pid, signal.SIGKILL)
-    deadline = time.monotonic() + 2.0
-    while others and time.monotonic() < deadline and any(_running(p) for p in others):
-        time.sleep(0.02)
-    if others:
-        log.warning("leftovers_killed", pids=others)
-    return others
-
-
-def _cgroup_procs(self_cgroup: Path, cgroup_root: Path) -> list[int] | None:
-    """PIDs in this process's cgroup-v2 group if it is a ``.service`` group, else None."""
-    try:
-        lines = self_cgroup.read_text().splitlines()
-    except OSError:
-        return None
-    path = next((line[3:] for line in lines if line.startswith("0::")), "")
-    if not path.endswith(".service"):
-        return None
-    for root in (cgroup_root, cgroup_root / "unified"):
-        try:
-            text = (root / path.lstrip("/") / "cgroup.procs").read_text()
-        except OSError:
-            continue
-        return [int(pid) for pid in text.split()]
-    return None
-
-
-def _running(pid: int) -> bool:
-    """True while ``pid`` exists and is not a zombie."""
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return False
-
-
-def _load_or_explain(config_path: str) -> RigConfig | None:
-    """The validated config, or None after printing every problem to stderr."""
-    try:
-        return load(config_path)
-    except ConfigError as exc:
-        lines = "\n".join(f"  {line}" for line in exc.lines)
-        print(f"stewartd: bad configuration, nothing started:\n{lines}", file=sys.stderr)
-        return None
 
 
 @dataclass(frozen=True)
@@ -212,32 +122,6 @@ def _argument_problem(motion: str | None, duration_s: float | None) -> str | Non
     return None
 
 
-def _null_valves(config: RigConfig, log: Any, reason: str) -> bool:
-    """Open the backend here, write null, close; True when the valves are at null."""
-    name = config.hal.backend
-    try:
-        backend = open_backend(config)
-    except HalError as exc:
-        log.error("valves_null_failed", backend=name, reason=reason, stage="open", error=str(exc))
-        return False
-    try:
-        status = backend.write_null()
-    finally:
-        try:
-            backend.close()
-        except HalError as exc:
-            log.error(
-                "valves_null_failed", backend=name, reason=reason, stage="close", error=str(exc)
-            )
-    # An opened, not enabled backend already holds its valves at null (hal.base).
-    trouble = Status(status) & ~Status.NOT_ENABLED
-    if trouble:
-        log.error("valves_null_failed", backend=name, reason=reason, status=str(trouble))
-        return False
-    log.info("valves_null", backend=name, reason=reason)
-    return True
-
-
 def _loop_entry(loop_main: str, config_path: str, shared_name: str, lockstep: bool) -> None:
     """Body of the loop process: the companion owns SIGINT/SIGTERM, so they stay ignored.
 
@@ -248,57 +132,6 @@ def _loop_entry(loop_main: str, config_path: str, shared_name: str, lockstep: bo
     module_name, _, attr = loop_main.partition(":")
     entry = getattr(importlib.import_module(module_name), attr)
     sys.exit(entry(config_path, shared_name, lockstep))
-
-
-class _SignalPipe:
-    """SIGTERM/SIGINT handlers that only write the signal number to a socketpair.
-
-    The main loop ``select``s on :meth:`fileno` and turns what :meth:`read` returns into
-    commands, so no work happens inside a handler and shutdown is testable.
-    """
-
-    def __enter__(self) -> _SignalPipe:
-        self._rx, self._tx = socket.socketpair()
-        self._rx.setblocking(False)
-        self._tx.setblocking(False)
-        self._previous = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
-        self._rx.close()
-        self._tx.close()
-
-    def _handler(self, signum: int, frame: object) -> None:
-        with contextlib.suppress(OSError):
-            self._tx.send(bytes((signum,)))
-
-    def fileno(self) -> int:
-        return self._rx.fileno()
-
-    def read(self) -> list[int]:
-        """Signal numbers received since the last call."""
-        try:
-            return list(self._rx.recv(64))
-        except BlockingIOError:
-            return []
-
-
-@contextlib.contextmanager
-def _children_ignore_stop_signals() -> Iterator[None]:
-    """While a child starts, SIGINT/SIGTERM are blocked here and ignored (inherited by it).
-
-    Blocking first keeps a signal that arrives meanwhile pending for our own handler.
-    """
-    mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-    handlers = {s: signal.signal(s, signal.SIG_IGN) for s in STOP_SIGNALS}
-    try:
-        yield
-    finally:
-        for signum, handler in handlers.items():
-            signal.signal(signum, handler)
-        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
 
 
 class _LoopGoneError(Exception):
@@ -324,7 +157,7 @@ class _Companion:
         config: RigConfig,
         shared: Shared,
         notifier: Notifier,
-        signals: _SignalPipe,
+        signals: SignalPipe,
         stall_timeout_s: float | None,
     ) -> None:
         self.config, self.shared, self.notifier, self.signals = config, shared, notifier, signals
@@ -350,7 +183,7 @@ class _Companion:
         ctx = multiprocessing.get_context("spawn")
         args = (loop_main, config_path, self.shared.name, lockstep)
         self.proc = ctx.Process(target=_loop_entry, args=args, name="stewartd-loop")
-        with _children_ignore_stop_signals():
+        with children_ignore_stop_signals():
             self.proc.start()
         self.lockstep, self.start_deadline = lockstep, time.monotonic() + timeout_s
         self.log.info(
@@ -459,7 +292,7 @@ class _Companion:
         code = self.proc.exitcode
         if code != 0:
             self.log.error("loop_exit", exitcode=code)
-            _null_valves(self.config, self.log, reason=f"loop exit code {code}")
+            null_valves(self.config, self.log, reason=f"loop exit code {code}")
             return EXIT_FAULT
         self.log.info("loop_exit", exitcode=0)
         return EXIT_OK
@@ -577,10 +410,10 @@ class _Companion:
         if not self.ready_sent:
             self.fault_text = f"the loop failed to start ({cause}; its messages are logged)"
             self.log.error("loop_start_failed", detail=f"loop process ended ({cause})")
-            _null_valves(self.config, self.log, reason="loop failed to start")
+            null_valves(self.config, self.log, reason="loop failed to start")
             raise _StartFailedError
         self._report_loop_died(f"loop process ended unasked ({cause})", exitcode=code)
-        _null_valves(self.config, self.log, reason="loop died")
+        null_valves(self.config, self.log, reason="loop died")
         raise _LoopGoneError
 
     def _report_loop_died(self, detail: str, **fields: Any) -> None:
@@ -594,7 +427,7 @@ class _Companion:
         if self.proc.is_alive():
             self.proc.kill()
             self.proc.join(5.0)
-        _null_valves(self.config, self.log, reason=reason)
+        null_valves(self.config, self.log, reason=reason)
 
     def _reap(self) -> None:
         """Whatever happened, no loop process outlives the companion."""

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controller import daemon, logs
+from controller import daemon, logs, safe_outputs
 from hal.base import Status
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -407,8 +407,8 @@ def test_safe_outputs_writes_null_once_then_closes(
     monkeypatch: pytest.MonkeyPatch, capsys: Any, status: Status
 ) -> None:
     backend = RecordingBackend(status)
-    monkeypatch.setattr(daemon, "open_backend", lambda config: backend)
-    assert daemon.safe_outputs(SIM) == 0
+    monkeypatch.setattr(safe_outputs, "open_backend", lambda config: backend)
+    assert safe_outputs.safe_outputs(SIM) == 0
     assert backend.calls == ["write_null", "close"]
     assert '"event": "valves_null"' in capsys.readouterr().out
 
@@ -417,8 +417,8 @@ def test_safe_outputs_reports_a_failed_write_and_still_closes(
     monkeypatch: pytest.MonkeyPatch, capsys: Any
 ) -> None:
     backend = RecordingBackend(Status.WRITE_FAILED)
-    monkeypatch.setattr(daemon, "open_backend", lambda config: backend)
-    assert daemon.safe_outputs(SIM) == 1
+    monkeypatch.setattr(safe_outputs, "open_backend", lambda config: backend)
+    assert safe_outputs.safe_outputs(SIM) == 1
     assert backend.calls == ["write_null", "close"]
     assert "valves_null_failed" in capsys.readouterr().out
 
@@ -432,7 +432,7 @@ def test_safe_outputs_on_the_simulated_rig() -> None:
 
 
 def test_safe_outputs_with_a_bad_config_exits_2(tmp_path: Path, capsys: Any) -> None:
-    assert daemon.safe_outputs(write_rig(tmp_path, "polarity", "3")) == 2
+    assert safe_outputs.safe_outputs(write_rig(tmp_path, "polarity", "3")) == 2
     assert "valves.polarity" in capsys.readouterr().err
 
 
@@ -455,7 +455,7 @@ def test_stop_post_ends_what_the_service_left_in_its_cgroup(
     proc, self_cgroup, root = leftover
     log = logs.get_logger("test")
     env = {"SERVICE_RESULT": "watchdog"}
-    assert daemon._end_leftovers(log, env, self_cgroup, root) == [proc.pid]
+    assert safe_outputs.end_leftovers(log, env, self_cgroup, root) == [proc.pid]
     assert proc.wait(5) == -signal.SIGKILL
 
 
@@ -463,7 +463,7 @@ def test_outside_systemd_stop_post_touches_no_process(
     leftover: tuple[subprocess.Popen, Path, Path],
 ) -> None:
     proc, self_cgroup, root = leftover
-    assert daemon._end_leftovers(logs.get_logger("test"), {}, self_cgroup, root) == []
+    assert safe_outputs.end_leftovers(logs.get_logger("test"), {}, self_cgroup, root) == []
     assert proc.poll() is None
 
 
@@ -473,7 +473,7 @@ def test_a_cgroup_that_is_not_a_service_is_left_alone(
     proc, self_cgroup, root = leftover
     self_cgroup.write_text("0::/user.slice/session-1.scope\n")
     env = {"SERVICE_RESULT": "success"}
-    assert daemon._end_leftovers(logs.get_logger("test"), env, self_cgroup, root) == []
+    assert safe_outputs.end_leftovers(logs.get_logger("test"), env, self_cgroup, root) == []
     assert proc.poll() is None
 
 
