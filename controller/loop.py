@@ -464,10 +464,15 @@ def _run_process(config_path: str, shared: Shared, lockstep: bool) -> int:
         shared.post_message("\n".join(exc.lines))
         return EXIT_CONFIG
     try:
+        channels = _default_channels(config)
+    except ConfigError as exc:
+        shared.post_message("\n".join(exc.lines))
+        return EXIT_CONFIG
+    clock = SimClock() if lockstep else RealClock(config.loop.spin_s)
+    try:
         backend = backend_class(config.hal.backend)(config)
-        loop = Loop(config, backend, SimClock() if lockstep else RealClock(config.loop.spin_s),
-                    shared=shared)  # fmt: skip
-    except (HalError, ConfigError) as exc:
+        loop = Loop(config, backend, clock, shared=shared, channels=channels)
+    except HalError as exc:
         shared.post_message(f"loop: cannot start the {config.hal.backend!r} backend: {exc}")
         return EXIT_BACKEND
     try:

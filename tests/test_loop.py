@@ -11,10 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from controller.calibration import ValveCalibrator
 from controller.config import Stroke, load
-from controller.loop import EXIT_CONFIG, EXIT_OK, Loop, SimClock, loop_process_main
+from controller.loop import EXIT_BACKEND, EXIT_CONFIG, EXIT_OK, Loop, SimClock, loop_process_main
 from controller.motions import MOTION_NAMES
 from controller.shm import (
     COL_COMPUTE,
@@ -396,3 +397,13 @@ def test_the_loop_process_refuses_a_bad_config_with_a_message(tmp_path):
         assert loop_process_main(str(bad), shared.name, True) == EXIT_CONFIG
         assert any("loop.rate_hz" in line for line in shared.read_messages())
         assert shared.exit_code() == EXIT_CONFIG
+
+
+def test_the_loop_process_reports_a_backend_it_cannot_start(tmp_path):
+    data = yaml.safe_load(SIM_YAML.read_text())
+    data["hal"] = {"backend": "daq"}
+    rig = tmp_path / "daq.yaml"
+    rig.write_text(yaml.safe_dump(data))
+    with Shared.create(telemetry_rows=16, event_slots=16) as shared:
+        assert loop_process_main(str(rig), shared.name, True) == EXIT_BACKEND
+        assert any("cannot start the 'daq' backend" in m for m in shared.read_messages())
