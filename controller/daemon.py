@@ -134,6 +134,41 @@ def _loop_entry(loop_main: str, config_path: str, shared_name: str, lockstep: bo
     sys.exit(entry(config_path, shared_name, lockstep))
 
 
+def _motion_name(index: int) -> str:
+    return MOTION_NAMES[index] if 0 <= index < len(MOTION_NAMES) else str(index)
+
+
+# EventCode → (level, record name, fields) of its log record; a, b, value as in controller.shm.
+_EVENT_RECORDS: dict[int, Callable[[int, int, float], tuple[str, str, dict[str, Any]]]] = {
+    EventCode.STATE: lambda a, b, v: (
+        "info", "state", {"state": _name(LoopState, a), "previous": _name(LoopState, b)}
+    ),
+    EventCode.FAULT: lambda a, b, v: (
+        "error", "fault",
+        {"code": _name(FaultCode, a), "message": fault_message(a), "leg": b, "value": v},
+    ),
+    EventCode.OVERRUN: lambda a, b, v: (
+        "warning", "overrun", {"consecutive": a, "skipped": b, "late_s": v}
+    ),
+    EventCode.MOTION_STARTED: lambda a, b, v: (
+        "info", "motion_started", {"motion": _motion_name(a), "duration_s": v}
+    ),
+    EventCode.MOTION_DONE: lambda a, b, v: ("info", "motion_done", {"motion": _motion_name(a)}),
+    EventCode.REJECTED: lambda a, b, v: (
+        "warning", "command_rejected",
+        {"command": _name(Command, a), "reason": _name(Reject, b), "arg": v},
+    ),
+    EventCode.FAULT_CLEARED: lambda a, b, v: (
+        "info", "fault_cleared", {"code": _name(FaultCode, a)}
+    ),
+    EventCode.LOOP_STARTED: lambda a, b, v: (
+        "info", "loop_running", {"realtime": bool(a), "period_s": v}
+    ),
+    EventCode.LOOP_EXIT: lambda a, b, v: ("info", "loop_exiting", {"exitcode": a}),
+    EventCode.SHUTDOWN_TIMEOUT: lambda a, b, v: ("error", "shutdown_timeout", {"parking_s": v}),
+}  # fmt: skip
+
+
 class _LoopGoneError(Exception):
     """The loop process died or hung; it is gone and the valves were nulled."""
 
@@ -450,41 +485,21 @@ class _Companion:
     # ---- events and the report ----------------------------------------------------------
 
     def _log_event(self, tick: int, code: int, a: int, b: int, value: float) -> None:
-        log = self.log.bind(tick=tick)
-        if code == EventCode.STATE:
-            log.info("state", state=_name(LoopState, a), previous=_name(LoopState, b))
-        elif code == EventCode.FAULT:
+        """One event from the loop: a log record, and what the companion waits on."""
+        if code == EventCode.FAULT:
             leg = f" (leg {b})" if b else ""
             self.fault_text = f"FAULT {_name(FaultCode, a)}{leg}: {fault_message(a)}"
-            log.error(
-                "fault", code=_name(FaultCode, a), message=fault_message(a), leg=b, value=value
-            )
-        elif code == EventCode.OVERRUN:
-            log.warning("overrun", consecutive=a, skipped=b, late_s=value)
-        elif code == EventCode.MOTION_STARTED:
-            log.info("motion_started", motion=self._motion_name(a), duration_s=value)
         elif code == EventCode.MOTION_DONE:
             self.motion_done = True
-            log.info("motion_done", motion=self._motion_name(a))
         elif code == EventCode.REJECTED:
             self.rejected = (a, b)
-            log.warning(
-                "command_rejected", command=_name(Command, a), reason=_name(Reject, b), arg=value
-            )
-        elif code == EventCode.FAULT_CLEARED:
-            log.info("fault_cleared", code=_name(FaultCode, a))
-        elif code == EventCode.LOOP_STARTED:
-            log.info("loop_running", realtime=bool(a), period_s=value)
-        elif code == EventCode.LOOP_EXIT:
-            log.info("loop_exiting", exitcode=a)
-        elif code == EventCode.SHUTDOWN_TIMEOUT:
-            log.error("shutdown_timeout", parking_s=value)
-        else:
-            log.info("loop_event", code=code, a=a, b=b, value=value)
-
-    @staticmethod
-    def _motion_name(index: int) -> str:
-        return MOTION_NAMES[index] if 0 <= index < len(MOTION_NAMES) else str(index)
+        record = _EVENT_RECORDS.get(code)
+        level, name, fields = (
+            record(a, b, value)
+            if record
+            else ("info", "loop_event", {"code": code, "a": a, "b": b, "value": value})
+        )
+        getattr(self.log, level)(name, tick=tick, **fields)
 
     def _signal_name(self) -> str | None:
         return None if self.stop_signal is None else signal.Signals(self.stop_signal).name
