@@ -164,27 +164,26 @@ class SimBackend(Backend):
         if not self._opened:
             return Status.READ_FAILED
         faults, rng, noise, lo, hi, lsb = (
-            self.faults,
-            self._rng,
-            self._noise,
-            self._lo,
-            self._hi,
-            self._lsb,
-        )
+            self.faults, self._rng, self._noise, self._lo, self._hi, self._lsb
+        )  # fmt: skip
+        broken, stuck, held, last = (
+            faults.sensor_broken, faults.sensor_is_stuck, faults.sensor_hold_v, self._last_v
+        )  # fmt: skip
+        strokes, offset, gain = self.plant.y_m, self._offset, self._gain
         for n in range(N_LEGS):
-            if faults.sensor_broken[n]:
+            if broken[n]:
                 volts = 0.0
-            elif faults.sensor_is_stuck[n]:
-                volts = faults.sensor_hold_v[n]
+            elif stuck[n]:
+                volts = held[n]
                 if volts != volts:
-                    volts = faults.sensor_hold_v[n] = self._last_v[n]
+                    volts = held[n] = last[n]
             else:
-                volts = self._sensor_volts(n)
+                volts = (strokes[n] - offset[n]) / gain[n]
                 if noise[n] > 0.0:
                     volts += rng.gauss(0.0, noise[n])
                 volts = lo + round((volts - lo) / lsb) * lsb
                 volts = hi if volts > hi else (lo if volts < lo else volts)
-            self._last_v[n] = volts
+            last[n] = volts
             out_v[n] = volts
         return Status.OK
 
@@ -203,19 +202,20 @@ class SimBackend(Backend):
         faults = self.faults
         faults.apply(self.time_s)
         u, limit, pol, null = self._u, self._limit, self._polarity, self._null_true
+        offset, stuck, hold = faults.valve_offset_v, faults.valve_is_stuck, faults.valve_hold_v
         for n in range(N_LEGS):
             volts = float(valve_v[n])
             if volts != volts:
                 volts = 0.0
             volts = limit if volts > limit else (-limit if volts < -limit else volts)
-            cmd = pol[n] * volts - null[n] + faults.valve_offset_v[n]
-            if faults.valve_is_stuck[n]:
-                held = faults.valve_hold_v[n]
+            cmd = pol[n] * volts - null[n] + offset[n]
+            if stuck[n]:
+                held = hold[n]
                 if held != held:
-                    held = faults.valve_hold_v[n] = u[n]
+                    held = hold[n] = u[n]
                 cmd = held
             u[n] = cmd
-            self.plant.jammed[n] = faults.jammed[n]
+        self.plant.jammed[:] = faults.jammed
         if self.platform is None:
             self.plant.step(u, faults.force_n)
         else:

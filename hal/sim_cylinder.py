@@ -157,35 +157,36 @@ class Cylinders:
 
     def prepare(self, u_v: Sequence[float]) -> None:
         """Advance each leg one period with its command held and F_l = 0. Real-time safe."""
-        umax, limit, lag = self.umax, self.limit_m, self._lag
+        umax, limit, lag, factor = self.umax, self.limit_m, self._lag, self._mean_factor
+        extend, retract = self._dir
+        ys, vs, ps, spools, jammed = self.y_m, self.v_m_s, self.p_pa, self.spool_v, self.jammed
         for n in range(N_LEGS):
             u = u_v[n]
             u = umax if u > umax else (-umax if u < -umax else u)
-            s = self.spool_v[n]
-            mean = u + (s - u) * self._mean_factor if lag else u
-            c = self._dir[0] if mean >= 0.0 else self._dir[1]
-            y, v, p = self.y_m[n], self.v_m_s[n], self.p_pa[n]
+            s = spools[n]
+            mean = u + (s - u) * factor if lag else u
+            c = extend if mean >= 0.0 else retract
+            y, v, p = ys[n], vs[n], ps[n]
             free = self._free[n]
-            free[0] = y + c[1] * v + c[2] * p + c[3] * s + c[16] * u
+            y_free = y + c[1] * v + c[2] * p + c[3] * s + c[16] * u
             free[1] = c[5] * v + c[6] * p + c[7] * s + c[18] * u
             free[2] = c[9] * v + c[10] * p + c[11] * s + c[20] * u
             free[3] = c[13] * v + c[14] * p + c[15] * s + c[22] * u if lag else u
-            y_free = free[0]
-            at_stop = (y >= limit and y_free > limit) or (y <= -limit and y_free < -limit)
-            if self.jammed[n] or (at_stop and v == 0.0):
+            free[0] = y_free
+            bf = self._bf[n]
+            if jammed[n] or (
+                v == 0.0 and ((y >= limit and y_free > limit) or (y <= -limit and y_free < -limit))
+            ):
                 decay, gain = self._held
-                spool = free[3]
-                drive = (s + spool) * 0.5 if lag else u
+                drive = (s + free[3]) * 0.5 if lag else u
                 free[0], free[1] = y, 0.0
                 free[2] = decay * p + gain * drive
                 self.held[n] = True
                 self.dv_dF[n] = 0.0
-                bf = self._bf[n]
                 bf[0] = bf[1] = bf[2] = bf[3] = 0.0
             else:
                 self.held[n] = False
                 self.dv_dF[n] = c[19]
-                bf = self._bf[n]
                 bf[0], bf[1], bf[2], bf[3] = c[17], c[19], c[21], c[23]
             self.v_free_m_s[n] = free[1]
 

@@ -194,39 +194,42 @@ class Platform:
         self._assemble(legs, external_n)
         self._solve()
         nu = self._rhs
-        jac, g, total, share, v_old = self._jac, self._g, self._total, self.share_kg, legs.v_m_s
+        n0, n1, n2, n3, n4, n5 = nu
+        jac, g, total, share_h = self._jac, self._g, self._total, self.share_kg / h
+        v_old, v_free, dv_df = legs.v_m_s, legs.v_free_m_s, legs.dv_dF
+        loads, dynamic = self.load_force_n, self.dynamic_force_n
         for n in range(N_LEGS):
-            row = jac[n]
-            v_new = (
-                row[0] * nu[0] + row[1] * nu[1] + row[2] * nu[2]
-                + row[3] * nu[3] + row[4] * nu[4] + row[5] * nu[5] + g[n]
-            )  # fmt: skip
-            b = legs.dv_dF[n]
+            r0, r1, r2, r3, r4, r5 = jac[n]
+            v_new = r0 * n0 + r1 * n1 + r2 * n2 + r3 * n3 + r4 * n4 + r5 * n5 + g[n]
+            b = dv_df[n]
             if b != 0.0:
-                load = (v_new - legs.v_free_m_s[n]) / b - external_n[n]
+                load = (v_new - v_free[n]) / b - external_n[n]
             else:
-                load = (v_new - legs.v_free_m_s[n]) / self.rigid_b
-            self.load_force_n[n] = load
-            self.dynamic_force_n[n] = load + share * (v_new - v_old[n]) / h
+                load = (v_new - v_free[n]) / self.rigid_b
+            loads[n] = load
+            dynamic[n] = load + share_h * (v_new - v_old[n])
             total[n] = load + external_n[n]
         legs.finish(total)
         self._advance_pose(nu)
 
     def _geometry(self, legs: Cylinders) -> None:
         """Jacobian rows, velocity-product terms κ and drift, at the start of the tick."""
-        r, (x, y, z) = self.rotation, self.position_m
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self.rotation
+        x, y, z = self.position_m
         vx, vy, vz, wx, wy, wz = self.twist
         h, gain = self.h, _DRIFT_GAIN / self.h
-        base, mid = self.kin.base, self.kin.mid_length
+        base, mid, strokes, jac, g, drifts = (
+            self.kin.base, self.kin.mid_length, legs.y_m, self._jac, self._g, self.drift_m
+        )  # fmt: skip
         for n, (ax, ay, az) in enumerate(self.kin.platform):
-            px = r[0] * ax + r[1] * ay + r[2] * az
-            py = r[3] * ax + r[4] * ay + r[5] * az
-            pz = r[6] * ax + r[7] * ay + r[8] * az
+            px = r00 * ax + r01 * ay + r02 * az
+            py = r10 * ax + r11 * ay + r12 * az
+            pz = r20 * ax + r21 * ay + r22 * az
             bx, by, bz = base[n]
             lx, ly, lz = x + px - bx, y + py - by, z + pz - bz
             length = math.sqrt(lx * lx + ly * ly + lz * lz)
             ux, uy, uz = lx / length, ly / length, lz / length
-            row = self._jac[n]
+            row = jac[n]
             row[0], row[1], row[2] = ux, uy, uz
             row[3], row[4], row[5] = py * uz - pz * uy, pz * ux - px * uz, px * uy - py * ux
             # joint velocity va = v_o + ω × w and centripetal ω × (ω × w)
@@ -235,24 +238,26 @@ class Platform:
             along = ux * ax_ + uy * ay_ + uz * az_
             across = (ax_ * ax_ + ay_ * ay_ + az_ * az_ - along * along) / length
             cen = ux * (wy * cz - wz * cy) + uy * (wz * cx - wx * cz) + uz * (wx * cy - wy * cx)
-            drift = legs.y_m[n] - (length - mid[n])
-            self.drift_m[n] = drift
-            self._g[n] = h * (across + cen) - gain * drift
+            drift = strokes[n] - (length - mid[n])
+            drifts[n] = drift
+            g[n] = h * (across + cen) - gain * drift
 
     def _assemble(self, legs: Cylinders, external_n: Sequence[float]) -> None:
         """A = M/h − Jᵀ·D·J (flat, lower triangle) and rhs = M·ν/h − bias + Jᵀ·(f0 + e) + w_g."""
-        inv_h, m, r = 1.0 / self.h, self.mass, self.rotation
-        cl, il = self.com_local, self.inertia_local
-        cx = r[0] * cl[0] + r[1] * cl[1] + r[2] * cl[2]
-        cy = r[3] * cl[0] + r[4] * cl[1] + r[5] * cl[2]
-        cz = r[6] * cl[0] + r[7] * cl[1] + r[8] * cl[2]
-        # I_c = R·diag(il)·Rᵀ about the centre of mass, base frame
-        i00 = il[0] * r[0] * r[0] + il[1] * r[1] * r[1] + il[2] * r[2] * r[2]
-        i11 = il[0] * r[3] * r[3] + il[1] * r[4] * r[4] + il[2] * r[5] * r[5]
-        i22 = il[0] * r[6] * r[6] + il[1] * r[7] * r[7] + il[2] * r[8] * r[8]
-        i10 = il[0] * r[3] * r[0] + il[1] * r[4] * r[1] + il[2] * r[5] * r[2]
-        i20 = il[0] * r[6] * r[0] + il[1] * r[7] * r[1] + il[2] * r[8] * r[2]
-        i21 = il[0] * r[6] * r[3] + il[1] * r[7] * r[4] + il[2] * r[8] * r[5]
+        inv_h, m = 1.0 / self.h, self.mass
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self.rotation
+        lx, ly, lz = self.com_local
+        ia, ib, ic = self.inertia_local
+        cx = r00 * lx + r01 * ly + r02 * lz
+        cy = r10 * lx + r11 * ly + r12 * lz
+        cz = r20 * lx + r21 * ly + r22 * lz
+        # I_c = R·diag(ia, ib, ic)·Rᵀ about the centre of mass, base frame
+        i00 = ia * r00 * r00 + ib * r01 * r01 + ic * r02 * r02
+        i11 = ia * r10 * r10 + ib * r11 * r11 + ic * r12 * r12
+        i22 = ia * r20 * r20 + ib * r21 * r21 + ic * r22 * r22
+        i10 = ia * r10 * r00 + ib * r11 * r01 + ic * r12 * r02
+        i20 = ia * r20 * r00 + ib * r21 * r01 + ic * r22 * r02
+        i21 = ia * r20 * r10 + ib * r21 * r11 + ic * r22 * r12
         # M/h: [[m·1, −m[c]×], [m[c]×, I_c + m(|c|²·1 − c·cᵀ)]] / h, lower triangle
         a, mh = self._a, m * inv_h
         cc = cx * cx + cy * cy + cz * cz
