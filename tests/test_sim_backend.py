@@ -188,3 +188,27 @@ def test_each_channel_uses_its_own_sensor_calibration():
     sim = backend(replace(CONFIG, sensors=sensors), initial_stroke_m=(0.02,) * 6)
     expected = [(y - o) / g for y, o, g in zip(sim.stroke_m, offsets, gains, strict=True)]
     assert np.allclose(read(sim), expected, atol=10.0 / 65535)
+
+
+@pytest.mark.parametrize(
+    ("section", "message"),
+    [
+        (
+            {"platform": {"leg_mass_kg": 250.0}},
+            "hal.sim.platform.leg_mass_kg: got 250.0; must be <",
+        ),
+        ({"valve_polarity": 2}, "hal.sim.valve_polarity[0]: got 2; expected 1 or -1"),
+        ({"cylinder": {"mt_kg": -1.0}}, "hal.sim.cylinder.mt_kg: got -1.0"),
+        ({"platform": {"static_load": "table"}}, "expected one of 'home', 'pose'"),
+        ({"couplng": True}, "hal.sim.couplng: unknown key; allowed: seed, coupling"),
+    ],
+)
+def test_bad_sim_parameters_are_clear_config_errors(sim_data, section, message):
+    import yaml
+
+    from controller.config import ConfigError, load_text
+
+    sim_data["hal"]["sim"] = section
+    with pytest.raises(ConfigError) as err:
+        load_text(yaml.safe_dump(sim_data), "rig.yaml")
+    assert message in str(err.value)
