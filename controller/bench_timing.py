@@ -151,8 +151,14 @@ def report(
     print("  per-stage (real time)        mean    p99     max  µs")
     for name, s in real["stages"].items():
         print(f"    {name:<24} {s['mean_us']:7.1f} {s['p99_us']:6.0f} {s['max_us']:7.1f}")
+    warnings = [n for n in notes if not n.startswith("machine")]
+    for note in warnings:
+        print(f"  real-time set-up warning: {note}")
+    if not warnings:
+        print("  real-time set-up: SCHED_FIFO, mlockall, affinity, timer slack 1 ns, gc frozen")
     for note in notes:
-        print(f"  {note}" if note.startswith("machine") else f"  real-time set-up warning: {note}")
+        if note.startswith("machine"):
+            print(f"  {note}")
     wake_p99, compute_p99 = real["wake_us"]["p99"], real["compute_us"]["p99"]
     checks = (
         ("zero missed deadlines", real["misses"] <= FLOOR_MISSES),

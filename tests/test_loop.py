@@ -15,7 +15,15 @@ import yaml
 
 from controller.calibration import ValveCalibrator
 from controller.config import Stroke, load
-from controller.loop import EXIT_BACKEND, EXIT_CONFIG, EXIT_OK, Loop, SimClock, loop_process_main
+from controller.loop import (
+    EXIT_BACKEND,
+    EXIT_CONFIG,
+    EXIT_OK,
+    EXIT_PARENT_DIED,
+    Loop,
+    SimClock,
+    loop_process_main,
+)
 from controller.motions import MOTION_NAMES
 from controller.shm import (
     COL_COMPUTE,
@@ -407,3 +415,13 @@ def test_the_loop_process_reports_a_backend_it_cannot_start(tmp_path):
     with Shared.create(telemetry_rows=16, event_slots=16) as shared:
         assert loop_process_main(str(rig), shared.name, True) == EXIT_BACKEND
         assert any("cannot start the 'daq' backend" in m for m in shared.read_messages())
+
+
+def test_when_the_companion_vanishes_the_loop_parks_and_exits(make_loop):
+    loop = make_loop()
+    _engage(loop)
+    not_our_parent = -1
+    loop.run(max_ticks=40_000, parent_pid=not_our_parent)
+    assert loop.finished and loop.exit_code == EXIT_PARENT_DIED
+    assert loop.y == pytest.approx([CONFIG.stroke.park_m] * 6, abs=2e-3)
+    assert list(loop.valve_v) == NULL_V
