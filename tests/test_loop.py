@@ -42,7 +42,6 @@ from controller.shm import (
 )
 from hal.base import Status
 from hal.sim import SimBackend
-from hal.sim_faults import FaultSpec
 
 SIM_YAML = Path(__file__).resolve().parents[1] / "config" / "sim.yaml"
 CONFIG = load(SIM_YAML)
@@ -229,8 +228,7 @@ def test_a_sensor_wire_break_latches_sensor_range_and_nulls_the_valves(make_loop
 def test_a_sensor_that_jumps_latches_sensor_jump(make_loop):
     loop = make_loop()
     _play(loop, SINE, 1.0)
-    faults = loop.backend.faults
-    faults.add(FaultSpec("sensor_stuck", 5, at_s=faults.now_s, value=8.0))
+    loop.backend.faults.sensor_stuck(5, volts=8.0)
     _until_fault(loop, 0.01)
     _assert_null_and_latched(loop, FaultCode.SENSOR_JUMP)
 
