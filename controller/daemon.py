@@ -520,13 +520,14 @@ class _Companion:
             f"stewartd run: {what} on {self.config.name!r}, "
             f"backend {self.config.hal.backend}, {self.config.loop.rate_hz:g} Hz, {pace}"
         )
-        if code == EXIT_OK and self.stop_signal is not None:
-            outcome = f"interrupted by {self._signal_name()}: parked, valves null, exit 0"
-        elif code == EXIT_OK:
-            outcome = "parked, valves null, exit 0"
+        outcome = [f"interrupted by {self._signal_name()}"] if self.stop_signal else []
+        if self.fault_text:
+            outcome.append(self.fault_text)
+        elif code != EXIT_OK:
+            outcome.append(f"FAULT {_name(FaultCode, self.fault)}")
         else:
-            fault = self.fault_text or f"FAULT {_name(FaultCode, self.fault)}"
-            outcome = f"{fault}; valves null, exit {code}"
+            outcome.append("parked")
+        outcome.append(f"valves null, exit {code}")
         stats = self.shared.stats()
         report = format_report(title, self.summary, stats, self.lockstep)
-        return f"{report}\nresult: {outcome}"
+        return f"{report}\nresult: {'; '.join(outcome)}"

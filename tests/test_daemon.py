@@ -191,7 +191,7 @@ def test_run_engages_plays_parks_and_prints_the_summary(daemons: Callable[..., D
     assert report.count("\n    ") >= 6  # one row per leg
     assert "ticks" in report
     assert "compute p50" in report
-    assert "result: parked, valves null, exit 0" in report
+    assert "result: parked; valves null, exit 0" in report
 
 
 def test_a_fault_during_the_run_is_reported_and_exits_1(
@@ -218,7 +218,19 @@ def test_sigterm_parks_and_exits_0(daemons: Callable[..., Daemon]) -> None:
     assert states[-2:] == ["PARKING", "READY"]
     assert d.events("signal")[0]["signal"] == "SIGTERM"
     assert d.events("loop_exit")[-1]["exitcode"] == 0
-    assert "interrupted by SIGTERM: parked" in "".join(d.text)
+    assert "result: interrupted by SIGTERM; parked; valves null, exit 0" in "".join(d.text)
+
+
+def test_a_second_signal_while_parking_is_an_e_stop(daemons: Callable[..., Daemon]) -> None:
+    d = daemons("--config", SIM, "--motion", "none")
+    d.wait_state("ENGAGED")
+    d.proc.send_signal(signal.SIGINT)
+    d.wait_state("PARKING")
+    d.proc.send_signal(signal.SIGINT)
+    assert d.finish() == 0
+    assert [r["code"] for r in d.events("fault")] == ["ESTOP"]
+    assert [r["state"] for r in d.events("state")][-1] == "FAULT"
+    assert "result: interrupted by SIGINT; FAULT ESTOP" in "".join(d.text)
 
 
 def test_sigterm_in_service_mode_sends_stopping_and_exits_0(
