@@ -215,10 +215,12 @@ class Shared:
         if self._shm is None:
             return
         self._tel = self._ev_np = None
-        self.stats_block.release()
-        for view in self._views:
-            view.release()
         # BufferError: a caller still holds a view; the mapping goes when that view does.
+        with contextlib.suppress(BufferError):
+            self.stats_block.release()
+        for view in self._views:
+            with contextlib.suppress(BufferError):
+                view.release()
         with contextlib.suppress(BufferError):
             self._shm.close()
         self._shm = None

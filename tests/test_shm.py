@@ -224,3 +224,11 @@ def test_publish_ends_a_tick_with_row_state_tick_and_heartbeat(pair):
     assert companion.drain_telemetry()[0, COL_TICK] == 7
     assert companion.state() == (LoopState.ENGAGED, FaultCode.NONE)
     assert (companion.tick(), companion.heartbeat()) == (7, 1)
+
+
+def test_close_does_not_raise_while_a_row_view_is_still_held():
+    shared = Shared.create(telemetry_rows=4, event_slots=4)
+    view = shared.telemetry_row()
+    shared.close()
+    shared.unlink()
+    del view
