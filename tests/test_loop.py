@@ -21,6 +21,7 @@ from controller.loop import (
     EXIT_OK,
     EXIT_PARENT_DIED,
     Loop,
+    RealClock,
     SimClock,
     loop_process_main,
 )
@@ -423,3 +424,12 @@ def test_when_the_companion_vanishes_the_loop_parks_and_exits(make_loop):
     assert loop.finished and loop.exit_code == EXIT_PARENT_DIED
     assert loop.y == pytest.approx([CONFIG.stroke.park_m] * 6, abs=2e-3)
     assert list(loop.valve_v) == NULL_V
+
+
+def test_in_real_time_the_same_loop_is_paced_by_the_clock(make_loop):
+    clock = RealClock(CONFIG.loop.spin_s)
+    loop = make_loop(backend=FlakySim(CONFIG), clock=clock)
+    start = time.monotonic()
+    assert loop.run_for(0.2) == 200
+    assert time.monotonic() - start >= 0.2
+    assert loop.stats.summary()["wake_us"]["samples"] == 200
