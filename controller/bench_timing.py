@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
+import os
 import time
 from dataclasses import replace
 from typing import Any
@@ -28,6 +29,7 @@ from controller.shm import Command, Shared
 FLOOR_MISSES = 0
 FLOOR_WAKE_P99_US = 20.0
 FLOOR_COMPUTE_P99_US = 150.0
+_HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100  # /proc/stat tick
 
 
 class SleepClock:
@@ -100,7 +102,7 @@ def machine_load(before: tuple | None, after: tuple | None) -> str:
     total = max(busy + idle + steal, 1)
     return (
         f"machine during the run: {100 * busy / total:.0f}% of all CPUs busy (this loop "
-        f"included), {100 * steal / total:.0f}% stolen by the hypervisor"
+        f"included), {100 * steal / total:.1f}% ({steal / _HZ:.2f} CPU-s) stolen by the hypervisor"
     )
 
 
