@@ -205,23 +205,26 @@ class ReferenceModel:
 
 @dataclass(frozen=True)
 class FuzzyMracGains:
-    """One channel of u = sat(Kp·(r − y) + Kc·f(Ke·e, Kė·ė)) (PAPER §4–5)."""
+    """One channel of u = sat(Kp·(r − y) + Kc·f(Ke·e, Kė·ė)) (PAPER §4–5).
 
-    kp_v_per_m: float = num(300.0, ge=0.0, unit="V/m")
-    ke_per_m: float = num(2.0e3, gt=0.0, unit="1/m")
-    kedot_s_per_m: float = num(1.0e2, ge=0.0, unit="s/m")
-    kc_v: float = num(1.0, ge=0.0, unit="V")
-    edot_filter_hz: float = num(50.0, gt=0.0, unit="Hz")
+    Defaults: tuned on the simulated rig by tools/tune_control.py (docs/tuning.md).
+    """
+
+    kp_v_per_m: float = num(417.0, ge=0.0, unit="V/m")
+    ke_per_m: float = num(7.55e4, gt=0.0, unit="1/m")
+    kedot_s_per_m: float = num(10.6, ge=0.0, unit="s/m")
+    kc_v: float = num(1.4, ge=0.0, unit="V")
+    edot_filter_hz: float = num(14.4, gt=0.0, unit="Hz")
 
 
 @dataclass(frozen=True)
 class PidGains:
-    """One channel of the PID baseline (derivative on measurement, filtered)."""
+    """One channel of the PID baseline (derivative on measurement, filtered; docs/tuning.md)."""
 
-    kp_v_per_m: float = num(300.0, ge=0.0, unit="V/m")
-    ki_v_per_m_s: float = num(0.0, ge=0.0, unit="V/(m·s)")
-    kd_v_s_per_m: float = num(0.0, ge=0.0, unit="V·s/m")
-    d_filter_hz: float = num(50.0, gt=0.0, unit="Hz")
+    kp_v_per_m: float = num(5950.0, ge=0.0, unit="V/m")
+    ki_v_per_m_s: float = num(85.8, ge=0.0, unit="V/(m·s)")
+    kd_v_s_per_m: float = num(26.2, ge=0.0, unit="V·s/m")
+    d_filter_hz: float = num(39.3, gt=0.0, unit="Hz")
     i_limit_v: float = num(10.0, gt=0.0, le=10.0, unit="V", doc="anti-windup bound on I")
 
 

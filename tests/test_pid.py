@@ -112,7 +112,9 @@ def test_nan_measurement_gives_a_null_command() -> None:
 
 
 def test_integral_limit_is_validated() -> None:
-    text = CONFIG.read_text().replace("d_filter_hz: 50.0", "d_filter_hz: 50.0\n    i_limit_v: 20")
+    text = CONFIG.read_text()
+    assert "    i_limit_v: 10.0\n" in text
+    text = text.replace("    i_limit_v: 10.0\n", "    i_limit_v: 20\n")
     with pytest.raises(
         ConfigError, match=r"controller\.pid\.i_limit_v: got 20; expected a number > 0 and <= 10 V"
     ):

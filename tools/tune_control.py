@@ -1,0 +1,188 @@
+"""Search the default gains of both control laws on the simulated rig (lockstep, deterministic).
+
+    .venv/bin/python tools/tune_control.py [--config config/sim.yaml] [--law fuzzy_mrac|pid]
+        [--samples 120] [--refine 60] [--seed 1]
+
+Every candidate is scored on the scenarios of tests/test_closed_loop.py (docs/tuning.md):
+10 mm steps up and down from mid-stroke, a 50 mm / 0.25 Hz sine on all six legs, a 10 mm step
+with a constant 2000 N load on every leg, and the two steps again with 0.5 mV of sensor noise.
+A candidate is *feasible* when it meets the step floors (settling < 0.8 s, overshoot < 2 %,
+up/down settling within 10 %) with and without noise, steady error < 0.1 % without noise, and
+the valve command holding still with noise stays under 0.3 V RMS (no chatter); among feasible
+candidates the score is the load test's steady error plus the sine tracking error. Infeasible
+candidates are ranked by how far they miss. The same procedure tunes the PID (its sine
+error is |y − r|: the PID follows r, not the model). Random log-uniform sampling, then a
+coordinate refinement around the best; everything is seeded, so a run is reproducible.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import random
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from controller import closed_loop as cl
+from controller.config import RigConfig, load
+
+SPACES = {
+    "fuzzy_mrac": {
+        "kp_v_per_m": (100.0, 1500.0),
+        "ke_per_m": (1.0e4, 3.0e5),
+        "kedot_s_per_m": (10.0, 5000.0),
+        "kc_v": (1.0, 4.0),
+        "edot_filter_hz": (10.0, 200.0),
+    },
+    "pid": {
+        "kp_v_per_m": (100.0, 8000.0),
+        "ki_v_per_m_s": (1.0, 3.0e4),
+        "kd_v_s_per_m": (0.01, 60.0),
+        "d_filter_hz": (10.0, 200.0),
+    },
+}
+NOISE_V = 0.0005
+MAX_CHATTER_V = 0.3
+
+
+@dataclass(frozen=True)
+class Scores:
+    """What one gain set achieves (channel 1; the six are identical without coupling)."""
+
+    up: cl.StepMetrics
+    down: cl.StepMetrics
+    noisy_up: cl.StepMetrics
+    noisy_down: cl.StepMetrics
+    sine_model_mm: float
+    sine_reference_mm: float
+    load_error_pct: float
+    noisy_hold_u_rms_v: float
+
+    def shortfall(self) -> float:
+        """0 when every step floor is met, else the summed relative misses."""
+        miss = 0.0
+        for m in (self.up, self.down, self.noisy_up, self.noisy_down):
+            miss += max(0.0, m.settle_s / 0.8 - 1.0) + max(0.0, m.overshoot_pct / 2.0 - 1.0)
+        for m in (self.up, self.down):
+            miss += max(0.0, m.steady_error_pct / 0.1 - 1.0)
+        for a, b in ((self.up, self.down), (self.noisy_up, self.noisy_down)):
+            miss += max(0.0, abs(a.settle_s - b.settle_s) / max(a.settle_s, b.settle_s) / 0.1 - 1)
+        return miss + max(0.0, self.noisy_hold_u_rms_v / MAX_CHATTER_V - 1.0)
+
+    def cost(self, law: str) -> float:
+        sine = self.sine_model_mm if law == "fuzzy_mrac" else self.sine_reference_mm
+        return 1000.0 * self.shortfall() + self.load_error_pct + sine
+
+
+def sine_reference(t_s: float, out: list[float]) -> None:
+    """50 mm amplitude, 0.25 Hz, every leg (PAPER Figs 21–22)."""
+    value = 0.05 * math.sin(2.0 * math.pi * 0.25 * t_s)
+    for n in range(6):
+        out[n] = value
+
+
+def with_noise(config: RigConfig, sigma_v: float) -> RigConfig:
+    params = replace(config.hal.params, sensor_noise_v=(sigma_v,) * 6)
+    return replace(config, hal=replace(config.hal, params=params))
+
+
+def step(config: RigConfig, size_m: float) -> tuple[cl.StepMetrics, float]:
+    """Metrics of a step at 0.1 s, and the RMS of u over the last 0.6 s (valve chatter)."""
+    trace = cl.run(config, cl.step_reference(0.1, 0.0, size_m), 2.2)
+    return cl.step_metrics(trace, 0.1, 0.0, size_m)[0], float(np.std(trace.u_v[1600:, 0]))
+
+
+def score(config: RigConfig) -> Scores:
+    """Run the scenarios on ``config`` as it is."""
+    sine = cl.run(config, sine_reference, 5.0)
+    keep = sine.t_s >= 1.0
+    loaded = cl.run(config, cl.step_reference(1.0, 0.0, 0.01), 3.2, force_n=2000.0)
+    noisy = with_noise(config, NOISE_V)
+    noisy_up, chatter = step(noisy, 0.01)
+    return Scores(
+        up=step(config, 0.01)[0],
+        down=step(config, -0.01)[0],
+        noisy_up=noisy_up,
+        noisy_down=step(noisy, -0.01)[0],
+        noisy_hold_u_rms_v=chatter,
+        sine_model_mm=float(cl.tracking_error_m(sine, 1.0).max() * 1e3),
+        sine_reference_mm=float(np.abs(sine.y_m[keep] - sine.r_m[keep]).max() * 1e3),
+        load_error_pct=cl.step_metrics(loaded, 1.0, 0.0, 0.01)[0].steady_error_pct,
+    )
+
+
+def _sample(rng: random.Random, space: dict) -> dict:
+    return {k: math.exp(rng.uniform(math.log(lo), math.log(hi))) for k, (lo, hi) in space.items()}
+
+
+def search(config: RigConfig, law: str, samples: int, refine: int, seed: int) -> tuple:
+    """Best (gains, scores): seeded random sampling, then coordinate refinement."""
+    space = SPACES[law]
+    rng = random.Random(seed)
+    current = {k: getattr(getattr(config.controller, law), k) for k in space}
+    best = (current, score(cl.with_gains(config, law, **current)))
+    for _ in range(samples):
+        gains = _sample(rng, space)
+        result = score(cl.with_gains(config, law, **gains))
+        if result.cost(law) < best[1].cost(law):
+            best = (gains, result)
+    factor = 1.5
+    for k in range(refine):
+        name = list(space)[k % len(space)]
+        for f in (factor, 1.0 / factor):
+            lo, hi = space[name]
+            gains = {**best[0], name: min(hi, max(lo, best[0][name] * f))}
+            result = score(cl.with_gains(config, law, **gains))
+            if result.cost(law) < best[1].cost(law):
+                best = (gains, result)
+        if k % len(space) == len(space) - 1:
+            factor = 1.0 + (factor - 1.0) * 0.7
+    return best
+
+
+def report(law: str, gains: dict, s: Scores) -> str:
+    def m(x: cl.StepMetrics) -> str:
+        return (
+            f"settle {x.settle_s:.3f} s, overshoot {x.overshoot_pct:.2f} %, "
+            f"steady error {x.steady_error_pct:.4f} %"
+        )
+
+    lines = [f"{law}: " + ", ".join(f"{k}={v:.4g}" for k, v in gains.items())]
+    lines += [f"  step up    {m(s.up)}", f"  step down  {m(s.down)}"]
+    lines += [f"  noisy up   {m(s.noisy_up)}", f"  noisy down {m(s.noisy_down)}"]
+    lines.append(
+        f"  sine 50 mm / 0.25 Hz: max |y − y_m| {s.sine_model_mm:.3f} mm, "
+        f"max |y − r| {s.sine_reference_mm:.3f} mm (after 1 s)"
+    )
+    lines.append(f"  2000 N load, 10 mm step: steady error {s.load_error_pct:.4f} %")
+    lines.append(f"  valve chatter holding with noise: u RMS {s.noisy_hold_u_rms_v:.3f} V")
+    lines.append(f"  floors missed by {s.shortfall():.3f} (0 = all met), cost {s.cost(law):.4f}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--config", default="config/sim.yaml")
+    parser.add_argument("--law", choices=sorted(SPACES), action="append")
+    parser.add_argument("--samples", type=int, default=120)
+    parser.add_argument("--refine", type=int, default=60)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--score-only", action="store_true", help="score the file's gains")
+    args = parser.parse_args(argv)
+    config = load(args.config)
+    for law in args.law or sorted(SPACES):
+        if args.score_only:
+            gains = {k: getattr(getattr(config.controller, law), k) for k in SPACES[law]}
+            print(report(law, gains, score(cl.with_gains(config, law))))
+            continue
+        gains, result = search(config, law, args.samples, args.refine, args.seed)
+        print(report(law, gains, result), flush=True)
+        rounded = {k: float(f"{v:.3g}") for k, v in gains.items()}
+        print("rounded to 3 digits (the shipped form):")
+        print(report(law, rounded, score(cl.with_gains(config, law, **rounded))), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
