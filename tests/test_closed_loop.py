@@ -69,8 +69,18 @@ def _loaded_error_pct(config) -> float:
     return max(m.steady_error_pct for m in cl.step_metrics(trace, 1.0, 0.0, 0.01))
 
 
-def test_under_2000n_load_fuzzy_mrac_steady_error_is_below_pid() -> None:
+def test_under_2000n_load_fuzzy_mrac_steady_error_is_below_the_shipped_pid() -> None:
     assert _loaded_error_pct(FUZZY) < _loaded_error_pct(PID)
+
+
+def test_a_pid_with_integral_enough_to_beat_the_load_overshoots_beyond_the_floor() -> None:
+    """The trade-off behind the claim above (docs/tuning.md): Ki = 20000 V/(m·s) rejects the
+    load better than the fuzzy MRAC, whose law has no integral action, but then a 10 mm step
+    down overshoots more than 2 %."""
+    strong = cl.with_gains(PID, ki_v_per_m_s=20000.0)
+    assert _loaded_error_pct(strong) < _loaded_error_pct(FUZZY)
+    trace = cl.run(strong, cl.step_reference(STEP_AT_S, 0.0, -0.01), 2.2)
+    assert max(m.overshoot_pct for m in cl.step_metrics(trace, STEP_AT_S, 0.0, -0.01)) > 2.0
 
 
 @pytest.mark.parametrize("config", [FUZZY, PID], ids=["fuzzy_mrac", "pid"])
