@@ -96,6 +96,10 @@ hal:
     platform:              # rigid body in the platform frame
       mass_kg: 1200.0      # 1000 kg payload + 200 kg moving platform (= 6 × Mt)
       com_m: [0.0, 0.0, 0.25]
-      inertia_kg_m2: [250.0, 250.0, 420.0]   # principal, about the centre of mass
+      # Principal inertia about the centre of mass: a compact 1000 kg payload (a steel
+      # docking-mechanism mock-up, radius of gyration ~0.25 m) on a 200 kg plate of r = 0.6 m.
+      # Yaw inertia is what limits the paper's yaw motions: with Table 1's leakage Kc every
+      # newton of inertial leg force costs valve flow (README, "Limits of the paper's motions").
+      inertia_kg_m2: [100.0, 100.0, 110.0]
       static_load: pose    # or home; see hal/sim_platform.py for why pose
     faults: []             # e.g. - {kind: force, channel: 1, at_s: 1.0, value: 2000.0}

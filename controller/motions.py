@@ -133,6 +133,8 @@ def _catalogue(config: RigConfig) -> dict[str, Motion]:
             Motion("demo", "pose", 10.0, "heave 30 mm + roll 2° + yaw 8°", _demo(home, 10.0)),
             Motion("yaw_20deg_0.5hz", "pose", 10.0, "yaw ±20° at 0.5 Hz (PAPER Figs 17-19)",
                    _pose_sine(home, yaw, 0.5, 10.0)),
+            Motion("yaw_20deg_0.25hz", "pose", 12.0, "yaw ±20° at 0.25 Hz (within the valves)",
+                   _pose_sine(home, yaw, 0.25, 12.0)),
             Motion("sine_50mm_0.25hz", "legs", 12.0, "all six legs 50 mm at 0.25 Hz (Figs 21-22)",
                    _legs_sine(_scaled(_ALL, 0.050), 0.25, 12.0)),
             Motion("leg1_sine_30mm_0.5hz", "legs", 8.0, "leg 1, 30 mm at 0.5 Hz (Fig 25)",
@@ -150,6 +152,7 @@ def _catalogue(config: RigConfig) -> dict[str, Motion]:
 MOTION_NAMES: tuple[str, ...] = (
     "demo",
     "yaw_20deg_0.5hz",
+    "yaw_20deg_0.25hz",
     "sine_50mm_0.25hz",
     "leg1_sine_30mm_0.5hz",
     "leg1_sine_10mm_2hz",

@@ -76,7 +76,7 @@ class PlatformParams:
 
     mass_kg: float = num(1200.0, gt=0.0, unit="kg", doc="1000 kg payload + 200 kg platform")
     com_m: Vec3 = (0.0, 0.0, 0.25)
-    inertia_kg_m2: Vec3 = (250.0, 250.0, 420.0)
+    inertia_kg_m2: Vec3 = (100.0, 100.0, 110.0)
     leg_mass_kg: float = num(0.0, ge=0.0, unit="kg", doc="cylinder's own moving mass")
     gravity_m_s2: float = num(9.80665, ge=0.0, unit="m/s²")
     static_load: Literal["home", "pose"] = "pose"
