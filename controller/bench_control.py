@@ -14,38 +14,15 @@ tracking errors spread over the whole fuzzy domain):
 from __future__ import annotations
 
 import argparse
-import gc
 import math
-import time
-from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 
+from controller.benchtools import time_calls, timing_line
 from controller.config import ConfigError, load
 from controller.fuzzy import CompiledFis, FuzzyTables, reference_eval
 from controller.law import make_channels, tables_for
-
-
-def _time_calls(fn: Callable[[int], None], count: int) -> np.ndarray:
-    """Per-call durations (s) of ``fn(k)`` for k in range(count), gc off."""
-    out = np.empty(count)
-    clock = time.perf_counter_ns
-    gc.collect()
-    gc.disable()
-    try:
-        for k in range(count):
-            t0 = clock()
-            fn(k)
-            out[k] = clock() - t0
-    finally:
-        gc.enable()
-    return out * 1e-9
-
-
-def _line(label: str, samples_s: np.ndarray) -> str:
-    p50, p99 = np.percentile(samples_s, [50, 99]) * 1e6
-    return f"  {label:<44} median {p50:7.2f} µs   p99 {p99:7.2f} µs"
 
 
 class _NumpyFis:
@@ -133,7 +110,7 @@ def run(config_path: str, argv: list[str]) -> int:
     for name in ("fuzzy_mrac", "pid"):
         law = make_channels(replace(config, controller=replace(config.controller, law=name)))
         law.reset(y[0])
-        laws[name] = _time_calls(lambda k, law=law: law.update(r[k], y[k], u), n)
+        laws[name] = time_calls(lambda k, law=law: law.update(r[k], y[k], u), n)
     fis = CompiledFis(tables)
     ev = fis.evaluate
 
@@ -148,20 +125,20 @@ def run(config_path: str, argv: list[str]) -> int:
     vec = _NumpyFis(tables)
     xe_np = np.array([[p[0] for p in row] for row in xs])
     xd_np = np.array([[p[1] for p in row] for row in xs])
-    plain = _time_calls(scalar, n)
-    comp = _time_calls(compiled, n)
-    numpy_t = _time_calls(lambda k: vec.evaluate(xe_np[k], xd_np[k]), n)
+    plain = time_calls(scalar, n)
+    comp = time_calls(compiled, n)
+    numpy_t = time_calls(lambda k: vec.evaluate(xe_np[k], xd_np[k]), n)
     worst = max(
         abs(vec.evaluate(xe_np[k], xd_np[k])[c] - ev(*xs[k][c]))
         for k in range(200)
         for c in range(6)
     )
     print(f"control law, one six-channel update ({config.source}, {n} calls each):")
-    print(_line("fuzzy MRAC update (plain floats, the loop's)", laws["fuzzy_mrac"]))
-    print(_line("PID baseline update", laws["pid"]))
-    print(_line("FIS alone ×6, compiled (plain floats)", comp))
-    print(_line("FIS alone ×6, numpy over the channels", numpy_t))
-    print(_line("FIS alone ×6, scalar literal from the tables", plain))
+    print(timing_line("fuzzy MRAC update (plain floats, the loop's)", laws["fuzzy_mrac"]))
+    print(timing_line("PID baseline update", laws["pid"]))
+    print(timing_line("FIS alone ×6, compiled (plain floats)", comp))
+    print(timing_line("FIS alone ×6, numpy over the channels", numpy_t))
+    print(timing_line("FIS alone ×6, scalar literal from the tables", plain))
     med = {k: float(np.median(v)) for k, v in laws.items()}
     base = float(np.median(plain))
     print(f"  ratio fuzzy MRAC update / scalar FIS ×6 (medians): {med['fuzzy_mrac'] / base:.3f}")

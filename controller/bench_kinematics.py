@@ -8,37 +8,14 @@ per 1 ms tick along the paper's motions, from the previous tick's pose.
 from __future__ import annotations
 
 import argparse
-import gc
 import math
-import time
-from collections.abc import Callable
 
 import numpy as np
 
+from controller.benchtools import time_calls, timing_line
 from controller.config import load
 from controller.kinematics import Kinematics
 from controller.motions import Motion, make_motion
-
-
-def _time_calls(fn: Callable[[int], None], count: int) -> np.ndarray:
-    """Per-call durations (s) of ``fn(k)`` for k in range(count), gc off."""
-    out = np.empty(count)
-    clock = time.perf_counter_ns
-    gc.collect()
-    gc.disable()
-    try:
-        for k in range(count):
-            t0 = clock()
-            fn(k)
-            out[k] = clock() - t0
-    finally:
-        gc.enable()
-    return out * 1e-9
-
-
-def _line(label: str, samples_s: np.ndarray) -> str:
-    p50, p99 = np.percentile(samples_s, [50, 99]) * 1e6
-    return f"  {label:<34} median {p50:6.2f} µs   p99 {p99:6.2f} µs   (n = {len(samples_s)})"
 
 
 def run(config_path: str, argv: list[str]) -> int:
@@ -54,19 +31,19 @@ def run(config_path: str, argv: list[str]) -> int:
     poses = [tuple(np.add(home, row)) for row in rng.uniform(-1, 1, (args.count, 6)) * spread]
     out_list, out_np = [0.0] * 6, np.empty(6)
 
-    plain = _time_calls(lambda k: kin.leg_outputs_into(poses[k], out_list), args.count)
-    vector = _time_calls(lambda k: kin.leg_outputs_np_into(poses[k], out_np), args.count)
+    plain = time_calls(lambda k: kin.leg_outputs_into(poses[k], out_list), args.count)
+    vector = time_calls(lambda k: kin.leg_outputs_np_into(poses[k], out_np), args.count)
     print(f"inverse kinematics, six legs ({config.source}):")
-    print(_line("plain floats (used by the loop)", plain))
-    print(_line("numpy, vectorised over legs", vector))
+    print(timing_line("plain floats (used by the loop)", plain))
+    print(timing_line("numpy, vectorised over legs", vector))
     print(f"  ratio numpy / plain (medians): {np.median(vector) / np.median(plain):.2f}")
 
     print("forward kinematics, warm-started from the previous 1 ms tick:")
     for name in ("yaw_20deg_0.5hz", "sine_50mm_0.25hz", "demo"):
         motion = make_motion(name, config)
         times, iterations, failures = _forward_track(kin, _leg_track(kin, motion, 1e-3), home)
-        print(_line(name, times))
-        print(f"  {'':<34} iterations: mean {iterations.mean():.2f}, max {iterations.max()},"
+        print(timing_line(name, times))
+        print(f"  {'':<46} iterations: mean {iterations.mean():.2f}, max {iterations.max()},"
               f" failures {failures} (tolerance 1 µm)")  # fmt: skip
     return 0
 
@@ -85,7 +62,7 @@ def _forward_track(
         iterations[k] = result.iterations
         failures += not result.converged
 
-    return _time_calls(solve, len(legs)), iterations, failures
+    return time_calls(solve, len(legs)), iterations, failures
 
 
 def _leg_track(kin: Kinematics, motion: Motion, period_s: float) -> list[list[float]]:

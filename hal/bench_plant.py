@@ -19,11 +19,11 @@ import argparse
 import gc
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from controller.benchtools import time_calls, timing_line
 from controller.config import RigConfig, load
 from controller.kinematics import Kinematics
 from hal.sim import SimBackend
@@ -34,6 +34,7 @@ STEP_FLOOR_US = 100.0
 SPEED_FLOOR = 5.0
 PAPER_MOTIONS = (
     "yaw_20deg_0.5hz",
+    "yaw_20deg_0.25hz",
     "sine_50mm_0.25hz",
     "leg1_sine_30mm_0.5hz",
     "leg1_sine_10mm_2hz",
@@ -153,27 +154,6 @@ def closed_loop(config: RigConfig, motion_name: str, seconds: float) -> LoopResu
     )
 
 
-def _time_calls(fn: Callable[[int], object], count: int) -> np.ndarray:
-    """Per-call durations (s) of ``fn(k)``, gc off."""
-    out = np.empty(count)
-    clock = time.perf_counter_ns
-    gc.collect()
-    gc.disable()
-    try:
-        for k in range(count):
-            t0 = clock()
-            fn(k)
-            out[k] = clock() - t0
-    finally:
-        gc.enable()
-    return out * 1e-9
-
-
-def _line(label: str, samples_s: np.ndarray) -> str:
-    p50, p99 = np.percentile(samples_s, [50, 99]) * 1e6
-    return f"  {label:<40} median {p50:7.2f} µs   p99 {p99:7.2f} µs   (n = {len(samples_s)})"
-
-
 def _step_times(config: RigConfig, coupling: bool, count: int) -> np.ndarray:
     from dataclasses import replace
 
@@ -184,7 +164,7 @@ def _step_times(config: RigConfig, coupling: bool, count: int) -> np.ndarray:
     backend.open()
     backend.enable()
     commands = [np.array([3.0 * math.sin(0.01 * k + n) for n in range(6)]) for k in range(997)]
-    samples = _time_calls(lambda k: backend.write(commands[k % 997]), count)
+    samples = time_calls(lambda k: backend.write(commands[k % 997]), count)
     backend.close()
     return samples
 
@@ -197,7 +177,7 @@ def _numpy_legs(config: RigConfig, count: int) -> tuple[np.ndarray, np.ndarray]:
     h = config.loop.period_s
     legs = Cylinders(params, h, config.stroke.hard_limit_m)
     u, f = [1.0, -1.0, 0.5, -0.5, 0.2, -0.2], [0.0] * 6
-    plain = _time_calls(lambda k: legs.step(u, f), count)
+    plain = time_calls(lambda k: legs.step(u, f), count)
     ad, bd = discretise(*params.continuous(True), h)
     ad2, bd2 = discretise(*params.continuous(False), h)
     x, w = np.zeros((6, 4)), np.zeros((6, 2))
@@ -209,7 +189,7 @@ def _numpy_legs(config: RigConfig, count: int) -> tuple[np.ndarray, np.ndarray]:
         xr = x @ ad2.T + w @ bd2.T
         x[:] = np.where(ext[:, None], xe, xr)
 
-    return plain, _time_calls(numpy_step, count)
+    return plain, time_calls(numpy_step, count)
 
 
 def _numpy_solve(count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -225,7 +205,7 @@ def _numpy_solve(count: int) -> tuple[np.ndarray, np.ndarray]:
         spd_solve(flat, work)
 
     vec = np.array(rhs)
-    return _time_calls(plain, count), _time_calls(lambda _: np.linalg.solve(m, vec), count)
+    return time_calls(plain, count), time_calls(lambda _: np.linalg.solve(m, vec), count)
 
 
 def run(config_path: str, argv: list[str]) -> int:
@@ -239,17 +219,17 @@ def run(config_path: str, argv: list[str]) -> int:
     coupled = _step_times(config, True, args.count)
     single = _step_times(config, False, args.count)
     print(f"plant step, SimBackend.write at {config.loop.period_s * 1e3:g} ms ({config.source}):")
-    print(_line("six legs + coupled platform", coupled))
-    print(_line("six legs, uncoupled (baseline)", single))
+    print(timing_line("six legs + coupled platform", coupled))
+    print(timing_line("six legs, uncoupled (baseline)", single))
     ratio = np.median(coupled) / np.median(single)
     print(f"  ratio coupled / uncoupled (medians): {ratio:.2f}")
     plain, vector = _numpy_legs(config, args.count)
-    print(_line("six ZOH leg updates, plain floats", plain))
-    print(_line("six ZOH leg updates, numpy", vector))
+    print(timing_line("six ZOH leg updates, plain floats", plain))
+    print(timing_line("six ZOH leg updates, numpy", vector))
     print(f"  ratio numpy / plain (medians): {np.median(vector) / np.median(plain):.2f}")
     plain, vector = _numpy_solve(args.count)
-    print(_line("6×6 SPD solve, unrolled plain floats", plain))
-    print(_line("6×6 SPD solve, numpy.linalg.solve", vector))
+    print(timing_line("6×6 SPD solve, unrolled plain floats", plain))
+    print(timing_line("6×6 SPD solve, numpy.linalg.solve", vector))
     print(f"  ratio numpy / plain (medians): {np.median(vector) / np.median(plain):.2f}")
     step_ok = np.median(coupled) * 1e6 <= STEP_FLOOR_US
     print(f"  floor: median ≤ {STEP_FLOOR_US:g} µs: {'met' if step_ok else 'NOT MET'}")
