@@ -63,17 +63,19 @@ safety:
 controller:
   law: fuzzy_mrac          # or: pid
   reference_model: {wn_rad_s: 15.0, zeta: 1.0}
-  fuzzy_mrac:
-    kp_v_per_m: 300.0
-    ke_per_m: 2000.0
-    kedot_s_per_m: 100.0
-    kc_v: 1.0
-    edot_filter_hz: 50.0
-  pid:
-    kp_v_per_m: 300.0
-    ki_v_per_m_s: 0.0
-    kd_v_s_per_m: 0.0
-    d_filter_hz: 50.0
+  # Starting point: the gains tuned on the simulated rig (docs/tuning.md); retune on the rig.
+  fuzzy_mrac:              # u = sat(Kp·(r − y) + Kc·f(Ke·e, Kė·ė)), e = y_m − y
+    kp_v_per_m: 445.0
+    ke_per_m: 46500.0      # 129 µm of error reaches the edge of the fuzzy domain (±6)
+    kedot_s_per_m: 42.6
+    kc_v: 4.0              # |u_c| <= 6·Kc: the FIS alone can drive the valve to its limit
+    edot_filter_hz: 194.0
+  pid:                     # the paper's comparator, tuned by the same search
+    kp_v_per_m: 5950.0
+    ki_v_per_m_s: 85.8
+    kd_v_s_per_m: 26.2
+    d_filter_hz: 39.3
+    i_limit_v: 10.0
   channel_overrides: {}
 
 hal:

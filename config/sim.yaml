@@ -63,11 +63,11 @@ controller:
   reference_model: {wn_rad_s: 15.0, zeta: 1.0}
   # Both gain sets were found by tools/tune_control.py on this simulated rig (docs/tuning.md).
   fuzzy_mrac:              # u = sat(Kp·(r − y) + Kc·f(Ke·e, Kė·ė)), e = y_m − y
-    kp_v_per_m: 417.0
-    ke_per_m: 75500.0      # 79 µm of error reaches the edge of the fuzzy domain (±6)
-    kedot_s_per_m: 10.6
-    kc_v: 1.4              # |u_c| <= 6·Kc = 8.4 V: holds a 2000 N load (8.1 V)
-    edot_filter_hz: 14.4
+    kp_v_per_m: 445.0
+    ke_per_m: 46500.0      # 129 µm of error reaches the edge of the fuzzy domain (±6)
+    kedot_s_per_m: 42.6
+    kc_v: 4.0              # |u_c| <= 6·Kc: the FIS alone can drive the valve to its limit
+    edot_filter_hz: 194.0
   pid:                     # the paper's comparator, tuned by the same search
     kp_v_per_m: 5950.0
     ki_v_per_m_s: 85.8

@@ -210,11 +210,11 @@ class FuzzyMracGains:
     Defaults: tuned on the simulated rig by tools/tune_control.py (docs/tuning.md).
     """
 
-    kp_v_per_m: float = num(417.0, ge=0.0, unit="V/m")
-    ke_per_m: float = num(7.55e4, gt=0.0, unit="1/m")
-    kedot_s_per_m: float = num(10.6, ge=0.0, unit="s/m")
-    kc_v: float = num(1.4, ge=0.0, unit="V")
-    edot_filter_hz: float = num(14.4, gt=0.0, unit="Hz")
+    kp_v_per_m: float = num(445.0, ge=0.0, unit="V/m")
+    ke_per_m: float = num(4.65e4, gt=0.0, unit="1/m")
+    kedot_s_per_m: float = num(42.6, ge=0.0, unit="s/m")
+    kc_v: float = num(4.0, ge=0.0, unit="V")
+    edot_filter_hz: float = num(194.0, gt=0.0, unit="Hz")
 
 
 @dataclass(frozen=True)

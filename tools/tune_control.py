@@ -26,6 +26,7 @@ import numpy as np
 
 from controller import closed_loop as cl
 from controller.config import RigConfig, load
+from controller.kinematics import Kinematics
 
 SPACES = {
     "fuzzy_mrac": {
@@ -58,6 +59,7 @@ class Scores:
     sine_reference_mm: float
     load_error_pct: float
     noisy_hold_u_rms_v: float
+    yaw_hold_u_mean_v: float
 
     def shortfall(self) -> float:
         """0 when every step floor is met, else the summed relative misses."""
@@ -68,6 +70,7 @@ class Scores:
             miss += max(0.0, m.steady_error_pct / 0.1 - 1.0)
         for a, b in ((self.up, self.down), (self.noisy_up, self.noisy_down)):
             miss += max(0.0, abs(a.settle_s - b.settle_s) / max(a.settle_s, b.settle_s) / 0.1 - 1)
+        miss += max(0.0, self.yaw_hold_u_mean_v / MAX_CHATTER_V - 1.0)
         return miss + max(0.0, self.noisy_hold_u_rms_v / MAX_CHATTER_V - 1.0)
 
     def cost(self, law: str) -> float:
@@ -85,6 +88,25 @@ def sine_reference(t_s: float, out: list[float]) -> None:
 def with_noise(config: RigConfig, sigma_v: float) -> RigConfig:
     params = replace(config.hal.params, sensor_noise_v=(sigma_v,) * 6)
     return replace(config, hal=replace(config.hal, params=params))
+
+
+def yaw_hold(config: RigConfig) -> float:
+    """Mean |u| (V) over the last second of holding a 0.5° yaw step on the coupled platform.
+
+    The platform's yaw mode is ~50 times heavier per leg than heave (upright legs), so a law
+    that is calm in heave can hold a yawed pose in a limit cycle with the valves busy.
+    """
+    kin = Kinematics(config.geometry)
+    pose = list(config.geometry.home.as_tuple())
+    pose[5] += math.radians(0.5)
+    target = kin.leg_outputs(pose)
+
+    def reference(t_s: float, out: list[float]) -> None:
+        for n in range(6):
+            out[n] = target[n] if t_s >= 0.2 else 0.0
+
+    trace = cl.run(config, reference, 3.0)
+    return float(np.abs(trace.u_v[trace.t_s >= 2.0]).mean())
 
 
 def step(config: RigConfig, size_m: float) -> tuple[cl.StepMetrics, float]:
@@ -106,6 +128,7 @@ def score(config: RigConfig) -> Scores:
         noisy_up=noisy_up,
         noisy_down=step(noisy, -0.01)[0],
         noisy_hold_u_rms_v=chatter,
+        yaw_hold_u_mean_v=yaw_hold(config),
         sine_model_mm=float(cl.tracking_error_m(sine, 1.0).max() * 1e3),
         sine_reference_mm=float(np.abs(sine.y_m[keep] - sine.r_m[keep]).max() * 1e3),
         load_error_pct=cl.step_metrics(loaded, 1.0, 0.0, 0.01)[0].steady_error_pct,
@@ -157,6 +180,9 @@ def report(law: str, gains: dict, s: Scores) -> str:
     )
     lines.append(f"  2000 N load, 10 mm step: steady error {s.load_error_pct:.4f} %")
     lines.append(f"  valve chatter holding with noise: u RMS {s.noisy_hold_u_rms_v:.3f} V")
+    lines.append(
+        f"  holding a 0.5° yaw on the coupled platform: mean |u| {s.yaw_hold_u_mean_v:.3f} V"
+    )
     lines.append(f"  floors missed by {s.shortfall():.3f} (0 = all met), cost {s.cost(law):.4f}")
     return "\n".join(lines)
 
