@@ -117,8 +117,12 @@ def _safe_outputs(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    """Run one benchmark; ``--config`` may also follow the benchmark's name."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config", default=args.config)
+    known, rest = pre.parse_known_args(args.rest)
     module = importlib.import_module(BENCHES[args.which])
-    return module.run(args.config, list(args.rest))
+    return module.run(known.config, rest)
 
 
 def summary(config: RigConfig) -> str:

@@ -167,7 +167,7 @@ class LoopConfig:
     rt_priority: int = num(80, ge=1, le=99)
     cpu: int | None = None
     require_realtime: bool = False
-    spin_s: float = num(100e-6, ge=0.0, le=1e-3, unit="s", doc="busy-wait before each deadline")
+    spin_s: float = num(300e-6, ge=0.0, le=1e-3, unit="s", doc="busy-wait before each deadline")
     overrun_fault_count: int = num(5, ge=1, le=1000, doc="consecutive overruns that fault")
 
     @property
