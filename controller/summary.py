@@ -32,6 +32,7 @@ class ChannelError:
     rms_mm: float
     max_mm: float
     model_max_mm: float
+    model_rms_mm: float
 
 
 class TelemetrySummary:
@@ -41,6 +42,7 @@ class TelemetrySummary:
         self.rows = 0
         self.tracked_rows = 0
         self._sum_sq = np.zeros(shm.N_LEGS)
+        self._model_sum_sq = np.zeros(shm.N_LEGS)
         self._max = np.zeros(shm.N_LEGS)
         self._model_max = np.zeros(shm.N_LEGS)
         self._wake = np.zeros(HIST_BINS, dtype=np.int64)
@@ -61,18 +63,23 @@ class TelemetrySummary:
         e_model = tracked[:, shm.COL_YM : shm.COL_YM + shm.N_LEGS] - y
         self.tracked_rows += len(tracked)
         self._sum_sq += np.sum(e * e, axis=0)
+        self._model_sum_sq += np.sum(e_model * e_model, axis=0)
         self._max = np.maximum(self._max, np.max(np.abs(e), axis=0))
         self._model_max = np.maximum(self._model_max, np.max(np.abs(e_model), axis=0))
 
     def tracking(self) -> list[ChannelError]:
-        """Per-channel RMS and max of r − y and max of y_m − y (mm); empty if never engaged."""
+        """Per-channel RMS and max of r − y and of y_m − y (mm); empty if never engaged."""
         if self.tracked_rows == 0:
             return []
         rms = np.sqrt(self._sum_sq / self.tracked_rows) * 1e3
+        model_rms = np.sqrt(self._model_sum_sq / self.tracked_rows) * 1e3
         return [
-            ChannelError(n + 1, float(rms[n]), self._max[n] * 1e3, self._model_max[n] * 1e3)
+            ChannelError(
+                n + 1, float(rms[n]), self._max[n] * 1e3, self._model_max[n] * 1e3,
+                float(model_rms[n]),
+            )
             for n in range(shm.N_LEGS)
-        ]
+        ]  # fmt: skip
 
     def timing_us(self) -> dict[str, float]:
         """Wake latency and tick compute p50/p99 (µs, upper bin edge) over every row."""
@@ -105,10 +112,12 @@ def format_report(
     lines = [title]
     errors = summary.tracking()
     if errors:
-        lines.append(f"tracking error over {summary.tracked_rows} engaged ticks (r - y, mm):")
-        lines.append("  leg    rms     max   model max")
+        lines.append(f"tracking over {summary.tracked_rows} engaged ticks, mm:")
+        lines.append("  leg   y_m - y (the law's error)   r - y (with the model's lag)")
+        lines.append("            rms       max               rms       max")
         lines += [
-            f"  {e.channel:>3} {e.rms_mm:>6.3f} {e.max_mm:>7.3f} {e.model_max_mm:>9.3f}"
+            f"  {e.channel:>3} {e.model_rms_mm:>9.3f} {e.model_max_mm:>9.3f}"
+            f"         {e.rms_mm:>9.3f} {e.max_mm:>9.3f}"
             for e in errors
         ]
     else:

@@ -187,7 +187,7 @@ def test_run_engages_plays_parks_and_prints_the_summary(daemons: Callable[..., D
     assert states[-2:] == ["PARKING", "READY"]
     assert [r["motion"] for r in d.events("motion_started")] == ["demo"]
     report = "".join(d.text)
-    assert "tracking error over" in report
+    assert "tracking over" in report
     assert report.count("\n    ") >= 6  # one row per leg
     assert "ticks" in report
     assert "compute p50" in report
