@@ -26,22 +26,14 @@ import numpy as np
 from controller.benchtools import time_calls, timing_line
 from controller.config import RigConfig, load
 from controller.kinematics import Kinematics
+from controller.motions import MOTION_NAMES
 from hal.sim import SimBackend
 from hal.sim_cylinder import discretise
 from hal.sim_linalg import spd_solve
 
 STEP_FLOOR_US = 100.0
 SPEED_FLOOR = 5.0
-PAPER_MOTIONS = (
-    "yaw_20deg_0.5hz",
-    "yaw_20deg_0.25hz",
-    "sine_50mm_0.25hz",
-    "leg1_sine_30mm_0.5hz",
-    "leg1_sine_10mm_2hz",
-    "step_10mm",
-    "leg1_square_10mm",
-    "demo",
-)
+PAPER_MOTIONS = MOTION_NAMES
 
 
 @dataclass(frozen=True)
