@@ -83,6 +83,48 @@ def _child(
         shared.close()
 
 
+def _bare_child(config_path: str, seconds: float, busy_us: float, conn: Any) -> None:
+    """The machine alone: the same real-time set-up and clock, a busy wait for the tick.
+
+    No backend, law or shared memory: misses here are the machine's, not the loop's.
+    """
+    from controller import rt
+    from controller.config import load
+    from controller.loop import RealClock
+
+    config = load(config_path)
+    rt.enter_realtime(config.loop)
+    clock = RealClock(config.loop.spin_s)
+    period, busy = round(config.loop.period_s * 1e9), round(busy_us * 1e3)
+    now, misses, worst = time.monotonic_ns, 0, 0
+    deadline = now() + period
+    for _ in range(round(seconds * 1e9 / period)):
+        clock.wait_until(deadline)
+        start = now()
+        worst = max(worst, start - deadline)
+        while now() - start < busy:
+            pass
+        deadline += period
+        end = now()
+        if end >= deadline:
+            skipped = (end - deadline) // period + 1
+            misses += skipped
+            deadline += skipped * period
+    rt.thaw_gc()
+    conn.send((misses, worst / 1e3))
+
+
+def _bare(config_path: str, seconds: float, busy_us: float) -> tuple[int, float]:
+    """(missed deadlines, worst wake latency µs) of :func:`_bare_child` in a child process."""
+    ctx = multiprocessing.get_context("spawn")
+    here, there = ctx.Pipe()
+    proc = ctx.Process(target=_bare_child, args=(config_path, seconds, busy_us, there))
+    proc.start()
+    result = here.recv()
+    proc.join()
+    return result
+
+
 def _cpu_jiffies() -> tuple[int, int, int] | None:
     """(busy, idle, steal) jiffies of all CPUs from /proc/stat, or None off Linux."""
     try:
@@ -180,6 +222,8 @@ def run(config_path: str, argv: list[str]) -> int:
     parser.add_argument("--seconds", type=float, default=60.0, help="real-time run (s)")
     parser.add_argument("--baseline-seconds", type=float, default=10.0, help="baseline (s)")
     parser.add_argument("--spin-us", type=float, help="override loop.spin_s (µs)")
+    parser.add_argument("--bare-seconds", type=float, default=0.0,
+                        help="also run the machine alone for S s (no stewartd code)")  # fmt: skip
     args = parser.parse_args(argv)
     try:
         config = load(config_path)
@@ -191,4 +235,11 @@ def run(config_path: str, argv: list[str]) -> int:
     real, notes = _measure(config_path, args.seconds, realtime=True, spin_s=spin_s)
     spin_us = (config.loop.spin_s if spin_s is None else spin_s) * 1e6
     ok = report(base, real, args.seconds, config.loop.rate_hz, spin_us, notes)
+    if args.bare_seconds > 0:
+        busy_us = real["compute_us"]["p50"] + real["stages"]["write"]["mean_us"]
+        misses, worst_us = _bare(config_path, args.bare_seconds, busy_us)
+        print(
+            f"  machine alone ({args.bare_seconds:g} s, same set-up, {busy_us:.0f} µs busy wait "
+            f"a tick, no stewartd code): {misses} missed deadlines, worst wake {worst_us:.0f} µs"
+        )
     return 0 if ok else 1
