@@ -443,7 +443,9 @@ class _Companion:
         cause = f"signal {_name(signal.Signals, -code)}" if code < 0 else f"exit code {code}"
         self._drain()
         if not self.ready_sent:
-            self.fault_text = f"the loop failed to start ({cause}; its messages are logged)"
+            messages = self.shared.read_messages()
+            why = messages[-1].splitlines()[0].removeprefix("loop: ") if messages else "see the log"
+            self.fault_text = f"the loop failed to start ({cause}): {why}"
             self.log.error("loop_start_failed", detail=f"loop process ended ({cause})")
             null_valves(self.config, self.log, reason="loop failed to start")
             raise _StartFailedError
