@@ -100,3 +100,21 @@ def test_runs_are_deterministic() -> None:
     a = cl.run(FUZZY, cl.step_reference(STEP_AT_S, 0.0, 0.01), 0.5)
     b = cl.run(FUZZY, cl.step_reference(STEP_AT_S, 0.0, 0.01), 0.5)
     assert np.array_equal(a.y_m, b.y_m) and np.array_equal(a.u_v, b.u_v)
+
+
+@pytest.mark.parametrize("config", [FUZZY, PID], ids=["fuzzy_mrac", "pid"])
+def test_holding_a_yawed_pose_on_the_coupled_platform_keeps_the_valves_quiet(config) -> None:
+    """The heavy yaw mode of the upright legs must not ring (a first tuning held it at 4 V)."""
+    from controller.kinematics import Kinematics
+
+    pose = list(config.geometry.home.as_tuple())
+    pose[5] += math.radians(0.5)
+    target = Kinematics(config.geometry).leg_outputs(pose)
+
+    def reference(t_s: float, out: list[float]) -> None:
+        for n in range(6):
+            out[n] = target[n] if t_s >= 0.2 else 0.0
+
+    trace = cl.run(config, reference, 3.0)
+    assert np.abs(trace.u_v[trace.t_s >= 2.0]).mean() < 0.3
+    assert cl.tracking_error_m(trace, 2.0).max() < 0.2e-3
