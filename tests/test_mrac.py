@@ -1,7 +1,6 @@
 """Six fuzzy MRAC channels: u = sat(Kp·(r − y) + Kc·f(Ke·e, Kė·ė)) (PAPER §4–5)."""
 
 import math
-import tracemalloc
 from dataclasses import replace
 from pathlib import Path
 
@@ -12,6 +11,8 @@ from controller.fuzzy import CompiledFis, load_tables, reference_eval
 from controller.law import make_channels
 from controller.mrac import FuzzyMracChannels, lowpass_alpha
 from controller.refmodel import discretise
+
+from simrig import allocations
 
 CONFIG = Path(__file__).parents[1] / "config" / "sim.yaml"
 T = 1e-3
@@ -127,27 +128,17 @@ def test_update_allocates_nothing_in_steady_state(law_name: str) -> None:
     law = make_channels(config)
     law.reset([0.0] * 6)
     r, y, u = [0.0] * 6, [0.0] * 6, [0.0] * 6
-    tracemalloc.start()
-    try:
-        for k in range(1000):  # warm-up under tracing: state floats and free lists settle
-            r[k % 6] = 0.01 * math.sin(k * 1e-3)
-            law.update(r, y, u)
-        transient = [0] * 10_000
-        base, _ = tracemalloc.get_traced_memory()
-        for k in range(10_000):
-            r[k % 6] = 0.01 * ((k % 997) / 997.0 - 0.5)
-            y[(k + 3) % 6] = 0.005 * ((k % 331) / 331.0 - 0.5)
-            now, _ = tracemalloc.get_traced_memory()
-            tracemalloc.reset_peak()
-            law.update(r, y, u)
-            transient[k] = tracemalloc.get_traced_memory()[1] - now
-        after, _ = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+
+    def prepare(k: int) -> None:
+        r[k % 6] = 0.01 * ((k % 997) / 997.0 - 0.5)
+        y[(k + 3) % 6] = 0.005 * ((k % 331) / 331.0 - 0.5)
+
+    retained, transient_p99 = allocations(
+        prepare, lambda: law.update(r, y, u), warmup=1000, count=10_000
+    )
     # Retained: one object kept per tick would be >= 240 kB; only CPython's float free list
     # (at most 100 × 24 B) may move. Transient: the channel loop's range iterator (48 B) and
     # nothing else on nearly every tick (a six-float list alone would be 104 B); the rare
     # excess is the interpreter refilling a free list.
-    assert after - base < 2400
-    transient.sort()
-    assert transient[int(0.99 * len(transient))] <= 48
+    assert retained < 2400
+    assert transient_p99 <= 48

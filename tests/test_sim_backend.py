@@ -7,26 +7,19 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from controller.config import HalConfig, ValveCalibration, load
+from controller.config import ValveCalibration, load
 from hal.base import HalInitializationError, Status
 from hal.registry import open_backend
 from hal.sim import SimBackend, SimParams
+
+from simrig import read_volts as read
+from simrig import sim_backend
 
 CONFIG = load("config/sim.yaml")
 
 
 def backend(config=CONFIG, **params) -> SimBackend:
-    base = config.hal.params
-    sim = SimBackend(replace(config, hal=HalConfig("sim", replace(base, **params))))
-    sim.open()
-    sim.enable()
-    return sim
-
-
-def read(sim: SimBackend) -> np.ndarray:
-    out = np.zeros(6)
-    assert sim.read(out) == Status.OK
-    return out
+    return sim_backend(config, **params)
 
 
 def test_sim_is_the_default_backend_of_the_default_rig():

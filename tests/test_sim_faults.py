@@ -2,32 +2,22 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
-from controller.config import ConfigError, HalConfig, load, load_text
-from hal.base import Status
+from controller.config import ConfigError, load, load_text
 from hal.sim import SimBackend
 from hal.sim_faults import Faults, FaultSpec
+
+from simrig import read_volts as read
+from simrig import sim_backend
 
 CONFIG = load("config/sim.yaml")
 LSB = 10.0 / 65535
 
 
 def backend(**params) -> SimBackend:
-    params = {"coupling": False, **params}
-    sim = SimBackend(replace(CONFIG, hal=HalConfig("sim", replace(CONFIG.hal.params, **params))))
-    sim.open()
-    sim.enable()
-    return sim
-
-
-def read(sim: SimBackend) -> np.ndarray:
-    out = np.zeros(6)
-    assert sim.read(out) == Status.OK
-    return out
+    return sim_backend(CONFIG, **{"coupling": False, **params})
 
 
 def speed(sim: SimBackend, valve: np.ndarray, seconds: float = 0.01) -> np.ndarray:

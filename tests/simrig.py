@@ -1,0 +1,56 @@
+"""Test helpers shared by the simulated-rig tests: an open, enabled SimBackend and a read."""
+
+from __future__ import annotations
+
+import tracemalloc
+from collections.abc import Callable
+from dataclasses import replace
+
+import numpy as np
+
+from controller.config import HalConfig, RigConfig
+from hal.base import Status
+from hal.sim import SimBackend
+
+
+def sim_backend(config: RigConfig, **params: object) -> SimBackend:
+    """A SimBackend of ``config`` with some ``hal.sim`` parameters replaced, opened, enabled."""
+    sim = SimBackend(replace(config, hal=HalConfig("sim", replace(config.hal.params, **params))))
+    sim.open()
+    sim.enable()
+    return sim
+
+
+def read_volts(sim: SimBackend) -> np.ndarray:
+    """The six sensor voltages now (and the read must succeed)."""
+    out = np.zeros(6)
+    assert sim.read(out) == Status.OK
+    return out
+
+
+def allocations(
+    prepare: Callable[[int], object], step: Callable[[], object], warmup: int, count: int
+) -> tuple[int, int]:
+    """(bytes retained over ``count`` steps, p99 bytes allocated transiently in one step).
+
+    Each round calls ``prepare(k)`` (new inputs, not measured) then ``step()`` (measured);
+    ``warmup`` rounds run under tracing first, so free lists and state settle.
+    """
+    tracemalloc.start()
+    try:
+        for k in range(warmup):
+            prepare(k)
+            step()
+        transient = [0] * count
+        base, _ = tracemalloc.get_traced_memory()
+        for k in range(count):
+            prepare(k)
+            now, _ = tracemalloc.get_traced_memory()
+            tracemalloc.reset_peak()
+            step()
+            transient[k] = tracemalloc.get_traced_memory()[1] - now
+        after, _ = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    transient.sort()
+    return after - base, transient[int(0.99 * count)]
