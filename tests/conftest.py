@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
 
 import pytest
@@ -22,6 +23,21 @@ def _private_runtime_dir(tmp_path_factory: pytest.TempPathFactory):
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("STEWARTD_RUNTIME_DIR", str(tmp_path_factory.mktemp("runtime")))
         yield
+
+
+@pytest.fixture(autouse=True)
+def _test_process_scheduling():
+    """The test process leaves every test with the scheduling it had: an in-process command
+    that makes itself real-time (``stewartd emulate daq``: SCHED_FIFO) must not pass that on
+    to the processes later tests start (a lockstep loop at SCHED_FIFO never yields its CPU and
+    starves everything of its priority and below, the test process included)."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    cpus = os.sched_getaffinity(0)
+    yield
+    if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
+        os.sched_setscheduler(0, policy, param)
+    if os.sched_getaffinity(0) != cpus:
+        os.sched_setaffinity(0, cpus)
 
 
 @pytest.fixture(scope="session")
