@@ -13,6 +13,7 @@ import re
 from pathlib import Path
 
 import pytest
+import yaml
 
 pytest.importorskip("playwright.sync_api", reason="playwright missing: pip install -e '.[test]'")
 
@@ -27,8 +28,15 @@ pytestmark = pytest.mark.skipif(missing_browser() is not None, reason=str(missin
 
 
 @pytest.mark.slow
-def test_the_console_bench_counts_overruns_with_and_without_the_page_drawing(capsys) -> None:
-    assert bench.run(str(SIM_YAML), ["--windows", str(WINDOWS), "--seconds", str(SECONDS)]) == 0
+def test_the_console_bench_counts_overruns_with_and_without_the_page_drawing(
+    capsys, tmp_path: Path
+) -> None:
+    # The fastest engage/park ramp allowed: the daemon parks at the end in 2 s, not 9.
+    data = yaml.safe_load(SIM_YAML.read_text())
+    data["motion"]["ramp_speed_m_s"] = 0.1
+    rig = tmp_path / "sim.yaml"
+    rig.write_text(yaml.safe_dump(data))
+    assert bench.run(str(rig), ["--windows", str(WINDOWS), "--seconds", str(SECONDS)]) == 0
     out = capsys.readouterr().out
     rows = re.findall(r"^\s+\d+\s+(with|without)\s+([\d.]+)\s+(\d+)\s+(\d+)\s+([\d.]+)", out, re.M)
     assert [r[0] for r in rows] == ["without", "with"] * (WINDOWS // 2)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -52,10 +53,30 @@ def trace_spread_mm(page, chart: str, series: int) -> float:
     )
 
 
+def page_shows_the_sine(page, rows_before: int, seconds: float) -> tuple[int, float, float]:
+    """(rows drawn, spread of leg 1's r, of leg 6's y in mm) once the page has drawn 75 rows
+    more and both traces swing by 10 mm, or after ``seconds``, whichever comes first (all
+    ``seconds`` when the screenshot is kept for the docs)."""
+    deadline = time.monotonic() + seconds
+    keep = bool(os.environ.get("STEWARTD_CONSOLE_SCREENSHOT"))
+    while True:
+        shown = (
+            page.evaluate("window.stewartConsole.rows"),
+            trace_spread_mm(page, "leg1", 1),
+            trace_spread_mm(page, "leg6", 3),
+        )
+        done = shown[0] - rows_before > 75 and min(shown[1:]) > 10.0
+        if time.monotonic() >= deadline or (done and not keep):
+            return shown
+        page.wait_for_timeout(100)
+
+
 def tolerant_rig(tmp_path: Path) -> Path:
-    """sim.yaml with overruns never faulting: the shared VM stalls for ms at a time (README)."""
+    """sim.yaml with overruns never faulting: the shared VM stalls for ms at a time (README);
+    and the fastest engage/park ramp allowed: parking in real time takes 2 s, not 9."""
     data = yaml.safe_load(SIM_YAML.read_text())
     data["loop"]["overrun_fault_ms"] = 1000.0
+    data["motion"]["ramp_speed_m_s"] = 0.1
     path = tmp_path / "sim-tolerant.yaml"
     path.write_text(yaml.safe_dump(data))
     return path
@@ -84,14 +105,15 @@ def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(
             timeout=10_000,
         )
         rows_before = page.evaluate("window.stewartConsole.rows")
-        page.wait_for_timeout(5000)
+        shown = page_shows_the_sine(page, rows_before, 5.0)
         shot = tmp_path / "console.png"
         page.screenshot(path=str(shot), full_page=True)
         if os.environ.get("STEWARTD_CONSOLE_SCREENSHOT"):
             shutil.copy(shot, os.environ["STEWARTD_CONSOLE_SCREENSHOT"])
-        assert page.evaluate("window.stewartConsole.rows") - rows_before > 75  # ~30 Hz
-        assert trace_spread_mm(page, "leg1", 1) > 10.0  # r of leg 1 swings (50 mm sine)
-        assert trace_spread_mm(page, "leg6", 3) > 10.0  # and y follows
+        rows, r_mm, y_mm = shown
+        assert rows - rows_before > 75  # ~30 Hz
+        assert r_mm > 10.0  # r of leg 1 swings (50 mm sine)
+        assert y_mm > 10.0  # and y follows
 
         page.click("#btn-estop")
         wait_state(page, "FAULT", timeout_s=5)

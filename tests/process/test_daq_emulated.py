@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -122,10 +123,13 @@ def test_the_emulated_watchdog_cuts_the_hydraulics_when_the_heartbeat_stops(lock
 
 
 def _rig_file(tmp_path) -> str:
-    """config/daq-emulated.yaml with its cards in ``tmp_path`` and the library built."""
+    """config/daq-emulated.yaml with its cards in ``tmp_path`` and the library built; the
+    fastest engage/park ramp allowed (parking in real time takes 2 s, not 9)."""
     text = DAQ_EMULATED_YAML.read_text()
     text = text.replace("build/libcomedi_emu.so", str(emulator_library()))
     text = text.replace("/dev/shm/stewartd-daq-", f"{tmp_path}/card-")
+    text, ramps = re.subn(r"^(\s*ramp_speed_m_s:)[^#\n]*", r"\g<1> 0.1 ", text, flags=re.M)
+    assert ramps == 1
     path = tmp_path / "daq-emulated.yaml"
     path.write_text(text)
     return str(path)

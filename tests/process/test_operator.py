@@ -2,7 +2,9 @@
 
 A real ``stewartd run --service`` subprocess (lockstep unless pacing matters) with its socket
 in a temporary directory (``$STEWARTD_SOCKET``); requests go through ``stewartctl``'s client
-or its command line.
+or its command line. Each test that engages starts its own daemon (the law adapts while
+engaged, and a fresh daemon starts from the rig file's seeds); the tests that stay in READY
+share one, its log read from the start of each test.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import contextlib
 import gzip
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -26,7 +29,7 @@ import pytest
 from controller.companion.recorder import read_recording
 from controller.companion.stream import encode_frame
 from controller.config.load import load
-from controller.ctl import Client
+from controller.ctl import Client, UnreachableError
 from controller.ipc.protocol import COL_TICK, COL_TRUE_STROKE, TELEMETRY_COLUMNS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -43,6 +46,7 @@ class Rig:
         self.env = {**os.environ, "STEWARTD_SOCKET": str(self.socket)}
         self.log_path = tmp / "daemon.log"
         self.log = open(self.log_path, "w")  # noqa: SIM115
+        self.mark = 0  # records() reads the log from this line on
         self.proc = subprocess.Popen(
             [*CLI, "run", "--service", "--config", config, *args],
             cwd=ROOT,
@@ -64,8 +68,15 @@ class Rig:
             raise
 
     def kill(self) -> None:
-        """The daemon and its loop process, whatever state they are in (test clean-up)."""
+        """The daemon and its loop process, whatever state they are in (test clean-up).
+
+        An e-stop first, so SIGTERM ends it at once instead of parking (9 s of ramp).
+        """
         if self.proc.poll() is None:
+            with contextlib.suppress(UnreachableError):
+                estop = Client(self.socket, timeout_s=5)
+                estop.request("estop")
+                estop.close()
             self.proc.send_signal(signal.SIGTERM)
             try:
                 self.proc.wait(30)
@@ -96,7 +107,7 @@ class Rig:
 
     def records(self) -> list[dict[str, Any]]:
         out = []
-        for line in self.log_path.read_text().splitlines():
+        for line in self.log_path.read_text().splitlines()[self.mark :]:
             with contextlib.suppress(json.JSONDecodeError):
                 out.append(json.loads(line))
         return out
@@ -110,12 +121,44 @@ class Rig:
         return code
 
 
+def another_rig(tmp_path: Path, extra: str = "") -> str:
+    """config/sim.yaml under another rig name (and with ``extra`` YAML): its own rig lock, so
+    its daemon may run beside the shared one of :func:`ready_rig`."""
+    text, count = re.subn(r"^name: .*$", "name: another rig", Path(SIM).read_text(), flags=re.M)
+    assert count == 1
+    path = tmp_path / "rig.yaml"
+    path.write_text(text + extra)
+    return str(path)
+
+
 @pytest.fixture
 def rig(tmp_path: Path) -> Iterator[Rig]:
-    r = Rig(tmp_path, "--lockstep")
+    r = Rig(tmp_path, "--lockstep", config=another_rig(tmp_path))
     yield r
     r.client.close()
     r.kill()
+
+
+@pytest.fixture(scope="module")
+def _shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    r = Rig(tmp_path_factory.mktemp("operator"), "--lockstep")
+    yield r
+    r.client.close()
+    r.kill()
+
+
+@pytest.fixture
+def ready_rig(_shared_rig: Rig) -> Rig:
+    """The module's daemon of config/sim.yaml, for tests that never engage: READY (a test's
+    e-stop acknowledged), its log read from here on."""
+    r = _shared_rig
+    if r.status()["state"] == "FAULT":
+        r.ok("ack")
+    r.wait_state("READY", timeout_s=10)
+    r.mark = 0
+    assert not [x for x in r.records() if x["event"] == "command" and x["command"] == "ENGAGE"]
+    r.mark = len(r.log_path.read_text().splitlines())
+    return r
 
 
 def test_engage_play_estop_ack_park_through_the_socket(rig: Rig):
@@ -139,7 +182,8 @@ def test_engage_play_estop_ack_park_through_the_socket(rig: Rig):
     assert all(c["peer_pid"] == os.getpid() for c in commands)
 
 
-def test_a_command_the_state_does_not_allow_is_refused_and_changes_nothing(rig: Rig):
+def test_a_command_the_state_does_not_allow_is_refused_and_changes_nothing(ready_rig: Rig):
+    rig = ready_rig
     reply = rig.ask("play", motion="demo")
     assert reply["error"]["code"] == "wrong_state"
     assert "ENGAGED" in reply["error"]["message"]
@@ -147,7 +191,8 @@ def test_a_command_the_state_does_not_allow_is_refused_and_changes_nothing(rig: 
     assert rig.status()["state"] == "READY"
 
 
-def test_estop_works_in_ready_too(rig: Rig):
+def test_estop_works_in_ready_too(ready_rig: Rig):
+    rig = ready_rig
     rig.ok("estop")
     assert rig.wait_state("FAULT")["fault"]["name"] == "ESTOP"
 
@@ -212,7 +257,8 @@ def test_record_start_and_stop_write_every_tick_with_the_sim_truth(rig: Rig, tmp
     assert rig.ask("record", action="stop")["error"]["code"] == "wrong_state"
 
 
-def test_a_subscriber_receives_telemetry_at_about_its_rate(rig: Rig):
+def test_a_subscriber_receives_telemetry_at_about_its_rate(ready_rig: Rig):
+    rig = ready_rig
     sub = Client(rig.socket, timeout_s=10)
     try:
         assert sub.request("subscribe", rate_hz=50)["result"]["rate_hz"] == 50
@@ -226,7 +272,8 @@ def test_a_subscriber_receives_telemetry_at_about_its_rate(rig: Rig):
         sub.close()
 
 
-def test_stewartctl_prints_status_for_people_and_json_for_scripts(rig: Rig):
+def test_stewartctl_prints_status_for_people_and_json_for_scripts(ready_rig: Rig):
+    rig = ready_rig
     human = subprocess.run([*CTL, "status"], env=rig.env, capture_output=True, text=True)
     assert human.returncode == 0 and "READY" in human.stdout and "leg" in human.stdout
     js = subprocess.run([*CTL, "--json", "status"], env=rig.env, capture_output=True, text=True)
@@ -241,7 +288,10 @@ def test_stewartctl_without_a_daemon_says_where_it_looked(tmp_path: Path):
     assert done.returncode == 3 and "none.sock" in done.stderr
 
 
-def test_a_second_daemon_on_the_same_rig_and_socket_refuses_to_start_naming_the_first(rig: Rig):
+def test_a_second_daemon_on_the_same_rig_and_socket_refuses_to_start_naming_the_first(
+    ready_rig: Rig,
+):
+    rig = ready_rig
     second = subprocess.run(
         [*CLI, "run", "--service", "--lockstep", "--config", SIM],
         env=rig.env, capture_output=True, text=True, timeout=60,
@@ -273,9 +323,8 @@ def test_a_csv_motion_file_plays_through_the_socket_and_a_bad_one_is_refused_wit
 
 
 def test_streaming_is_enabled_by_the_socket_counts_frames_and_times_out(tmp_path: Path):
-    config = tmp_path / "rig.yaml"
-    config.write_text(Path(SIM).read_text() + "\nstream: {port: 0, timeout_s: 0.2}\n")
-    rig = Rig(tmp_path, "--lockstep", config=str(config))
+    config = another_rig(tmp_path, "\nstream: {port: 0, timeout_s: 0.2}\n")
+    rig = Rig(tmp_path, "--lockstep", config=config)
     try:
         assert rig.ask("stream", enable=True)["error"]["code"] == "wrong_state"
         rig.ok("engage")

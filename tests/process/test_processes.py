@@ -195,7 +195,8 @@ def test_a_duration_longer_than_the_motion_repeats_it(daemons: Callable[..., Dae
 def test_when_the_companion_dies_the_loop_parks_logs_its_exit_on_stderr_and_exits_with_it(
     daemons: Callable[..., Daemon],
 ) -> None:
-    d = daemons("--config", SIM, "--motion", "none")
+    # Lockstep: the same parent check, without 9 s of parking in real time.
+    d = daemons("--config", SIM, "--motion", "none", "--lockstep")
     d.wait_state("ENGAGED")
     loop_pid = d.loop_pid()
     d.proc.kill()
