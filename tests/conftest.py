@@ -18,10 +18,13 @@ SIM_YAML = ROOT / "config" / "sim.yaml"
 
 @pytest.fixture(scope="session", autouse=True)
 def _private_runtime_dir(tmp_path_factory: pytest.TempPathFactory):
-    """Rig locks in a directory of this test session only: two test runs on one machine (or a
-    daemon running beside them) never see each other's locks."""
+    """Rig locks and the default command socket in directories of this test session only: two
+    test runs on one machine (or a daemon running beside them) never see each other's locks,
+    nor refuse to start because the other serves /tmp/stewartd-<uid>/control.sock."""
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("STEWARTD_RUNTIME_DIR", str(tmp_path_factory.mktemp("runtime")))
+        mp.setenv("XDG_RUNTIME_DIR", str(tmp_path_factory.mktemp("xdg_runtime")))
+        mp.delenv("RUNTIME_DIRECTORY", raising=False)
         yield
 
 
