@@ -19,6 +19,9 @@ test: $(STAMP) comedilib daq-emulator
 	tools/install-test-deps.sh
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	@# Bytecode for our modules once: every daemon, loop process and CLI the tests start would
+	@# compile them again where PYTHONDONTWRITEBYTECODE is set (this machine's environment).
+	$(BIN)/python -m compileall -q controller hal
 	$(BIN)/python -m pytest
 
 # comedilib for the DAQ backend's tests (apt-get as root, when missing; quiet otherwise).
