@@ -75,6 +75,8 @@ controller:
     feedforward_lead_s: 0.006   # w = ẏ_m + τ_ff·ÿ_m: leads the valve, delay and fluid lag
     prefilter: true             # r̃ = Gm⁻¹ on the feasible part of r, so y_m ≈ r
     prefilter_accel_max_m_s2: 2.0
+    prefilter_speed_filter_hz: 30.0   # ṙ and r̈ low-passed: a host stream slower than the
+    prefilter_accel_filter_hz: 10.0   # loop is not differentiated into valve steps
     kff_extend_v_s_per_m: 93.3  # seed of k⁺: Ap1/Ku (PAPER Table 1)
     kff_retract_v_s_per_m: 47.6 # seed of k⁻: Ap2/Ku
     kff_bounds_ratio: [0.4, 2.5]  # projection: k± within these multiples of the seeds

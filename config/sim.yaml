@@ -73,6 +73,8 @@ controller:
     feedforward_lead_s: 0.006   # w = ẏ_m + τ_ff·ÿ_m: leads the valve, delay and fluid lag
     prefilter: true             # r̃ = Gm⁻¹ on the feasible part of r, so y_m ≈ r
     prefilter_accel_max_m_s2: 2.0
+    prefilter_speed_filter_hz: 30.0   # ṙ and r̈ low-passed: a host stream slower than the
+    prefilter_accel_filter_hz: 10.0   # loop is not differentiated into valve steps
     kff_extend_v_s_per_m: 93.3  # seed of k⁺: Ap1/Ku (PAPER Table 1)
     kff_retract_v_s_per_m: 47.6 # seed of k⁻: Ap2/Ku
     kff_bounds_ratio: [0.4, 2.5]  # projection: k± within these multiples of the seeds
@@ -104,7 +106,8 @@ hal:
     coupling: true         # false: six independent paper cylinders (single-channel studies)
     initial_stroke_m: 0.0  # legs at rest here on open()
     sensor_noise_v: 0.0005 # Gaussian noise σ per channel, V (0.5 mV ≈ 14 µm)
-    adc_bits: 12           # the DAQ example card (PCI-1710): 12-bit A/D, 68 µm a count
+    adc_bits: 16           # 16-bit A/D, 4.3 µm a count; the DAQ example card (PCI-1710) is
+                           # 12-bit, 68 µm a count: `bench robustness`'s "12-bit sensors" row
     delay_ticks: 1         # write → effect: one period (synchronous fieldbus / D/A at SYNC)
     cylinder:              # PAPER Table 1, SI units
       ku_m3_per_v_s: 2.10e-5

@@ -13,7 +13,8 @@ Deterministic, so the floors are correctness checks, not timings. Rows:
 - robustness, default gains, each change alone: valve gain ×0.6 and ×1.5, leakage Kc ×3,
   bulk modulus ×0.5, payload ×1.5, noise ×5, 2 ticks of delay, valve bandwidth halved,
   12-bit sensors: valve ripple while holding (u RMS about its mean), step settling and
-  steady error, sine max |y − r| (30 mm with valve gain ×0.6);
+  steady error (< 0.1 %; on the 12-bit row within one A/D count, 68 µm, of both the reading
+  and the true stroke, as the issue counts it), sine max |y − r| (30 mm with valve gain ×0.6);
 - adaptation: valve gain ×0.6 from mid-motion (30 mm / 0.25 Hz sine), |y − y_m| 2 s later;
   random feasible motion with noise (``--minutes``), every adaptive parameter in its bounds.
 
@@ -44,6 +45,8 @@ LAWS = ("fuzzy_mrac", "paper", "pid")
 STEP_M = 0.01
 STEP_AT_S = 0.1
 HOLD_S = 2.0
+QUANTISED_ROW = "12-bit sensors"
+"""The DAQ example card's A/D (PCI-1710): its steady-error floor is one count (68 µm)."""
 
 
 @dataclass(frozen=True)
@@ -109,7 +112,7 @@ def variants(config: RigConfig) -> dict[str, tuple[RigConfig, Callable | None, f
             None,
             0.05,
         ),
-        "12-bit sensors": (_sim(config, adc_bits=12), None, 0.05),
+        QUANTISED_ROW: (_sim(config, adc_bits=12), None, 0.05),
     }
 
 
@@ -161,9 +164,11 @@ def step_checks(config: RigConfig, setup: Callable | None, row: str, nominal: bo
     out.append(Check(row, "step settling (2 %)", worst["settle"], settle_max, "s"))
     if nominal:
         out.append(Check(row, "step overshoot", worst["over"], 2.0, "%"))
+    lsb_mm = _lsb_m(config) * 1e3
+    if row == QUANTISED_ROW:  # the issue's floor for this row: within one A/D count
+        error_max = lsb_mm / (STEP_M * 1e3) * 100.0
     out.append(Check(row, "step steady error (measured y)", worst["err"], error_max, "%"))
-    lsb = _lsb_m(config)
-    limit = lsb * 1e3 if row == "12-bit sensors" else math.inf
+    limit = lsb_mm if row == QUANTISED_ROW else math.inf
     out.append(Check(row, "step steady error (true stroke)", worst["true"] * 1e3, limit, "mm"))
     out.append(Check(row, "valve ripple holding (u RMS)", worst["rip"], 0.5, "V"))
     return out

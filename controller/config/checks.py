@@ -108,12 +108,15 @@ def _filters(config: RigConfig) -> list[Problem]:
     g = config.controller
     for law, key, channels in (
         ("fuzzy_mrac", "edot_filter_hz", g.fuzzy_mrac_channels),
+        ("fuzzy_mrac", "error_filter_hz", g.fuzzy_mrac_channels),
+        ("fuzzy_mrac", "prefilter_speed_filter_hz", g.fuzzy_mrac_channels),
+        ("fuzzy_mrac", "prefilter_accel_filter_hz", g.fuzzy_mrac_channels),
         ("paper", "edot_filter_hz", g.paper_channels),
         ("pid", "d_filter_hz", g.pid_channels),
     ):
         for ch, gains in enumerate(channels, start=1):
             value = getattr(gains, key)
-            if value < nyquist:
+            if value < nyquist:  # 0 (error_filter_hz: no filter) passes too
                 continue
             over = g.channel_overrides.get(ch)
             overridden = over is not None and key in getattr(over, law)

@@ -309,6 +309,11 @@ class FuzzyMracGains:
         2e-4, gt=0.0, le=0.01, unit="m", doc="|e| where the two rules weigh equally",
         why="beyond 10 mm the large-error rule would never act inside the tracking limit",
     )  # fmt: skip
+    error_filter_hz: float = num(
+        0.0, ge=0.0, le=NYQUIST_MAX_HZ, unit="Hz",
+        doc="corner of the low-pass on e that the two feedback rules see (0: none)",
+        why=_WHY_FILTER,
+    )  # fmt: skip
     kd_v_s_per_m: float = num(
         20.0, ge=0.0, le=1e4, unit="V·s/m", doc="feedback on ė",
         why="at 1e4 V·s/m an error rate of 1 mm/s alone is the full 10 V",
@@ -320,6 +325,14 @@ class FuzzyMracGains:
     feedforward_lead_s: float = num(0.006, ge=0.0, le=0.1, unit="s", doc="τ_ff")
     prefilter: bool = True
     prefilter_accel_max_m_s2: float = num(2.0, gt=0.0, le=100.0, unit="m/s²", doc="bound on r̈")
+    prefilter_speed_filter_hz: float = num(
+        30.0, gt=0.0, le=NYQUIST_MAX_HZ, unit="Hz", doc="corner of the two-stage ṙ low-pass",
+        why=_WHY_FILTER,
+    )  # fmt: skip
+    prefilter_accel_filter_hz: float = num(
+        10.0, gt=0.0, le=NYQUIST_MAX_HZ, unit="Hz", doc="corner of the r̈ low-pass",
+        why=_WHY_FILTER,
+    )  # fmt: skip
     kff_extend_v_s_per_m: float = num(
         93.3, gt=0.0, le=1e4, unit="V·s/m", doc="seed of k⁺ (Ap1/Ku)", why=_WHY_KFF
     )

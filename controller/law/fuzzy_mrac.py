@@ -3,8 +3,12 @@
 Per channel, at tick k (r the leg reference, y the measured leg output, m; T the period;
 the equations, the Lyapunov argument and the margins are in docs/control.md):
 
-    prefilter  ṙ_c = clip((r − r⁻)/T, −v_ret, v_ext),  r̈_c = clip((ṙ_c − ṙ_c⁻)/T, ±a_max)
-               r̃ = r + (2ζ/ωn)·ṙ_c + r̈_c/ωn²        (Gm⁻¹ on the feasible part of r)
+    prefilter  ṙ_c = clip(L_v²·(r − r⁻)/T, −v_ret, v_ext),  r̈_c = clip(L_a·(ṙ_c − ṙ_c⁻)/T, ±a_max)
+               r̃ = r + (2ζ/ωn)·(ṙ_c + τ_v·r̈_c) + r̈_c/ωn²   (Gm⁻¹ on the feasible part of r)
+               (L_v: a first-order low-pass at ``prefilter_speed_filter_hz``, twice; L_a: one
+               at ``prefilter_accel_filter_hz``; τ_v: L_v²'s group delay, led back through
+               r̈_c. A setpoint staircase, such as a host stream slower than the loop, is not
+               differentiated into valve steps)
     model      y_m, ẏ_m from Gm driven by r̃ (the one :class:`RefModel`), ÿ_m = ωn²(r̃ − y_m)
                − 2ζωn·ẏ_m; so y_m ≈ r wherever r is a motion the legs can follow
     error      e = y_m − y,  ė_f: the filtered difference of e (corner ``edot_filter_hz``)
@@ -90,9 +94,18 @@ class FuzzyMracChannels:
         self.inv_far = [1.0 / g.far_error_m for g in gains]
         self.kd = [g.kd_v_s_per_m for g in gains]
         self.alpha = [lowpass_alpha(g.edot_filter_hz, period_s) for g in gains]
+        self.alpha_p = [
+            lowpass_alpha(g.error_filter_hz, period_s) if g.error_filter_hz else 1.0 for g in gains
+        ]
         self.lead = [g.feedforward_lead_s for g in gains]
         self.prefilter = [g.prefilter for g in gains]
         self.a_max = [g.prefilter_accel_max_m_s2 for g in gains]
+        self.alpha_v = [lowpass_alpha(g.prefilter_speed_filter_hz, period_s) for g in gains]
+        self.alpha_a = [lowpass_alpha(g.prefilter_accel_filter_hz, period_s) for g in gains]
+        # the ṙ filter's group delay (two stages and the half tick of the difference), led
+        # back through r̈: r̃ = r + c1·(ṙ_c + τ_v·r̈_c) + c2·r̈_c
+        tau_v = [period_s * (2.0 * (1.0 - a) / a + 0.5) for a in self.alpha_v]
+        self.c_acc = [self.c1 * t + self.c2 for t in tau_v]
         self.g_ff_t = [g.gamma_ff * period_s for g in gains]
         self.g_b_t = [g.gamma_bias * period_s for g in gains]
         self.inv_wb = [1.0 / g.bias_speed_m_s for g in gains]
@@ -109,9 +122,13 @@ class FuzzyMracChannels:
         self.limit = [float(v) for v in limit_v]
         self.ym_m = [0.0] * N_CHANNELS
         self.e_m = [0.0] * N_CHANNELS
+        self.e_filtered_m = [0.0] * N_CHANNELS
         self.edot_m_s = [0.0] * N_CHANNELS
         self.r_prev_m = [0.0] * N_CHANNELS
         self.rdot_prev_m_s = [0.0] * N_CHANNELS
+        self.rdot1_m_s = [0.0] * N_CHANNELS
+        self.rdot2_m_s = [0.0] * N_CHANNELS
+        self.rddot_m_s2 = [0.0] * N_CHANNELS
         self.r_model_m = [0.0] * N_CHANNELS
         self.w_m_s = [0.0] * N_CHANNELS
         self.frozen = True
@@ -138,6 +155,8 @@ class FuzzyMracChannels:
         for n in _CHANNELS:
             self.ym_m[n] = self.r_prev_m[n] = float(y_m[n])
             self.e_m[n] = self.edot_m_s[n] = self.rdot_prev_m_s[n] = self.w_m_s[n] = 0.0
+            self.e_filtered_m[n] = 0.0
+            self.rdot1_m_s[n] = self.rdot2_m_s[n] = self.rddot_m_s2[n] = 0.0
             self.theta[n][:] = self.theta0[n]
 
     def seeds(self) -> tuple[AdaptationSeed, ...]:
@@ -163,21 +182,30 @@ class FuzzyMracChannels:
     ) -> None:
         """One tick of all six channels; writes the saturated valve commands (V). RT safe."""
         inv_t = 1.0 / self.period_s
-        c1, c2, wn2, tzw = self.c1, self.c2, self.wn2, self.two_zeta_wn
+        c1, c_acc, wn2, tzw = self.c1, self.c_acc, self.wn2, self.two_zeta_wn
         v_ext, v_ret = self.v_ext, -self.v_ret
         rp, rdp, rm, w_out = self.r_prev_m, self.rdot_prev_m_s, self.r_model_m, self.w_m_s
         model_y, model_v = self.model.y_m, self.model.v_m_s
         prefilter, a_max, lead = self.prefilter, self.a_max, self.lead
+        av, aa, rd1, rd2, rdd_f = (
+            self.alpha_v,
+            self.alpha_a,
+            self.rdot1_m_s,
+            self.rdot2_m_s,
+            self.rddot_m_s2,
+        )
         for n in _CHANNELS:
             r = r_m[n]
             if prefilter[n]:
-                rd = (r - rp[n]) * inv_t
+                a = av[n]
+                rd = rd1[n] = rd1[n] + a * ((r - rp[n]) * inv_t - rd1[n])
+                rd = rd2[n] = rd2[n] + a * (rd - rd2[n])
                 rd = v_ext if rd > v_ext else (v_ret if rd < v_ret else rd)
-                rdd = (rd - rdp[n]) * inv_t
+                rdd = rdd_f[n] = rdd_f[n] + aa[n] * ((rd - rdp[n]) * inv_t - rdd_f[n])
                 am = a_max[n]
                 rdd = am if rdd > am else (-am if rdd < -am else rdd)
                 rp[n], rdp[n] = r, rd
-                r = r + c1 * rd + c2 * rdd
+                r = r + c1 * rd + c_acc[n] * rdd
             rm[n] = r
             vm = model_v[n]
             w_out[n] = vm + lead[n] * (wn2 * (r - model_y[n]) - tzw * vm)
@@ -185,15 +213,16 @@ class FuzzyMracChannels:
         self._model_step(rm, ym)
         ep, ed, theta, half = self.e_m, self.edot_m_s, self.theta, self.half_stroke
         kp, kp_far, inv_far, kd, alpha = self.kp, self.kp_far, self.inv_far, self.kd, self.alpha
-        limit, frozen = self.limit, self.frozen
+        limit, frozen, ef, alpha_p = self.limit, self.frozen, self.e_filtered_m, self.alpha_p
         for n in _CHANNELS:
             y = y_m[n]
             e = ym[n] - y
             edot = ed[n] + alpha[n] * ((e - ep[n]) * inv_t - ed[n])
             ep[n], ed[n] = e, edot
-            x = e * inv_far[n]
+            e_p = ef[n] = ef[n] + alpha_p[n] * (e - ef[n])
+            x = e_p * inv_far[n]
             lam = x * x / (1.0 + x * x)
-            u = ((1.0 - lam) * kp[n] + lam * kp_far[n]) * e + kd[n] * edot
+            u = ((1.0 - lam) * kp[n] + lam * kp_far[n]) * e_p + kd[n] * edot
             w = w_out[n]
             wp = w if w > 0.0 else 0.0
             wn = w - wp

@@ -93,12 +93,6 @@ def test_streamed_poses_are_tracked_then_a_timeout_halts_at_the_last_pose_and_ho
     assert loop.fault == FaultCode.NONE
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 9: fuzzy_mrac's Gm⁻¹ prefilter differentiates the 250 Hz staircase of host "
-    "frames; the valve command steps up to 4.1 V a tick (measured), so the default law "
-    "chatters on a stream that is not at the loop rate",
-)
 def test_a_stream_slower_than_the_loop_keeps_the_valve_command_smooth(rig):
     loop, rx, host = rig
     _engage(loop)

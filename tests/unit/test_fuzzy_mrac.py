@@ -79,6 +79,31 @@ def test_prefilter_makes_the_model_follow_a_slow_sine_without_the_models_lag() -
     assert worst_law < 1e-4
 
 
+def _largest_command_step(law: FuzzyMracChannels, frame_ticks: int) -> float:
+    """Largest tick-to-tick change of u following a 40 mm/s ramp sampled every ``frame_ticks``."""
+    law.reset([0.0] * 6)
+    u, last, worst = [0.0] * 6, 0.0, 0.0
+    for k in range(1500):
+        held = (k // frame_ticks) * frame_ticks * T
+        r = [0.04 * held] * 6
+        law.update(r, law.ym_m, u)
+        if k > 200:
+            worst = max(worst, abs(u[0] - last))
+        last = u[0]
+    return worst
+
+
+def test_a_setpoint_staircase_slower_than_the_loop_is_not_differentiated_into_valve_steps() -> None:
+    smooth = _largest_command_step(channels(), 1)
+    staircase = _largest_command_step(channels(), 4)  # a host stream at 250 Hz
+    unfiltered = _largest_command_step(
+        channels(prefilter_speed_filter_hz=2500.0, prefilter_accel_filter_hz=2500.0), 4
+    )
+    assert staircase < 0.2
+    assert unfiltered > 10 * staircase
+    assert smooth < 0.01
+
+
 def test_feedforward_uses_the_direction_gain_of_the_model_velocity() -> None:
     law = channels(kp_v_per_m=0.0, kp_far_v_per_m=0.0, kd_v_s_per_m=0.0, feedforward_lead_s=0.0,
                    prefilter=False)  # fmt: skip
