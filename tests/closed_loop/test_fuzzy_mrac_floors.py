@@ -1,7 +1,7 @@
 """The adaptive law (``fuzzy_mrac``) on the realistic rig: the floors of issue 9 §3, short form.
 
 Lockstep, coupled platform, config/sim.yaml as shipped (spool 40 Hz, one tick of delay,
-0.5 mV noise, 12-bit A/D, friction), worst of six legs, every run through
+0.5 mV noise, 16-bit A/D, friction), worst of six legs, every run through
 :mod:`controller.bench.robustness` (``stewartd bench robustness`` prints the whole matrix).
 Deterministic, so these are correctness tests. Floors the law does not meet today are
 marked ``xfail(strict=True)`` with the measured numbers, so they fail loudly once met.
@@ -18,10 +18,12 @@ from controller.config.load import load
 
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 CONFIG = cl.with_gains(load(Path(__file__).parents[2] / "config" / "sim.yaml"), "fuzzy_mrac")
-QUANTISED = (
-    "the 12-bit A/D's count is 68 µm and 0.5 mV of noise (0.2 count) dithers little: the "
-    "integrating bias hunts between two counts, the mean of the reading over 0.5 s is off "
-    "by ~0.35 % (35 µm), the true stroke by ~29 µm, within one count"
+CREEP = (
+    "the last 0.5 s of a 2 s hold are still ~30 µm off (0.31 %, floor 0.05 %): near rest the "
+    "smoothed Coulomb friction (150 N, tanh over 1 mm/s) acts as 1.5e5 N·s/m of damping, "
+    "whose pressure the valve's Kc leaks, so the leg creeps in with ~1/7 of its loop gain and "
+    "the bias integrator and Kp = 2000 V/m leave a slow ~1 Hz mode; Kp ≈ 8000 V/m meets "
+    "it on the coupled rig but makes a single retracting leg limit-cycle (docs/control.md)"
 )
 
 
@@ -46,13 +48,38 @@ def test_holding_after_a_step_the_valves_ripple_less_than_half_a_volt(step) -> N
     assert step["valve ripple holding (u RMS)"].ok, step["valve ripple holding (u RMS)"].line()
 
 
-def test_after_a_step_the_true_stroke_is_within_one_ad_count(step) -> None:
-    assert step["step steady error (true stroke)"].value < rb._lsb_m(CONFIG) * 1e3
-
-
-@pytest.mark.xfail(strict=True, reason=QUANTISED)
+@pytest.mark.xfail(strict=True, reason=CREEP)
 def test_10mm_step_steady_error_of_the_reading_is_below_0_05_percent(step) -> None:
     assert step["step steady error (measured y)"].ok
+
+
+def test_on_12_bit_sensors_a_step_holds_within_one_ad_count_without_chatter() -> None:
+    config, setup, _ = rb.variants(CONFIG)[rb.QUANTISED_ROW]
+    checks = _by_name(rb.step_checks(config, setup, rb.QUANTISED_ROW, False))
+    for name in ("step steady error (measured y)", "step steady error (true stroke)",
+                 "valve ripple holding (u RMS)", "step settling (2 %)"):  # fmt: skip
+        assert checks[name].ok, checks[name].line()
+
+
+@pytest.mark.parametrize("force_n", [-500.0, 500.0])
+def test_a_single_leg_holds_quietly_on_either_valve_side_with_the_feedback_slopes_raised(
+    force_n: float,
+) -> None:
+    """A gain margin the coupled platform and friction cannot hide: one uncoupled leg (its
+    Table 1 mass), no noise or friction, a load step held on the cap side (+) or the rod side
+    (−, twice the speed per volt), with the slope at e = 0 raised by half and the far rule's
+    by a fifth (its large-signal margin on the rod side is the smaller one: docs/control.md).
+    Kp = 8000 V/m fails this by limit-cycling at ±3 V."""
+    g = CONFIG.controller.fuzzy_mrac
+    bare = rb._cylinder(
+        rb._sim(CONFIG, coupling=False, sensor_noise_v=(0.0,) * 6), coulomb_friction_n=0.0
+    )
+    config = cl.with_gains(bare, "fuzzy_mrac", kp_v_per_m=1.5 * g.kp_v_per_m,
+                           kp_far_v_per_m=1.2 * g.kp_far_v_per_m)  # fmt: skip
+    trace = cl.run(config, rb.sine(0.0), 3.0, force_n=force_n, force_from_s=0.5)
+    holding = trace.u_v[trace.t_s >= 2.5]
+    assert abs(holding.mean()) > 1.0  # the valve really holds the load on that side
+    assert holding.std(axis=0).max() < 0.05
 
 
 def test_50mm_sine_on_all_legs_follows_the_command_within_a_millimetre() -> None:
