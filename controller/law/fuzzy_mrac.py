@@ -3,12 +3,14 @@
 Per channel, at tick k (r the leg reference, y the measured leg output, m; T the period;
 the equations, the Lyapunov argument and the margins are in docs/control.md):
 
-    prefilter  ṙ_c = clip(L_v²·(r − r⁻)/T, −v_ret, v_ext),  r̈_c = clip(L_a·(ṙ_c − ṙ_c⁻)/T, ±a_max)
+    prefilter  ṙ_c = clip(L_v²·clip₂((r − r⁻)/T), −v_ret, v_ext)
+               r̈_c = clip(L_a·(ṙ_c − ṙ_c⁻)/T, ±a_max)
                r̃ = r + (2ζ/ωn)·(ṙ_c + τ_v·r̈_c) + r̈_c/ωn²   (Gm⁻¹ on the feasible part of r)
                (L_v: a first-order low-pass at ``prefilter_speed_filter_hz``, twice; L_a: one
                at ``prefilter_accel_filter_hz``; τ_v: L_v²'s group delay, led back through
-               r̈_c. A setpoint staircase, such as a host stream slower than the loop, is not
-               differentiated into valve steps)
+               r̈_c; clip₂: to twice the leg speed limits, :data:`FRAME_TICKS`. A setpoint
+               staircase, such as a host stream slower than the loop, is not differentiated
+               into valve steps)
     model      y_m, ẏ_m from Gm driven by r̃ (the one :class:`RefModel`), ÿ_m = ωn²(r̃ − y_m)
                − 2ζωn·ẏ_m; so y_m ≈ r wherever r is a motion the legs can follow
     error      e = y_m − y,  ė_f: the filtered difference of e (corner ``edot_filter_hz``)
@@ -47,6 +49,12 @@ from controller.law.refmodel import RefModel
 __all__ = ["FuzzyMracChannels", "bias_memberships"]
 
 _CHANNELS = range(N_CHANNELS)
+FRAME_TICKS = 2
+"""The prefilter's raw difference is clipped to this many ticks' worth of leg speed before its
+low-pass: a setpoint that holds for two ticks (a host stream at half the loop rate) is led in
+full at any feasible speed, one that holds for four (250 Hz) up to half the speed limit; a
+larger jump is a step, not a motion, and only that much of it leads the model (the model
+then stays within a millimetre of the leg through a 10 mm step)."""
 _PER_LEG = len(ADAPTIVE_NAMES)
 
 
@@ -184,6 +192,7 @@ class FuzzyMracChannels:
         inv_t = 1.0 / self.period_s
         c1, c_acc, wn2, tzw = self.c1, self.c_acc, self.wn2, self.two_zeta_wn
         v_ext, v_ret = self.v_ext, -self.v_ret
+        fv_ext, fv_ret = FRAME_TICKS * v_ext, FRAME_TICKS * v_ret
         rp, rdp, rm, w_out = self.r_prev_m, self.rdot_prev_m_s, self.r_model_m, self.w_m_s
         model_y, model_v = self.model.y_m, self.model.v_m_s
         prefilter, a_max, lead = self.prefilter, self.a_max, self.lead
@@ -198,7 +207,9 @@ class FuzzyMracChannels:
             r = r_m[n]
             if prefilter[n]:
                 a = av[n]
-                rd = rd1[n] = rd1[n] + a * ((r - rp[n]) * inv_t - rd1[n])
+                rd = (r - rp[n]) * inv_t
+                rd = fv_ext if rd > fv_ext else (fv_ret if rd < fv_ret else rd)
+                rd = rd1[n] = rd1[n] + a * (rd - rd1[n])
                 rd = rd2[n] = rd2[n] + a * (rd - rd2[n])
                 rd = v_ext if rd > v_ext else (v_ret if rd < v_ret else rd)
                 rdd = rdd_f[n] = rdd_f[n] + aa[n] * ((rd - rdp[n]) * inv_t - rdd_f[n])

@@ -105,7 +105,7 @@ def test_robustness_rows_settle_quietly_and_follow_the_sine(row: str) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="after Ku ×0.6 mid-motion |y − y_m| is 0.70 mm 2 s later (floor 0.2 mm): the "
+    reason="after Ku ×0.6 mid-motion |y − y_m| is 0.61 mm 2 s later (floor 0.2 mm): the "
     "feedforward gains adapt, but at γ_ff = 2e5 too slowly (faster adaptation destabilised "
     "the sine with the bias adapting too)",
 )
