@@ -80,7 +80,10 @@ class DaemonLink:
         try:
             writer.write(line.encode() + b"\n")
             await writer.drain()
-            return await asyncio.wait_for(future, timeout_s)
+            # asyncio.timeout, not wait_for: on Python 3.11 wait_for loses a cancel that
+            # arrives as the reply does (gh-86296), and run() then never ends at shutdown
+            async with asyncio.timeout(timeout_s):
+                return await future
         except (TimeoutError, OSError) as exc:
             raise LinkDownError(f"no reply to {cmd!r}: {_describe(exc)}") from exc
         finally:

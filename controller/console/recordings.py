@@ -70,7 +70,8 @@ async def make_plots(command: Sequence[str], file: Path) -> dict[str, Any]:
         preexec_fn=_lowest_priority,
     )
     try:
-        output, _ = await asyncio.wait_for(process.communicate(), PLOT_TIMEOUT_S)
+        async with asyncio.timeout(PLOT_TIMEOUT_S):  # not wait_for: see link.request
+            output, _ = await process.communicate()
     except TimeoutError:
         process.kill()
         await process.wait()

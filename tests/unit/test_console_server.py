@@ -14,6 +14,7 @@ import pytest
 from aiohttp import WSMsgType
 from aiohttp.test_utils import TestClient, TestServer
 
+from controller.console.link import DaemonLink
 from controller.console.server import Settings, make_app
 
 from fake_daemon import FakeDaemon
@@ -361,5 +362,31 @@ def test_only_pngs_of_a_listed_recording_are_served(daemon, tmp_path, file, name
             (tmp_path / "run1.plots" / "legs.png").write_bytes(b"png")
             query = {"file": listed if file == "LISTED" else file, "name": name}
             assert (await client.get("/api/plot", params=query)).status == 404
+
+    run(go())
+
+
+class _SilentWriter:
+    def write(self, data: bytes) -> None:
+        pass
+
+    async def drain(self) -> None:
+        pass
+
+
+def test_a_cancel_that_arrives_with_the_reply_still_cancels_the_request(tmp_path) -> None:
+    """The console's shutdown cancels its link; a reply landing in the same instant must not
+    swallow that cancel (Python 3.11's wait_for did, and the console never exited)."""
+
+    async def go() -> None:
+        link = DaemonLink(tmp_path / "none.sock", lambda event: None, lambda status: None)
+        link._writer, link.connected = _SilentWriter(), True  # type: ignore[assignment]
+        task = asyncio.create_task(link.request("status"))
+        await asyncio.sleep(0)
+        (future,) = link._pending.values()
+        future.set_result({"ok": True, "result": {}})
+        task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await task
 
     run(go())
