@@ -4,8 +4,8 @@ The law hides a +2 V valve offset (it holds the leg with −2 V of mean command)
 latches; the mean command while holding still gives it away. The check is the loop's, the same
 for every law; it runs on the paper's ideal channel (config/paper.yaml), where a true null
 holds with no mean command. (On the realistic rig, config/sim.yaml, the check warns with a
-true null too: the default fuzzy_mrac's adaptive bias walks while holding, the slow friction
-creep of docs/control.md; a defect of that law, not of the check.)
+true null too: the default fuzzy_mrac's adaptive bias wanders while holding; a defect of that
+law, not of the check.)
 """
 
 from __future__ import annotations
