@@ -224,7 +224,9 @@ def _wait_for(client: Client, args: argparse.Namespace) -> int:
     while True:
         status = client.request("status")["result"]
         if status["state"] == "FAULT":
-            print(f"stewartctl: FAULT: {status['fault']['message']}", file=sys.stderr)
+            fault = status["fault"]
+            detail = f": {fault['detail']}" if fault.get("detail") else ""
+            print(f"stewartctl: FAULT: {fault['message']}{detail}", file=sys.stderr)
             return EXIT_REFUSED
         done = status["state"] == target if target else status["motion"] is None
         if done:
@@ -295,7 +297,10 @@ def render_status(s: dict[str, Any]) -> str:
     fault = s.get("fault")
     if fault:
         leg = f" (leg {fault['leg']})" if fault.get("leg") else ""
-        lines.append(f"fault     {fault['name']}{leg}: {fault['message']}  → stewartctl ack")
+        detail = f": {fault['detail']}" if fault.get("detail") else ""
+        lines.append(
+            f"fault     {fault['name']}{leg}: {fault['message']}{detail}  → stewartctl ack"
+        )
     motion = s.get("motion")
     if motion:
         lines.append(
@@ -333,6 +338,7 @@ def render_status(s: dict[str, Any]) -> str:
     if rec:
         lines.append(f"recording {rec['file']}: {rec['rows']} rows, {rec['lost']} lost")
     lines += [f"warning   {w}" for w in s.get("warnings", [])]
+    lines += [f"hal       tick {e['tick']}: {e['text']}" for e in s.get("hal_events", [])[-3:]]
     lines.append("accepts   " + ", ".join(s.get("accepts", [])))
     return "\n".join(lines)
 

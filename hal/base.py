@@ -6,6 +6,12 @@ opened → ``close()``. Only ``read``, ``write``, ``write_null`` and ``set_safet
 real-time: they never raise, log or allocate, and report trouble through the returned
 :class:`Status` bits. Everything else may block and raises a :class:`HalError` subclass.
 
+What a backend has to say goes out without text on the real-time path: ``notes()`` after
+``open()`` (what it found: bus load, device ranges), and ``take_events()`` once a tick, raw
+events as :data:`EVENT_WORDS` ints each (an EMCY, a silent node), which the pure
+``event_text()`` turns into words wherever they are read (the companion process). A backend
+with nothing to say keeps the defaults: no notes, no events.
+
 A backend is built from its own parameters (``Params``, the rig file's ``hal.<name>``
 section) and a :class:`RigIO`, never from the whole rig configuration, so ``hal`` depends on
 nothing above it. Everything the cyclic calls touch is built in ``open()``.
@@ -14,12 +20,16 @@ nothing above it. Everything the cyclic calls touch is built in ``open()``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import MutableSequence
 from dataclasses import dataclass
 from enum import IntFlag
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 if TYPE_CHECKING:
     import numpy as np
+
+EVENT_WORDS = 4
+"""Ints of one raw backend event: kind, a, b, c (their meaning is the backend's own)."""
 
 
 class Status(IntFlag):
@@ -43,6 +53,22 @@ class HalInitializationError(HalError):
 
 class HalOperationError(HalError):
     """A non-real-time operation on an open backend failed."""
+
+
+class Note(NamedTuple):
+    """One line of what ``open()`` found, for the operator's log."""
+
+    level: str  # "info" or "warning"
+    text: str
+
+
+class EventText(NamedTuple):
+    """One raw backend event in words: ``level`` "error" (a fault's cause), "warning" or
+    "info" (a recovery); ``kind`` a snake_case name; ``text`` the sentence."""
+
+    level: str
+    kind: str
+    text: str
 
 
 @dataclass(frozen=True)
@@ -126,6 +152,24 @@ class Backend(ABC):
         default, which does nothing.
         """
         return Status.OK
+
+    def notes(self) -> list[Note]:
+        """What ``open()`` found worth telling the operator (bus load, ranges). Not RT."""
+        return []
+
+    def take_events(self, out: MutableSequence[int]) -> int:
+        """Move the raw events recorded since the last call into ``out``; how many. RT safe.
+
+        Each event is :data:`EVENT_WORDS` ints (kind, a, b, c), oldest first, as many as
+        ``out`` holds (the rest wait for the next call). A backend without events returns 0.
+        """
+        return 0
+
+    @classmethod
+    def event_text(cls, params: Any, kind: int, a: int, b: int, c: int) -> EventText:
+        """The words of one event of :meth:`take_events`, named from ``params`` (this
+        backend's ``Params``). Pure, no device needed: the companion decodes with it."""
+        return EventText("warning", "event", f"backend event {kind} ({a}, {b}, {c})")
 
     def __enter__(self) -> Backend:
         self.open()

@@ -6,10 +6,13 @@ tick ≤ 120 µs median and ≤ 250 µs p99 against the emulator; exit status 1 
 can: :class:`~hal.can.CanBackend` with the ``cia401`` preset (3 RPDOs + SYNC sent, 2 TPDOs
 received a tick) against ``stewartd emulate can`` in another process, through python-can's
 stock ``socketcand`` client on 127.0.0.1, ticks paced at the loop rate so the nodes' answers
-arrive between them (what the loop sees). Baseline in the same run: one bare ``bus.send`` of
-an 8-byte frame and one empty ``bus.recv(0)`` on the same client, the interface's own
-per-frame cost. Also, for reference, the same backend on python-can's ``virtual`` bus in
-one process (the lockstep tests' transport). On a real adapter (SocketCAN) a frame costs a
+arrive between them (what the loop sees). Baselines in the same run, on the same client: one
+bare ``bus.send`` of an 8-byte frame and one empty ``bus.recv(0)``, the interface's own
+per-frame cost; and the bare client doing a tick's traffic with no backend around it (the
+same RPDO and SYNC frames sent, every frame received until none is queued), paced the same
+way: the floor the interface itself sets, and the backend's ratio to it. Also, for
+reference, the same backend on python-can's ``virtual`` bus in one process (the lockstep
+tests' transport). On a real adapter (SocketCAN) a frame costs a
 ``send``/``recv`` syscall instead of a formatted line over TCP.
 
 ``--realtime S`` (can): the real-time comparison of the issue. First the machine alone for
@@ -44,6 +47,7 @@ from controller.loop import rt
 from controller.loop.clock import RealClock
 from hal.base import Status
 from hal.can import CanBackend, CanParams
+from hal.can.pdo import output_cobs, pdo_length
 
 CAN_CONFIG = "config/can-emulated.yaml"
 FLOOR_CAN_MEDIAN_US = 120.0
@@ -110,6 +114,33 @@ def _paced(backend: CanBackend, ticks: int, loop: LoopConfig) -> tuple[np.ndarra
     return reads * 1e-9, writes * 1e-9, status
 
 
+def _bare_ticks(bus: can.BusABC, params: CanParams, ticks: int, loop: LoopConfig) -> np.ndarray:
+    """Seconds per tick of the client alone: receive until empty, send the RPDOs and SYNC."""
+    frames = [can.Message(arbitration_id=cob, is_extended_id=False, data=bytes(n))
+              for cob, n in _rpdo_lengths(params)]  # fmt: skip
+    frames.append(can.Message(arbitration_id=params.sync_cob_id, is_extended_id=False))
+    costs, clock, period = np.empty(ticks), time.perf_counter_ns, round(loop.period_s * 1e9)
+    real = RealClock(loop.spin_s)
+    deadline = real.now_ns() + period
+    for k in range(ticks):
+        real.wait_until(deadline)
+        t0 = clock()
+        while bus.recv(0.0) is not None:
+            pass
+        for frame in frames:
+            bus.send(frame, timeout=0.0)
+        costs[k] = clock() - t0
+        deadline += period
+        now = real.now_ns()
+        if now >= deadline:
+            deadline += ((now - deadline) // period + 1) * period
+    return costs * 1e-9
+
+
+def _rpdo_lengths(params: CanParams) -> list[tuple[int, int]]:
+    return [(cob, pdo_length(params, cob, inputs=False)) for cob in output_cobs(params)]
+
+
 def _baseline(bus: can.BusABC) -> list[str]:
     frame = can.Message(arbitration_id=0x6F0, is_extended_id=False, data=bytes(8))
     sends = time_calls(lambda k: bus.send(frame), 2000)
@@ -133,8 +164,9 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
         try:
             _paced(backend, 500, config.loop)
             reads, writes, status = _paced(backend, ticks, config.loop)
-            lines = _baseline(backend.bus)
             events = _event_counts(backend.errors())
+            bare = _bare_ticks(backend.bus, config.hal.params, ticks // 2, config.loop)
+            lines = _baseline(backend.bus)
         finally:
             rt.thaw_gc()
             with contextlib.suppress(OSError):
@@ -151,6 +183,9 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
         timing_line("can read (socketcand, 2 TPDOs + heartbeats)", reads),
         timing_line("can write (socketcand, 3 RPDOs + SYNC)", writes),
         timing_line("can read + write per tick (socketcand)", reads + writes),
+        timing_line("baseline: the bare client, a tick's frames, no backend", bare),
+        f"  backend / bare client per tick: {np.median(reads + writes) / np.median(bare):.2f} "
+        f"median, {np.percentile(reads + writes, 99) / np.percentile(bare, 99):.2f} p99",
     ]
     lines += [f"  last events: {count} × {text}" for text, count in events]
     return lines, reads + writes, faulty

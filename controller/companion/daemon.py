@@ -50,6 +50,7 @@ from controller.companion.adaptation import save_adaptation, seeded
 from controller.companion.events import enum_name, event_record, log_command, motion_name
 from controller.companion.feeder import MotionFeeder
 from controller.companion.gains import GainsEditor, gains_of
+from controller.companion.hal_log import HalLog
 from controller.companion.lock import RigBusyError, RigLock, lock_key
 from controller.companion.operator import Operator
 from controller.companion.paths import daemon_socket_path
@@ -78,6 +79,7 @@ from controller.ipc.protocol import (
     LoopState,
     Reject,
     fault_message,
+    parse_hal_note,
 )
 from controller.ipc.region import RegionFullError, Shared, remove_stale
 from controller.rig.motion_file import MotionFileError, is_motion_file, load_checked
@@ -283,6 +285,8 @@ class _Companion:
         self.drained_hb = 0
         self.rejections: collections.deque[tuple[int, int, int]] = collections.deque(maxlen=64)
         self.fault_leg, self.fault_value = 0, math.nan
+        self.fault_detail: str | None = None  # the backend's words for a HAL fault
+        self.hal = HalLog(config, self.log)
         self.motion: tuple[str, int, float] | None = None  # name, start tick, duration (s)
         self.stream: StreamReceiver | None = None
         self.engaged_at: float | None = None
@@ -499,7 +503,11 @@ class _Companion:
 
     def _drain(self) -> None:
         self.drained_hb = self.shared.heartbeat()
-        for event in self.shared.drain_events():
+        events = self.shared.drain_events()
+        # After the events: the backend events pushed before a fault seen above are all here.
+        for record in self.shared.drain_hal_events():
+            self.hal.event(*record)
+        for event in events:
             self._log_event(*event)
         rows = self.shared.drain_telemetry()
         self.summary.add(rows)
@@ -509,9 +517,13 @@ class _Companion:
             self._publish_rows(rows)
         for line in self.shared.read_messages()[self._messages_seen :]:
             self._messages_seen += 1
-            self.log.warning("loop_message", text=line)
-            if "warning" in line:
+            note = self.hal.note(line)
+            if note is None:
+                self.log.warning("loop_message", text=line)
+            if note is None and "warning" in line:
                 self.warnings.append(line.removeprefix("loop: "))
+            elif note is not None and note[0] == "warning":
+                self.warnings.append(f"{self.config.hal.backend}: {note[1]}")
         dropped = self.shared.events_dropped()
         if dropped != self._events_dropped:
             self.log.warning("events_dropped", total=dropped)
@@ -542,6 +554,8 @@ class _Companion:
         text = enum_name(LoopState, self.state)
         if self.state == LoopState.FAULT:
             text += f" {enum_name(FaultCode, self.fault)}: {fault_message(self.fault)}"
+            if self.fault_detail and self.fault in (FaultCode.HAL_READ, FaultCode.HAL_WRITE):
+                text += f": {self.fault_detail}"
         stats = self.shared.stats()
         text = f"{text} · {stats['ticks']} ticks, {stats['overruns']} overruns"
         return text + self._diagnostics_text()
@@ -597,7 +611,7 @@ class _Companion:
         code = self.proc.exitcode
         cause = f"signal {enum_name(signal.Signals, -code)}" if code < 0 else f"exit code {code}"
         self._drain()
-        messages = self.shared.read_messages()
+        messages = [m for m in self.shared.read_messages() if parse_hal_note(m) is None]
         why = messages[-1].removeprefix("loop: ") if messages else "see the log"
         if not self.ready_sent and self.shared.heartbeat() == 0:
             self.fault_text = f"the loop failed to start ({cause}): {why}"
@@ -653,11 +667,17 @@ class _Companion:
             self._on_valve_bias(a, b, value)
         if code == EventCode.FAULT_CLEARED:
             self.latched = False
+        detail = None
         if code == EventCode.FAULT:
             self.latched = True
             leg = f" (leg {b})" if b else ""
             self.fault_text = f"FAULT {enum_name(FaultCode, a)}{leg}: {fault_message(a)}"
             self.fault_leg, self.fault_value = b, value
+            if a in (FaultCode.HAL_READ, FaultCode.HAL_WRITE):
+                detail = self.hal.cause(tick)
+            if detail:
+                self.fault_text += f": {detail}"
+            self.fault_detail = detail
         elif code == EventCode.MOTION_DONE:
             self.motion_done = True
             self.motion = None
@@ -670,6 +690,8 @@ class _Companion:
             self.rejected = (a, b)
             self.rejections.append((self.drained_hb, a, b))
         level, name, fields = event_record(code, a, b, value)
+        if detail:
+            fields["detail"] = detail
         getattr(self.log, level)(name, tick=tick, **fields)
 
     def _signal_name(self) -> str | None:

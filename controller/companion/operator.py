@@ -67,7 +67,7 @@ class Operator:
             motion = {"name": name, "t_s": c.motion_progress_s(row), "duration_s": duration}
         return {
             "state": enum_name(LoopState, c.state),
-            "fault": fault_info(c.fault, c.fault_leg, c.fault_value),
+            "fault": fault_info(c.fault, c.fault_leg, c.fault_value, c.fault_detail),
             "fault_text": c.fault_text,
             "since_engage_s": c.since_engage_s(),
             "legs": legs_info(row, c.config),
@@ -89,6 +89,7 @@ class Operator:
             },
             "stream": c.stream_status(),
             "warnings": list(c.warnings),
+            "hal_events": c.hal.recent(),
             "adaptive": c.adaptive(row),
             "motion": motion,
             "recording": None if c.recorder is None else c.recorder.info(),

@@ -56,7 +56,10 @@ def adaptive_columns() -> list[tuple[int, str]]:
     return [(k, c) for k, c in enumerate(TELEMETRY_COLUMNS) if c not in _BASE_COLUMNS]
 
 
-def fault_info(fault: int, leg: int, value: float) -> dict[str, Any] | None:
+def fault_info(
+    fault: int, leg: int, value: float, detail: str | None = None
+) -> dict[str, Any] | None:
+    """The latched fault; ``detail``: the backend's words for a HAL fault (an EMCY decoded)."""
     if fault == FaultCode.NONE:
         return None
     try:
@@ -64,7 +67,7 @@ def fault_info(fault: int, leg: int, value: float) -> dict[str, Any] | None:
     except ValueError:
         name = str(fault)
     return {"code": int(fault), "name": name, "message": fault_message(fault),
-            "leg": leg or None, "value": value}  # fmt: skip
+            "leg": leg or None, "value": value, "detail": detail}  # fmt: skip
 
 
 def legs_info(row: np.ndarray | None, config: RigConfig) -> list[dict[str, Any]]:

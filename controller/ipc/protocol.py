@@ -145,6 +145,23 @@ class SetpointMode(IntEnum):
     LEGS = 2
 
 
+HAL_NOTE_LEVELS = ("info", "warning")
+
+
+def hal_note_line(level: str, text: str) -> str:
+    """A backend's note (``Backend.notes``) as one line of the region's message area."""
+    return f"hal {level}: {text}"
+
+
+def parse_hal_note(line: str) -> tuple[str, str] | None:
+    """(level, text) of a line made by :func:`hal_note_line`, else None."""
+    head, sep, text = line.partition(": ")
+    kind, _, level = head.partition(" ")
+    if sep and kind == "hal" and level in HAL_NOTE_LEVELS:
+        return level, text
+    return None
+
+
 def fault_message(code: int) -> str:
     """Human text for a FaultCode number (unknown codes are named, not raised)."""
     return FAULT_MESSAGES.get(code, f"unknown fault code {code}")
@@ -179,4 +196,6 @@ __all__ = [
     "Reject",
     "SetpointMode",
     "fault_message",
+    "hal_note_line",
+    "parse_hal_note",
 ]

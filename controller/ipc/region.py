@@ -17,6 +17,9 @@ Parts of the region:
   sample a tick; an end word says where the trajectory ends, so an empty ring before it is
   starvation (the loop then halts smoothly), an empty ring at it is the end;
 - an event ring (loop → companion; a full ring drops the *new* event and counts it);
+- a HAL event ring (loop → companion, the same rules): the backend's raw events (an EMCY,
+  a silent node) as ints, which the companion puts into words
+  (:meth:`hal.base.Backend.event_text`);
 - a telemetry ring (loop → companion; the loop never waits: old rows are overwritten and
   the reader counts what it lost, detecting torn rows by re-reading the head);
 - the loop statistics block (:mod:`controller.ipc.stats`), read by the companion in place;
@@ -49,10 +52,12 @@ from controller.ipc import stats as _stats
 from controller.ipc.protocol import N_COLUMNS, LoopState
 
 MAGIC = 0x5354_4557_4152_5444  # "STEWARTD"
-VERSION = 1
+VERSION = 2
 
 
 EVENT_FIELDS = 5  # tick, code, a, b, value (stored as float64)
+HAL_FIELDS = 5  # tick, kind, a, b, c (int64; hal.base.EVENT_WORDS after the tick)
+HAL_SLOTS = 256
 CMD_SLOTS = 16
 TRJ_SLOTS = 8192  # 8.2 s at 1 kHz, 1.6 s at the fastest loop rate (5 kHz)
 TRJ_FIELDS = 6
@@ -85,7 +90,10 @@ MESSAGE_BYTES = 16384
     H_TRJ_TAIL,
     H_TRJ_END,
     H_TRJ_MODE,
-) = range(24)
+    H_HAL_HEAD,
+    H_HAL_TAIL,
+    H_HAL_DROPPED,
+) = range(27)
 HEADER_WORDS = 32
 SETPOINT_WORDS = 8
 FLAG_STARTED, FLAG_REALTIME, FLAG_LOCKSTEP, FLAG_EXITED = 1, 2, 4, 8
@@ -249,10 +257,11 @@ class Shared:
         self._tel_flat = buf[layout["tel"] : layout["tel"] + 8 * N_COLUMNS * rows].cast("d")
         self._tel = np.frombuffer(self._tel_flat, dtype=np.float64).reshape(rows, N_COLUMNS)
         self._ev_np = np.frombuffer(self._ev, dtype=np.float64).reshape(slots, EVENT_FIELDS)
+        self._hal = buf[layout["hal"] : layout["hal"] + 8 * HAL_FIELDS * HAL_SLOTS].cast("q")
         self.stats_block = _stats.Stats(buf[layout["stats"] : layout["stats"] + _stats.NBYTES])
         self._msg = buf[layout["msg"] : layout["msg"] + MESSAGE_BYTES]
-        self._views = [self._hdr, self._cmd, self._sp, self._trj, self._ev, self._tel_flat,
-                       self._msg]  # fmt: skip
+        self._views = [self._hdr, self._cmd, self._sp, self._trj, self._ev, self._hal,
+                       self._tel_flat, self._msg]  # fmt: skip
         self._sp_seen = 0
         self._cmd_result = [0, 0.0]
         self._tel_tail = self._hdr[H_TEL_HEAD]
@@ -351,6 +360,17 @@ class Shared:
         ev, k = self._ev, EVENT_FIELDS * (head % self.event_slots)
         ev[k], ev[k + 1], ev[k + 2], ev[k + 3], ev[k + 4] = tick, code, a, b, value
         hdr[H_EV_HEAD] = head + 1
+
+    def push_hal_event(self, tick: int, kind: int, a: int, b: int, c: int) -> None:
+        """Append one raw backend event; if the companion is a full ring behind, count it."""
+        hdr = self._hdr
+        head = hdr[H_HAL_HEAD]
+        if head - hdr[H_HAL_TAIL] >= HAL_SLOTS:
+            hdr[H_HAL_DROPPED] += 1
+            return
+        ring, k = self._hal, HAL_FIELDS * (head % HAL_SLOTS)
+        ring[k], ring[k + 1], ring[k + 2], ring[k + 3], ring[k + 4] = tick, kind, a, b, c
+        hdr[H_HAL_HEAD] = head + 1
 
     def telemetry_row(self) -> np.ndarray:
         """View of the next row to fill; then :meth:`commit_telemetry`. Allocates a view."""
@@ -521,6 +541,20 @@ class Shared:
     def events_dropped(self) -> int:
         return self._hdr[H_EV_DROPPED]
 
+    def drain_hal_events(self) -> list[tuple[int, int, int, int, int]]:
+        """Raw backend events since the last drain: (tick, kind, a, b, c)."""
+        hdr, ring = self._hdr, self._hal
+        tail, head = hdr[H_HAL_TAIL], hdr[H_HAL_HEAD]
+        out = []
+        for i in range(tail, head):
+            k = HAL_FIELDS * (i % HAL_SLOTS)
+            out.append((ring[k], ring[k + 1], ring[k + 2], ring[k + 3], ring[k + 4]))
+        hdr[H_HAL_TAIL] = head
+        return out
+
+    def hal_events_dropped(self) -> int:
+        return self._hdr[H_HAL_DROPPED]
+
     def drain_telemetry(self) -> np.ndarray:
         """Rows committed since the last drain, oldest first (a copy, shape (n, N_COLUMNS)).
 
@@ -605,6 +639,7 @@ class Shared:
         out = self.stats_block.summary()
         out["heartbeat"] = self.heartbeat()
         out["events_dropped"] = self.events_dropped()
+        out["hal_events_dropped"] = self.hal_events_dropped()
         out["telemetry_dropped"] = self.dropped_rows
         return out
 
@@ -617,6 +652,7 @@ def _layout(rows: int, slots: int) -> dict[str, int]:
         ("sp", 8 * SETPOINT_WORDS),
         ("trj", 8 * TRJ_FIELDS * TRJ_SLOTS),
         ("ev", 8 * EVENT_FIELDS * slots),
+        ("hal", 8 * HAL_FIELDS * HAL_SLOTS),
         ("tel", 8 * N_COLUMNS * rows),
         ("stats", _stats.NBYTES),
         ("msg", MESSAGE_BYTES),

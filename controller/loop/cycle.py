@@ -4,7 +4,10 @@ Each tick, in this order (ros2_control's read → update → write, with the sup
 it): read sensors → volts to metres → safety checks → current setpoint (commands, setpoint
 slot, state machine) → inverse kinematics (and the setpoint rate limit, the soft-stroke
 limit of the reference) → six channel updates → safety clamp (tracking check, soft-stroke
-command clamp, null when faulted) → write valves → telemetry (row, heartbeat, state). A tick
+command clamp, null when faulted) → write valves → telemetry (row, heartbeat, state). The
+backend's raw events (an EMCY, a silent node) are copied into the region's HAL ring right
+after each HAL call, so they precede the fault they cause; what ``open()`` found
+(``Backend.notes``) goes to the message area once. A tick
 logs nothing, allocates nothing that outlives it, never blocks and never raises by design;
 an unexpected exception nulls the valves and ends the loop.
 
@@ -55,6 +58,7 @@ from controller.ipc.protocol import (
     FaultCode,
     LoopExit,
     Reject,
+    hal_note_line,
 )
 from controller.ipc.region import Shared
 from controller.ipc.stats import N_STAGES, Stats
@@ -68,6 +72,7 @@ from controller.loop.sequencer import POSE, RATE_LIMITED, Sequencer
 from controller.rig.calibration import SensorCalibrator, ValveCalibrator
 from controller.rig.kinematics import Kinematics
 from controller.rig.motions import all_motions
+from hal.base import EVENT_WORDS
 
 if TYPE_CHECKING:
     from controller.config.records import RigConfig
@@ -77,6 +82,7 @@ if TYPE_CHECKING:
 
 COMMANDS_PER_TICK = 4
 PARENT_CHECK_TICKS = 100
+HAL_EVENTS_PER_CALL = 16  # more wait for the next HAL call (the backend keeps them)
 
 
 _LEG_COLUMNS = tuple((COL_R + n, COL_Y + n, COL_YM + n, COL_U + n) for n in range(N_CHANNELS))
@@ -148,12 +154,15 @@ class Loop:
         self._t0_ns = None
         self._next_ns = 0
         self._parent = 0
+        self._hal_buf = array.array("q", bytes(8 * EVENT_WORDS * HAL_EVENTS_PER_CALL))
+        self._notes_posted = 0
         backend.open()
         try:
             backend.enable()
         except Exception:
             backend.close()
             raise
+        self._post_notes()
         self.shared.set_state(S_OFF, FaultCode.NONE)
 
     # ---- in-process conveniences (not real-time) ---------------------------------------
@@ -192,6 +201,8 @@ class Loop:
             self.backend.disable()
         finally:
             self.backend.close()
+            self._hal_events()
+            self._post_notes()
             if self._own_shared:
                 self.shared.close()
                 self.shared.unlink()
@@ -266,6 +277,7 @@ class Loop:
         y, u = self.y, self.u
         st[0] = now()
         status = self.backend.read(self.volts)
+        self._hal_events()
         st[1] = now()
         self.sensors.to_metres_into(self.volts_f, y)
         st[2] = now()
@@ -304,7 +316,9 @@ class Loop:
         st[7] = now()
         self._hydraulics(active and not sup.faulted)
         self.valves.to_volts_into(u, self.valve_f)
-        if sup.check_write(self.backend.write(self.valve_v)):
+        write = self.backend.write(self.valve_v)
+        self._hal_events()
+        if sup.check_write(write):
             self.backend.write_null()
             self._on_fault()
         self._beat = not self._beat
@@ -391,6 +405,23 @@ class Loop:
 
     def _event(self, code: int, a: int, b: int, value: float) -> None:
         self.shared.push_event(self.ticks, code, a, b, value)
+
+    def _hal_events(self) -> None:
+        """The backend's raw events since its last call, into the region's HAL ring. RT."""
+        buf = self._hal_buf
+        n = self.backend.take_events(buf)
+        if n:
+            push, tick = self.shared.push_hal_event, self.ticks
+            for k in range(0, n * EVENT_WORDS, EVENT_WORDS):
+                push(tick, buf[k], buf[k + 1], buf[k + 2], buf[k + 3])
+
+    def _post_notes(self) -> None:
+        """What the backend found at open (or could not do at close), to the message area:
+        one ``hal <level>: <text>`` line each, once. Not RT."""
+        notes = self.backend.notes()
+        for level, text in notes[self._notes_posted :]:
+            self.shared.post_message(hal_note_line(level, text))
+        self._notes_posted = len(notes)
 
     def _telemetry(self) -> None:
         row, seq, y, u = self.row, self.seq, self.y, self.u

@@ -25,7 +25,7 @@ import ctypes
 
 import numpy as np
 
-from hal.base import Backend, HalInitializationError, RigIO, Status
+from hal.base import Backend, HalInitializationError, Note, RigIO, Status
 from hal.daq.comedi import (
     AREF,
     INSN_BITS,
@@ -86,6 +86,14 @@ def _insns(
     ]
 
 
+def _found(role: str, dev: Device, subdevice: int, chans: list[AnalogChannel]) -> str:
+    """``sensors: DAQ device /dev/comedi0 (pci-1710), subdevice 0, channels 0–5, ...``."""
+    ranges = sorted({(c.lo_v, c.hi_v, c.maxdata) for c in chans})
+    found = "; ".join(f"{lo:g}…{hi:g} V, maxdata {top}" for lo, hi, top in ranges)
+    numbers = ", ".join(str(c.channel) for c in chans)
+    return f"{role}: {dev}, subdevice {subdevice}, channels {numbers}: {found}"
+
+
 def _list(insns: list[ComediInsn]) -> tuple[ctypes._Pointer, int]:
     """A ``comedi_insnlist`` of ``insns`` (the pointer keeps the array alive) and its length."""
     array = (ComediInsn * len(insns))(*insns)
@@ -103,6 +111,7 @@ class DaqBackend(Backend):
         self._enabled = False
         self._devices: list[Device] = []
         self.board = ""
+        self._notes: list[Note] = []
 
     # ---- lifecycle (not real-time) -------------------------------------------------------
 
@@ -135,6 +144,10 @@ class DaqBackend(Backend):
         p: DaqParams = self.params
         ai = self._analog(ai_dev, p.ai_subdevice, SUBD_AI, p.ai_channels, p.ai_range_v, "sensors")
         ao = self._analog(ao_dev, p.ao_subdevice, SUBD_AO, p.ao_channels, p.ao_range_v, "valves")
+        self._notes = [
+            Note("info", _found("sensors", ai_dev, p.ai_subdevice, ai)),
+            Note("info", _found("valves", ao_dev, p.ao_subdevice, ao)),
+        ]
         ao_dev.lock(p.ao_subdevice)
         self._safety = _Line(ao_dev, p.safety_output, "safety output") if p.safety_output else None
         beat = p.heartbeat_output
@@ -190,6 +203,10 @@ class DaqBackend(Backend):
         x = (volts - self._ao_lo[n]) * self._ao_k[n] + 0.5
         top = self._ao_top[n]
         return 0 if x <= 0.0 else (top if x >= top else int(x))
+
+    def notes(self) -> list[Note]:
+        """The card(s), subdevices, maxdata and ranges found at open."""
+        return list(self._notes)
 
     def enable(self) -> None:
         if not self._opened:

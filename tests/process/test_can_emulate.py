@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import socket
 import subprocess
 import sys
@@ -84,7 +85,8 @@ def test_the_daemon_runs_on_the_can_path_against_the_emulator_and_ends_with_valv
 ):
     """Real time across three processes on a shared VM: a stall of the emulator (other jobs'
     real-time loops, RT throttling) can end the run in a fault at any point; the lockstep
-    closed-loop tests hold the tracking figures. It must run on CAN and end null either way.
+    closed-loop tests hold the tracking figures. It must run on CAN and end null either way,
+    and the backend's bus load at open is in the log.
     """
     result = subprocess.run([*CLI, "run", "--config", str(emulated), "--motion", "demo",
                              "--duration", "1"], cwd=ROOT, capture_output=True, text=True,
@@ -92,6 +94,8 @@ def test_the_daemon_runs_on_the_can_path_against_the_emulator_and_ends_with_valv
     out = result.stdout
     assert "backend can" in out, out + result.stderr
     assert '"event": "loop_running"' in result.stderr + out
+    notes = [json.loads(x)["text"] for x in out.splitlines() if '"event": "backend_note"' in x]
+    assert any(n.startswith("bus load at 1000 kbit/s and 1000 Hz: 48 % nominal") for n in notes)
     last = out.strip().splitlines()[-1]
     if result.returncode == 0:
         assert last == "result: parked; valves null, exit 0"

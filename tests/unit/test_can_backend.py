@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import array
 import tracemalloc
 from collections.abc import Iterator
 
@@ -10,9 +11,10 @@ import numpy as np
 import pytest
 
 from controller.emulate.can import VirtualPeer, plant_for
-from hal.base import HalInitializationError, Status
+from hal.base import EVENT_WORDS, HalInitializationError, Status
 from hal.can import CanBackend
 from hal.can import protocol as co
+from hal.can.events import K_EMCY, K_OUTPUTS_STOPPED
 
 from canrig import CONFIG, NULL_V, RIG, CanRig, can_params, open_can_rig
 
@@ -381,3 +383,38 @@ def test_bus_load_of_the_cia408_406_preset_fits_only_nominally_at_1_khz():
     assert load.frames_per_tick == 13
     assert load.nominal == pytest.approx((bits_per_ms * 1000 + 12 * 55 / 0.1) / 1e6)
     assert load.nominal < 1.0 < load.worst
+
+
+# ---- what reaches the operator -------------------------------------------------------------
+
+
+def test_the_events_are_taken_once_as_ints_and_decode_to_the_same_words(rig):
+    out = array.array("q", bytes(8 * EVENT_WORDS * 16))
+    rig.backend.take_events(out)  # whatever open recorded
+    rig.emulator.emcy(OUTPUT_NODE, 0x2310, 0x03)
+    rig.tick()
+    assert rig.backend.take_events(out) == 2  # the EMCY, then the fault's NMT stop
+    assert list(out[:8]) == [K_EMCY, OUTPUT_NODE, 0x2310, 0x03, K_OUTPUTS_STOPPED, 0, 0, 0]
+    words = CanBackend.event_text(rig.backend.params, *out[:4])
+    assert words.level == "error"
+    assert rig.backend.last_error().endswith(words.text)
+    assert rig.backend.take_events(out) == 0
+
+
+def test_open_notes_the_bus_load_at_the_configured_bitrate_and_the_sdo_configuration(rig):
+    notes = rig.backend.notes()
+    texts = [text for _, text in notes]
+    assert rig.backend.bus_load().text() in texts
+    assert "bus load at 1000 kbit/s" in rig.backend.bus_load().text()
+    writes = len(rig.backend.sdo_plan())
+    assert f"SDO configuration done: {writes} writes acknowledged by node 1, 2" in "\n".join(texts)
+    assert {level for level, _ in notes} == {"info"}
+
+
+def test_a_preset_over_the_worst_case_load_notes_a_warning():
+    r = open_can_rig(preset="cia408_406")
+    try:
+        warnings = [text for level, text in r.backend.notes() if level == "warning"]
+        assert warnings == ["worst-case bus load over 100 %: frames may be late"]
+    finally:
+        r.close()

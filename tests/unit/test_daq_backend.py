@@ -60,6 +60,15 @@ def test_open_finds_the_boards_and_reads_range_and_maxdata_from_them(make):
     assert backend._ai_lo == [0.0] * 6 and backend._ao_lo == [-10.0] * 6
 
 
+def test_open_notes_what_it_found_on_each_card_for_the_operator(make):
+    notes = make().notes()
+    assert [level for level, _ in notes] == ["info", "info"]
+    sensors, valves = (text for _, text in notes)
+    assert sensors.startswith("sensors: DAQ device ") and "(pci1710)" in sensors
+    assert sensors.endswith("channels 0, 1, 2, 3, 4, 5: 0…10 V, maxdata 4095")
+    assert "(pci1723)" in valves and valves.endswith(": -10…10 V, maxdata 65535")
+
+
 def test_read_turns_twelve_bit_counts_into_volts(make, cards):
     ai, _ = cards
     backend = make()

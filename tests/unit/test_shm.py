@@ -19,7 +19,7 @@ from controller.ipc.protocol import (
     LoopState,
     fault_message,
 )
-from controller.ipc.region import CMD_SLOTS, H_SP_SEQ, Shared
+from controller.ipc.region import CMD_SLOTS, H_SP_SEQ, HAL_SLOTS, Shared
 
 
 @pytest.fixture
@@ -104,6 +104,22 @@ def test_a_full_event_ring_drops_the_new_event_and_counts_it(pair):
         loop.push_event(tick, EventCode.OVERRUN, 1, 1, 0.0)
     assert [e[0] for e in companion.drain_events()] == [0, 1, 2, 3]
     assert companion.events_dropped() == 2
+
+
+def test_hal_events_carry_the_tick_and_the_backend_s_four_ints(pair):
+    loop, companion = pair
+    loop.push_hal_event(812, 4, 2, 0x2310, 3)
+    assert companion.drain_hal_events() == [(812, 4, 2, 0x2310, 3)]
+    assert companion.drain_hal_events() == []
+
+
+def test_a_full_hal_event_ring_drops_the_new_event_and_counts_it(pair):
+    loop, companion = pair
+    for tick in range(HAL_SLOTS + 3):
+        loop.push_hal_event(tick, 1, 0x281, 3, 0)
+    drained = companion.drain_hal_events()
+    assert [e[0] for e in drained] == list(range(HAL_SLOTS))
+    assert companion.hal_events_dropped() == 3
 
 
 def test_telemetry_rows_drain_oldest_first_as_a_copy(pair):

@@ -1,0 +1,131 @@
+"""What the CAN backend does once, at open: the bus, NMT commands, SDO configuration.
+
+Not real-time: these block and raise :class:`~hal.base.HalInitializationError` naming the
+interface, the node and the object. The SDO client is the expedited download of CiA 301
+(hand-written, :mod:`hal.can.protocol`; no ``canopen`` dependency).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from typing import Any
+
+import can
+
+from hal.base import HalInitializationError
+from hal.can import protocol as co
+from hal.can.events import node_name
+from hal.can.params import SDO_RX_BASE, SDO_TX_BASE, CanParams, pdo_kind
+from hal.can.pdo import input_cobs, mapping, output_cobs
+
+NMT_COMMANDS = (co.NMT_START, co.NMT_STOP, co.NMT_PRE_OPERATIONAL)
+NMT_STATE = {co.NMT_START: co.OPERATIONAL, co.NMT_STOP: co.STOPPED}
+"""The state a node reports after an NMT command (pre-operational for the others)."""
+
+
+def connect(p: CanParams) -> can.BusABC:
+    """The python-can ``Bus`` of the parameters; refused if it cannot open or is bus-off."""
+    kwargs: dict[str, Any] = {"interface": p.interface, "channel": p.channel, "bitrate": p.bitrate}
+    if p.host is not None:
+        kwargs["host"] = p.host
+    if p.port is not None:
+        kwargs["port"] = p.port
+    if p.interface == "socketcand":
+        kwargs["tcp_tune"] = p.tcp_tune
+        # its client warns on every TCP read that ends mid-frame: no console I/O per tick
+        logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
+    where = f"interface {p.interface!r}, channel {p.channel!r}"
+    try:
+        bus = can.Bus(**kwargs)
+    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+        raise HalInitializationError(f"can backend: cannot open {where}: {exc}") from exc
+    if bus.state == can.BusState.ERROR:
+        bus.shutdown()
+        raise HalInitializationError(f"can backend: {where} is bus-off")
+    return bus
+
+
+def nmt_frames(p: CanParams) -> dict[tuple[int, int], can.Message]:
+    """(command specifier, node slot) → its NMT frame, built once."""
+    return {
+        (cs, slot): can.Message(arbitration_id=0, is_extended_id=False, data=bytes((cs, n.node_id)))
+        for slot, n in enumerate(p.nodes)
+        for cs in NMT_COMMANDS
+    }
+
+
+def sdo_plan(p: CanParams) -> list[tuple[int, int, int, int, int]]:
+    """(node, index, subindex, size, value) written at open, in order: per PDO its COB-ID
+    (invalid while mapped), transmission type 1 (every SYNC), mapping; heartbeat producer
+    times; then the device-specific ``sdo_writes``."""
+    plan: list[tuple[int, int, int, int, int]] = []
+    ids = {n.node_id for n in p.nodes}
+    for cob in input_cobs(p) + output_cobs(p):
+        kind, number, node = pdo_kind(cob)
+        if not kind or node not in ids:
+            continue
+        comm = (0x1800 if kind == "tpdo" else 0x1400) + number - 1
+        plan.append((node, comm, 1, 4, cob | 0x8000_0000))
+        plan.append((node, comm, 2, 1, 1))
+        entries = mapping(p, cob, inputs=kind == "tpdo")
+        if entries is not None:
+            table = (0x1A00 if kind == "tpdo" else 0x1600) + number - 1
+            plan.append((node, table, 0, 1, 0))
+            plan += [(node, table, k, 4, entry) for k, entry in enumerate(entries, start=1)]
+            plan.append((node, table, 0, 1, len(entries)))
+        plan.append((node, comm, 1, 4, cob))
+    period_ms = round(p.heartbeat_period_s * 1000)
+    plan += [(n.node_id, 0x1017, 0, 2, period_ms) for n in p.nodes]
+    plan += [(w.node_id, w.index, w.subindex, w.size, w.value) for w in p.sdo_writes]
+    return plan
+
+
+def sdo_write(
+    bus: can.BusABC,
+    p: CanParams,
+    write: tuple[int, int, int, int, int],
+    other: Callable[[can.Message], None],
+) -> None:
+    """One expedited SDO download, waiting for its answer; frames that are not the
+    answer go to ``other``. Raises HalInitializationError on an abort or no answer."""
+    node_id, index, sub, size, value = write
+    request = can.Message(
+        arbitration_id=SDO_RX_BASE + node_id,
+        is_extended_id=False,
+        data=co.sdo_download(index, sub, size, value),
+    )
+    what = node_name(p, node_id)
+    obj = f"{index:#06x}:{sub:02x} = {value:#x}"
+    try:
+        bus.send(request, timeout=0.1)
+    except can.CanError as exc:
+        raise HalInitializationError(f"can backend: SDO write {obj} to {what}: {exc}") from exc
+    deadline = time.monotonic() + p.sdo_timeout_s
+    while (left := deadline - time.monotonic()) > 0:
+        msg = bus.recv(left)
+        if msg is None:
+            break
+        if msg.arbitration_id != SDO_TX_BASE + node_id or msg.is_error_frame:
+            other(msg)
+            continue
+        data = msg.data
+        if len(data) < 4 or int.from_bytes(data[1:3], "little") != index or data[3] != sub:
+            continue
+        if data[0] == co.SDO_DOWNLOAD_RESPONSE:
+            return
+        if data[0] == co.SDO_ABORT:
+            code = int.from_bytes(data[4:8], "little")
+            reason = co.SDO_ABORTS.get(code, "abort")
+            raise HalInitializationError(
+                f"can backend: {what} refused SDO write {obj}: {code:#010x} {reason}"
+            )
+    raise HalInitializationError(
+        f"can backend: {what} did not answer the SDO write {obj} within "
+        f"{p.sdo_timeout_s:g} s (is it powered, on {p.bitrate} bit/s, "
+        "with that node id? configure_pdos: false if the device is configured already)"
+    )
+
+
+__all__ = ["NMT_STATE", "connect", "nmt_frames", "sdo_plan", "sdo_write"]

@@ -1,0 +1,171 @@
+"""Supervision of the CAN nodes and the bus: heartbeats, NMT states, EMCY, error frames,
+bus state, stale TPDOs. Real-time safe; every change is an event in the :class:`EventRing`.
+
+Each tick :meth:`Watch.check` turns what the frames said (fed by
+:meth:`hal.can.pdo.Cycle.receive`) into :class:`~hal.base.Status` bits:
+
+- ``TIMEOUT``: a TPDO missing ``stale_ticks`` ticks in a row, or a node's heartbeat missing
+  for ``heartbeat_timeout_s``;
+- ``READ_FAILED``: an EMCY with a non-zero error code (until the node's error reset), a node
+  that left Operational when it should be (or rebooted), an error frame since the last
+  check, error-passive or bus-off (until error-active or the controller restarted).
+
+Ages count SYNCs sent (ticks), so a stalled loop does not age the nodes.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from hal.base import Status
+from hal.can import protocol as co
+from hal.can.events import (
+    K_ACTIVE,
+    K_BUS_OFF,
+    K_EMCY,
+    K_EMCY_RESET,
+    K_ERROR_FRAME,
+    K_HEARTBEAT,
+    K_PASSIVE,
+    K_STALE,
+    K_STATE,
+    EventRing,
+)
+from hal.can.params import CanParams
+
+
+class Watch:
+    """Per node and per input PDO: what was heard and when; the bus's error state."""
+
+    def __init__(
+        self,
+        params: CanParams,
+        period_s: float,
+        in_cobs: list[int],
+        fresh: list[bool],
+        events: EventRing,
+    ) -> None:
+        self.events = events
+        self._ids = tuple(n.node_id for n in params.nodes)
+        self._in_cobs = tuple(in_cobs)
+        self._fresh = fresh
+        self._hb_limit = math.ceil(params.heartbeat_timeout_s / period_s - 1e-9)
+        self._stale = params.stale_ticks
+        n = len(self._ids)
+        self._hb_age = [0] * n
+        self._state = [-1] * n
+        self._expect = [co.PRE_OPERATIONAL] * n
+        self._expect_at = [0] * n
+        self._emcy = [0] * n
+        self._state_bad = [False] * n
+        self._hb_lost = [False] * n
+        self._misses = [0] * len(in_cobs)
+        self._bus_off = self._passive = False
+        self._frame_errors = 0
+        self._checked_at = 0
+
+    def restart_stale(self, syncs: int) -> None:
+        """Forget the TPDOs seen so far: the next check counts from SYNC ``syncs``."""
+        self._misses[:] = [0] * len(self._misses)
+        self._fresh[:] = [False] * len(self._fresh)
+        self._checked_at = syncs
+
+    def expect(self, slot: int, state: int, syncs: int) -> None:
+        """Node ``slot`` was sent an NMT command: it should report ``state`` from now."""
+        self._expect[slot] = state
+        self._expect_at[slot] = syncs
+
+    # ---- fed by the receive loop (real time) ---------------------------------------------
+
+    def heartbeat(self, slot: int, data: Any) -> None:
+        self._hb_age[slot] = 0
+        self._hb_lost[slot] = False
+        self._state[slot] = data[0] & 0x7F if len(data) else -1
+
+    def emcy(self, slot: int, data: Any, syncs: int) -> None:
+        if len(data) < 3:
+            return
+        err = data[0] | data[1] << 8
+        self._emcy[slot] = err
+        self.events.record(K_EMCY if err else K_EMCY_RESET, self._ids[slot], err, data[2], syncs)
+
+    def error_frame(self, can_id: int, data: Any, syncs: int) -> None:
+        """A SocketCAN error frame: bus-off, restarted, error-passive / -active, or other."""
+        ctrl = data[1] if len(data) > 1 else 0
+        record = self.events.record
+        if can_id & co.CAN_ERR_BUSOFF:
+            if not self._bus_off:
+                record(K_BUS_OFF, can_id, ctrl, 0, syncs)
+            self._bus_off = True
+        if can_id & co.CAN_ERR_RESTARTED:
+            self._bus_off = self._passive = False
+            record(K_ACTIVE, can_id, ctrl, 0, syncs)
+            return
+        if can_id & co.CAN_ERR_CRTL:
+            if ctrl & (co.CAN_ERR_CRTL_RX_PASSIVE | co.CAN_ERR_CRTL_TX_PASSIVE):
+                if not self._passive:
+                    record(K_PASSIVE, can_id, ctrl, 0, syncs)
+                self._passive = True
+            elif ctrl & co.CAN_ERR_CRTL_ACTIVE:
+                self._passive = self._bus_off = False
+                record(K_ACTIVE, can_id, ctrl, 0, syncs)
+                return
+        self._frame_errors += 1
+        if not can_id & co.CAN_ERR_BUSOFF:
+            record(K_ERROR_FRAME, can_id, ctrl, 0, syncs)
+
+    # ---- once a read (real time) ---------------------------------------------------------
+
+    def check(self, syncs: int) -> Status:
+        """The TPDOs' and heartbeats' ages, the node states, EMCY and the bus: Status bits."""
+        new_tick = syncs != self._checked_at
+        self._checked_at = syncs
+        status = self._check_pdos(syncs, new_tick)
+        record, limit = self.events.record, self._hb_limit
+        ages, states, expect, since = self._hb_age, self._state, self._expect, self._expect_at
+        ids, emcy, bad, lost = self._ids, self._emcy, self._state_bad, self._hb_lost
+        for slot in range(len(ages)):
+            if new_tick:
+                ages[slot] += 1
+            if ages[slot] > limit:
+                status |= Status.TIMEOUT
+                if not lost[slot]:
+                    lost[slot] = True
+                    record(K_HEARTBEAT, ids[slot], ages[slot], 0, syncs)
+            state = states[slot]
+            wrong = state == co.BOOTUP or (
+                expect[slot] == co.OPERATIONAL
+                and state > 0
+                and state != co.OPERATIONAL
+                and syncs - since[slot] > limit
+            )
+            if wrong:
+                status |= Status.READ_FAILED
+                if not bad[slot]:
+                    record(K_STATE, ids[slot], state, expect[slot], syncs)
+            bad[slot] = wrong
+            if emcy[slot]:
+                status |= Status.READ_FAILED
+        if self._bus_off or self._passive or self._frame_errors:
+            status |= Status.READ_FAILED
+            self._frame_errors = 0
+        return status
+
+    def _check_pdos(self, syncs: int, new_tick: bool) -> Status:
+        status = Status.OK
+        stale, misses, fresh = self._stale, self._misses, self._fresh
+        for slot in range(len(fresh)):
+            if fresh[slot]:
+                fresh[slot] = False
+                misses[slot] = 0
+            elif new_tick:
+                misses[slot] += 1
+                if misses[slot] == stale:
+                    self.events.record(K_STALE, self._in_cobs[slot], stale, 0, syncs)
+            if misses[slot] >= stale:
+                status |= Status.TIMEOUT
+        return status
+
+
+__all__ = ["Watch"]
