@@ -47,7 +47,7 @@ from controller.loop import rt
 from controller.loop.clock import RealClock
 from hal.base import Status
 from hal.can import CanBackend, CanParams
-from hal.can.pdo import output_cobs, pdo_length
+from hal.can.pdo import input_cobs, output_cobs, pdo_length
 
 CAN_CONFIG = "config/can-emulated.yaml"
 FLOOR_CAN_MEDIAN_US = 120.0
@@ -183,7 +183,7 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
         timing_line("can read (socketcand, 2 TPDOs + heartbeats)", reads),
         timing_line("can write (socketcand, 3 RPDOs + SYNC)", writes),
         timing_line("can read + write per tick (socketcand)", reads + writes),
-        timing_line("baseline: the bare client, a tick's frames, no backend", bare),
+        timing_line("baseline: bare client, a tick's frames", bare),
         f"  backend / bare client per tick: {np.median(reads + writes) / np.median(bare):.2f} "
         f"median, {np.percentile(reads + writes, 99) / np.percentile(bare, 99):.2f} p99",
     ]
@@ -221,14 +221,57 @@ def _virtual_case(config: RigConfig, ticks: int) -> list[str]:
         backend.write(valves)
         reads[k], writes[k] = t1 - t0, clock() - t1
     gc.enable()
+    own = _own_cost(backend, ticks)
     backend.close()
     peer.close()
     return [
         timing_line(
             "reference: read + write per tick (virtual bus, lockstep, not real-time)",
             (reads + writes) * 1e-9,
-        )
+        ),
+        timing_line("reference: the backend alone, a null bus", own),
     ]
+
+
+class _NullBus:
+    """Stands in for the bus: sends go nowhere, receives hand out what ``queue`` holds."""
+
+    def __init__(self) -> None:
+        self.queue: list[can.Message] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.queue.pop() if self.queue else None
+
+
+def _own_cost(backend: CanBackend, ticks: int) -> np.ndarray:
+    """Seconds per tick of the backend's own Python work: the same read and write, on a
+    bus that costs nothing, every TPDO there each tick and the heartbeats when due."""
+    p: CanParams = backend.params
+    tpdos = [can.Message(arbitration_id=cob, is_extended_id=False, data=bytes(n))
+             for cob, n in ((c, pdo_length(p, c, inputs=True)) for c in input_cobs(p))]  # fmt: skip
+    beats = [can.Message(arbitration_id=0x700 + n.node_id, is_extended_id=False, data=b"\x05")
+             for n in p.nodes]  # fmt: skip
+    every = max(1, round(p.heartbeat_period_s / backend.rig.period_s))
+    bus, real = _NullBus(), backend.bus
+    backend.bus = bus
+    volts, valves = np.zeros(6), np.array(backend.rig.valve_null_v)
+    costs, clock = np.empty(ticks), time.perf_counter_ns
+    gc.collect()
+    gc.disable()
+    try:
+        for k in range(ticks):
+            bus.queue[:] = tpdos[::-1] + (beats if k % every == 0 else [])
+            t0 = clock()
+            backend.read(volts)
+            backend.write(valves)
+            costs[k] = clock() - t0
+    finally:
+        gc.enable()
+        backend.bus = real
+    return costs * 1e-9
 
 
 def measure_can(args: argparse.Namespace) -> bool:
