@@ -310,9 +310,15 @@ def test_watchdog_pings_stop_while_the_heartbeat_stops(
     proc = subprocess.Popen(
         [sys.executable, "-c", code], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True
     )
+    loop_pid = 0
     try:
         assert proc.stdout
-        loop_pid = json.loads(proc.stdout.readline())["pid"]
+        for line in proc.stdout:  # a warning may come first (e.g. the stream port is taken)
+            record = json.loads(line)
+            if record["event"] == "loop_started":
+                loop_pid = record["pid"]
+                break
+        assert loop_pid, "the daemon ended before it started its loop"
         sent = []
         deadline = time.monotonic() + 30
         while not any(m.startswith("READY=1") for m in sent) and time.monotonic() < deadline:
@@ -330,7 +336,8 @@ def test_watchdog_pings_stop_while_the_heartbeat_stops(
         assert proc.wait(60) == daemon.EXIT_FAULT
     finally:
         if proc.poll() is None:
-            os.kill(loop_pid, signal.SIGCONT)
+            if loop_pid:
+                os.kill(loop_pid, signal.SIGCONT)
             proc.kill()
             proc.wait(10)
 
