@@ -298,12 +298,14 @@ def realtime_can(config_path: str, seconds: float) -> bool:
     """Machine alone, then the loop on the CAN backend, ``seconds`` each; compare misses."""
     rig_file = _rig_file_on_port(config_path, _free_port())
     print(f"can real time: machine alone {seconds:g} s, then the loop on CAN for {seconds:g} s")
-    bare_misses, bare_worst_us = timing._bare(str(rig_file), seconds, 100.0)
+    alone = timing.bare(str(rig_file), seconds, 100.0)
+    bare_misses, bare_worst_us = alone["misses"], alone["worst_us"]
     print(f"  machine alone (100 µs busy a tick): {bare_misses} missed deadlines, "
           f"worst wake {bare_worst_us:.0f} µs")  # fmt: skip
     emulator = start_emulator(rig_file)
     try:
-        stats, notes = timing._measure(str(rig_file), seconds, realtime=True)
+        stats = timing.measure(str(rig_file), seconds, realtime=True)
+        notes = timing.run_notes(stats)
     finally:
         emulator.terminate()
         out = emulator.communicate(timeout=10)[0]

@@ -241,8 +241,10 @@ def realtime_daq(config_path: str, seconds: float, chunk_s: float) -> bool:
     runs = []
     try:
         for k in range(chunks):
-            bare, worst_us = timing._bare(str(rig_file), piece, 100.0)
-            stats, notes = timing._measure(str(rig_file), piece, realtime=True)
+            alone = timing.bare(str(rig_file), piece, 100.0)
+            bare, worst_us = alone["misses"], alone["worst_us"]
+            stats = timing.measure(str(rig_file), piece, realtime=True)
+            notes = timing.run_notes(stats)
             bare_total, loop_total = bare_total + bare, loop_total + stats["misses"]
             runs.append(stats)
             print(f"  {k + 1}: machine alone {bare:4d} missed (worst wake {worst_us:5.0f} µs); "

@@ -251,6 +251,11 @@ def measure(
     return out
 
 
+def run_notes(stats: dict) -> list[str]:
+    """What a :func:`measure` run reported beside its numbers: set-up warnings, a loop fault."""
+    return stats["warnings"] + ([f"loop fault: {stats['fault']}"] if stats["fault"] else [])
+
+
 # ---- fuzzy inference against pyfuzzylite -------------------------------------------------
 
 
