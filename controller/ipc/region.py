@@ -439,7 +439,12 @@ class Shared:
         if start < 0 or not head - TRJ_SLOTS < start < head:
             return -1
         hdr[H_TRJ_TAIL] = start
-        trj, k = self._trj, TRJ_FIELDS * (start % TRJ_SLOTS)
+        self._sample_into(start, out)
+        return hdr[H_TRJ_MODE]
+
+    def _sample_into(self, index: int, out: MutableSequence[float]) -> None:
+        """Ring sample ``index`` into ``out`` (six values), without taking it. RT safe."""
+        trj, k = self._trj, TRJ_FIELDS * (index % TRJ_SLOTS)
         out[0], out[1], out[2], out[3], out[4], out[5] = (
             trj[k],
             trj[k + 1],
@@ -448,7 +453,6 @@ class Shared:
             trj[k + 4],
             trj[k + 5],
         )
-        return hdr[H_TRJ_MODE]
 
     def trajectory_next(self, out: MutableSequence[float]) -> int:
         """Take one sample into ``out``: 1; 0 if the ring is dry; -1 at the trajectory's end."""
@@ -456,15 +460,7 @@ class Shared:
         tail = hdr[H_TRJ_TAIL]
         if tail == hdr[H_TRJ_HEAD]:
             return -1 if tail >= hdr[H_TRJ_END] else 0
-        trj, k = self._trj, TRJ_FIELDS * (tail % TRJ_SLOTS)
-        out[0], out[1], out[2], out[3], out[4], out[5] = (
-            trj[k],
-            trj[k + 1],
-            trj[k + 2],
-            trj[k + 3],
-            trj[k + 4],
-            trj[k + 5],
-        )
+        self._sample_into(tail, out)
         hdr[H_TRJ_TAIL] = tail + 1
         return 1
 

@@ -162,7 +162,9 @@ def test_split_transfer_is_one_instruction_list_per_card_per_tick(make, cards):
     assert (ai.insnlists - before[0], ao.insnlists - before[1]) == (10, 10)
 
 
-def test_combined_transfer_is_one_instruction_list_per_tick_on_one_card(tmp_path):
+@pytest.fixture
+def combined(tmp_path):
+    """One emulated multifunction card, opened and enabled with ``transfer: combined``."""
     card = CardFile.create(tmp_path / "multi", BOARD_MULTI)
     config = daq_config(
         tmp_path,
@@ -175,6 +177,13 @@ def test_combined_transfer_is_one_instruction_list_per_tick_on_one_card(tmp_path
     backend = DaqBackend(config.hal.params, rig_io(config))
     backend.open()
     backend.enable()
+    yield card, backend
+    backend.close()
+    card.close(remove=True)
+
+
+def test_combined_transfer_is_one_instruction_list_per_tick_on_one_card(combined):
+    card, backend = combined
     out = np.zeros(6)
     backend.read(out)
     before = card.insnlists
@@ -185,31 +194,16 @@ def test_combined_transfer_is_one_instruction_list_per_tick_on_one_card(tmp_path
         assert backend.read(out) == Status.OK
         assert out[0] == pytest.approx(1.0 + 0.5 * k, abs=AI_LSB_V)
     assert card.insnlists - before == 10
-    backend.close()
-    card.close(remove=True)
 
 
-def test_combined_read_without_a_write_since_the_last_read_samples_afresh(tmp_path):
-    card = CardFile.create(tmp_path / "multi", BOARD_MULTI)
-    config = daq_config(
-        tmp_path,
-        device=str(card.path),
-        ao_device=None,
-        ao_subdevice=1,
-        transfer="combined",
-        heartbeat_output=DioLine(subdevice=2, channel=1),
-    )
-    backend = DaqBackend(config.hal.params, rig_io(config))
-    backend.open()
-    backend.enable()
+def test_combined_read_without_a_write_since_the_last_read_samples_afresh(combined):
+    card, backend = combined
     backend.write(np.zeros(6))
     out = np.zeros(6)
     backend.read(out)
     card.ai_v[0] = 2.0
     backend.read(out)
     assert out[0] == pytest.approx(2.0, abs=AI_LSB_V)
-    backend.close()
-    card.close(remove=True)
 
 
 def test_combined_transfer_needs_one_device():
