@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 from collections.abc import MutableSequence
 
-from controller.config.records import N_BIAS_RULES
+from controller.config.records import N_BIAS_RULES, RigConfig
 from controller.config.schema import N_CHANNELS
 
-__all__ = ["ADAPTIVE_NAMES", "N_ADAPTIVE", "FixedGains", "lowpass_alpha"]
+__all__ = ["ADAPTIVE_NAMES", "N_ADAPTIVE", "FixedGains", "law_timing", "lowpass_alpha"]
 
 ADAPTIVE_NAMES: tuple[str, ...] = (
     "kff_extend",
@@ -23,6 +23,13 @@ N_ADAPTIVE = len(ADAPTIVE_NAMES) * N_CHANNELS
 def lowpass_alpha(corner_hz: float, period_s: float) -> float:
     """Smoothing factor of the ZOH-exact first-order low-pass at ``corner_hz``."""
     return 1.0 - math.exp(-2.0 * math.pi * corner_hz * period_s)
+
+
+def law_timing(config: RigConfig) -> tuple[float, float, float, tuple[float, ...]]:
+    """What every law takes from the rig file beside its gains: the reference model's ωn
+    (rad/s) and ζ, the loop period (s) and the valve limits (V)."""
+    m = config.controller.reference_model
+    return m.wn_rad_s, m.zeta, config.loop.period_s, tuple(config.valves.limit_v)
 
 
 class FixedGains:

@@ -43,7 +43,7 @@ from controller.config.records import (
     kff_bounds,
 )
 from controller.config.schema import N_CHANNELS
-from controller.law.filters import ADAPTIVE_NAMES, lowpass_alpha
+from controller.law.filters import ADAPTIVE_NAMES, law_timing, lowpass_alpha
 from controller.law.refmodel import RefModel
 
 __all__ = ["FuzzyMracChannels", "bias_memberships"]
@@ -146,10 +146,7 @@ class FuzzyMracChannels:
         c = config.controller
         return cls(
             c.fuzzy_mrac_channels,
-            c.reference_model.wn_rad_s,
-            c.reference_model.zeta,
-            config.loop.period_s,
-            config.valves.limit_v,
+            *law_timing(config),
             half_stroke_m=config.stroke.soft_limit_m,
             speed_max_m_s=(config.motion.extend_speed_max_m_s, config.motion.retract_speed_max_m_s),
             seeds=c.adaptation,

@@ -27,7 +27,7 @@ from collections.abc import MutableSequence, Sequence
 
 from controller.config.records import PaperGains, RigConfig
 from controller.config.schema import N_CHANNELS
-from controller.law.filters import FixedGains, lowpass_alpha
+from controller.law.filters import FixedGains, law_timing, lowpass_alpha
 from controller.law.fuzzy import CompiledFis
 from controller.law.refmodel import RefModel
 
@@ -64,15 +64,7 @@ class PaperChannels(FixedGains):
 
     @classmethod
     def from_config(cls, config: RigConfig, fis: CompiledFis) -> PaperChannels:
-        c = config.controller
-        return cls(
-            c.paper_channels,
-            fis,
-            c.reference_model.wn_rad_s,
-            c.reference_model.zeta,
-            config.loop.period_s,
-            config.valves.limit_v,
-        )
+        return cls(config.controller.paper_channels, fis, *law_timing(config))
 
     def reset(self, y_m: Sequence[float]) -> None:
         """Start from rest at the measured ``y_m``: e = ė = 0, so u = Kp·(r − y) (bumpless)."""

@@ -20,7 +20,7 @@ from collections.abc import MutableSequence, Sequence
 
 from controller.config.records import PidGains, RigConfig
 from controller.config.schema import N_CHANNELS
-from controller.law.filters import FixedGains, lowpass_alpha
+from controller.law.filters import FixedGains, law_timing, lowpass_alpha
 from controller.law.refmodel import RefModel
 
 __all__ = ["PidChannels"]
@@ -54,14 +54,7 @@ class PidChannels(FixedGains):
 
     @classmethod
     def from_config(cls, config: RigConfig) -> PidChannels:
-        c = config.controller
-        return cls(
-            c.pid_channels,
-            c.reference_model.wn_rad_s,
-            c.reference_model.zeta,
-            config.loop.period_s,
-            config.valves.limit_v,
-        )
+        return cls(config.controller.pid_channels, *law_timing(config))
 
     def reset(self, y_m: Sequence[float]) -> None:
         """Start from rest at the measured ``y_m``: I = 0, ẏ_f = 0, so u = Kp·(r − y)."""
