@@ -96,6 +96,7 @@ class FuzzyMracChannels:
         self.c1 = 2.0 * zeta / wn_rad_s
         self.c2 = 1.0 / self.wn2
         self.v_ext, self.v_ret = speed_max_m_s
+        self.frame_speed_m_s = (FRAME_TICKS * self.v_ext, -FRAME_TICKS * self.v_ret)
         self.half_stroke = half_stroke_m
         self.kp = [g.kp_v_per_m for g in gains]
         self.kp_far = [g.kp_far_v_per_m for g in gains]
@@ -189,7 +190,7 @@ class FuzzyMracChannels:
         inv_t = 1.0 / self.period_s
         c1, c_acc, wn2, tzw = self.c1, self.c_acc, self.wn2, self.two_zeta_wn
         v_ext, v_ret = self.v_ext, -self.v_ret
-        fv_ext, fv_ret = FRAME_TICKS * v_ext, FRAME_TICKS * v_ret
+        fv_ext, fv_ret = self.frame_speed_m_s
         rp, rdp, rm, w_out = self.r_prev_m, self.rdot_prev_m_s, self.r_model_m, self.w_m_s
         model_y, model_v = self.model.y_m, self.model.v_m_s
         prefilter, a_max, lead = self.prefilter, self.a_max, self.lead
