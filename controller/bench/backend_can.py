@@ -15,10 +15,11 @@ reference, the same backend on python-can's ``virtual`` bus in one process (the 
 tests' transport). On a real adapter (SocketCAN) a frame costs a
 ``send``/``recv`` syscall instead of a formatted line over TCP.
 
-``--realtime S`` (can): the real-time comparison of the issue. First the machine alone for
-S s (``bench timing``'s bare loop), then the whole loop in real time on the CAN backend for
-S s with ``stewartd emulate can`` (SCHED_FIFO 70, the other CPU) running in another
-process; met when the CAN run misses no more deadlines than the machine alone.
+``--realtime S`` (can): the real-time comparison of the issue (:mod:`.backend_realtime`, the
+same for every backend) with ``stewartd emulate can`` (SCHED_FIFO 70, the other CPU) running
+in another process throughout: the loop on the CAN backend and the machine alone, S s each in
+alternating ``--chunk`` pieces; met when the loop misses no more deadlines than the machine
+alone in total.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from controller.bench import timing
+from controller.bench import backend_realtime
 from controller.bench.measure import time_calls, timing_line
 from controller.config.backend import rig_io
 from controller.config.load import load
@@ -290,40 +291,23 @@ def measure_can(args: argparse.Namespace) -> bool:
     print(f"  floor can read + write per tick {floor}: {'met' if ok else 'NOT met'} "
           f"({p50:.1f} / {p99:.1f} µs)")  # fmt: skip
     if args.realtime > 0:
-        ok &= realtime_can(args.can_config, args.realtime)
+        ok &= realtime_can(args.can_config, args.realtime, args.chunk)
     return ok
 
 
-def realtime_can(config_path: str, seconds: float) -> bool:
-    """Machine alone, then the loop on the CAN backend, ``seconds`` each; compare misses."""
+def realtime_can(config_path: str, seconds: float, chunk_s: float) -> bool:
+    """The loop on CAN against the machine alone (:mod:`.backend_realtime`), ``stewartd
+    emulate can`` (SCHED_FIFO 70, the other CPU) running throughout; True when met."""
     rig_file = _rig_file_on_port(config_path, _free_port())
-    print(f"can real time: machine alone {seconds:g} s, then the loop on CAN for {seconds:g} s")
-    alone = timing.bare(str(rig_file), seconds, 100.0)
-    bare_misses, bare_worst_us = alone["misses"], alone["worst_us"]
-    print(f"  machine alone (100 µs busy a tick): {bare_misses} missed deadlines, "
-          f"worst wake {bare_worst_us:.0f} µs")  # fmt: skip
-    emulator = start_emulator(rig_file)
     try:
-        stats = timing.measure(str(rig_file), seconds, realtime=True)
-        notes = timing.run_notes(stats)
+        emulator = start_emulator(rig_file, extra=EMULATOR_OPTIONS)
+        try:
+            ok = backend_realtime.compare("can", rig_file, seconds, chunk_s)
+        finally:
+            emulator.terminate()
+            out = emulator.communicate(timeout=10)[0]
     finally:
-        emulator.terminate()
-        out = emulator.communicate(timeout=10)[0]
         rig_file.unlink()
-    for note in notes:
-        print(f"  {note}")
     for line in out.strip().splitlines()[-5:] or ["no output"]:
         print(f"  emulator: {line}")
-    wake, compute = stats["wake_us"], stats["compute_us"]
-    print(
-        f"  loop on CAN: {stats['ticks']} ticks, {stats['misses']} missed deadlines, "
-        f"{stats['overruns']} overruns; wake p99 {wake['p99']:.1f} µs, max {wake['max']:.0f} µs; "
-        f"tick compute (CAN I/O included) p50 {compute['p50']:.1f} µs, p99 {compute['p99']:.1f} µs"
-    )
-    for name in ("read", "write"):
-        s = stats["stages"][name]
-        print(f"    stage {name}: mean {s['mean_us']:.1f} µs, p99 {s['p99_us']:.0f} µs")
-    ok = stats["misses"] <= bare_misses
-    print(f"  floor CAN misses ≤ machine alone ({stats['misses']} vs {bare_misses}): "
-          f"{'met' if ok else 'NOT met'}")  # fmt: skip
     return ok

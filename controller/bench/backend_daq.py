@@ -10,12 +10,10 @@ bare ctypes call into the same library (``comedi_get_n_subdevices``), what any c
 call costs from Python. The emulated library does no I/O, so on a card add the driver's
 conversion time (PCI-1710: about 10 µs per A/D channel).
 
-``--realtime S`` (daq): the real-time comparison of the issue, with ``stewartd emulate daq``
-running in another process throughout: the machine alone (``bench timing``'s bare loop: same
-real-time set-up and clock, a 100 µs busy wait a tick, no stewartd code) and the whole loop in
-real time on the DAQ backend, S s each, interleaved in ``--chunk`` pieces so that both see the
-same load on a shared machine; met when the loop misses no more deadlines than the machine
-alone in total.
+``--realtime S`` (daq): the real-time comparison of the issue (:mod:`.backend_realtime`, the
+same for every backend) with ``stewartd emulate daq`` running in another process throughout:
+the loop on the DAQ backend and the machine alone, S s each in alternating ``--chunk`` pieces;
+met when the loop misses no more deadlines than the machine alone in total.
 """
 
 from __future__ import annotations
@@ -34,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.bench import timing
+from controller.bench import backend_realtime
 from controller.bench.measure import time_calls, timing_line
 from controller.config.backend import rig_io
 from controller.config.load import load
@@ -225,44 +223,20 @@ def _start_emulator(rig_file: Path, params) -> subprocess.Popen | None:
 
 
 def realtime_daq(config_path: str, seconds: float, chunk_s: float) -> bool:
-    """Machine alone and the loop on the emulated DAQ, ``seconds`` each, interleaved in
-    ``chunk_s`` pieces (so both see the same machine); compare the missed deadlines."""
+    """The loop on the emulated DAQ against the machine alone (:mod:`.backend_realtime`),
+    ``stewartd emulate daq`` running throughout; True when met."""
     where = _scratch()
     rig_file = _emulated_rig_file(config_path, where)
-    chunks = max(1, round(seconds / chunk_s))
-    piece = seconds / chunks
-    print(f"daq real time: {chunks} × ({piece:g} s machine alone, {piece:g} s loop on the DAQ), "
-          "the DAQ emulator running throughout")  # fmt: skip
     emulator = _start_emulator(rig_file, load(rig_file).hal.params)
-    if emulator is None:
-        print("  the DAQ emulator did not start")
-        return False
-    bare_total = loop_total = 0
-    runs = []
     try:
-        for k in range(chunks):
-            alone = timing.bare(str(rig_file), piece, 100.0)
-            bare, worst_us = alone["misses"], alone["worst_us"]
-            stats = timing.measure(str(rig_file), piece, realtime=True)
-            notes = timing.run_notes(stats)
-            bare_total, loop_total = bare_total + bare, loop_total + stats["misses"]
-            runs.append(stats)
-            print(f"  {k + 1}: machine alone {bare:4d} missed (worst wake {worst_us:5.0f} µs); "
-                  f"loop on the DAQ {stats['misses']:4d} missed, {stats['overruns']} overruns, "
-                  f"wake p99 {stats['wake_us']['p99']:.0f} µs, compute p99 "
-                  f"{stats['compute_us']['p99']:.0f} µs")  # fmt: skip
+        if emulator is None:
+            print("daq real time: the DAQ emulator did not start")
+            return False
+        try:
+            return backend_realtime.compare("daq", rig_file, seconds, chunk_s)
+        finally:
+            emulator.terminate()
+            emulator.wait(10)
     finally:
-        emulator.terminate()
-        emulator.wait(10)
-    for note in notes:
-        print(f"  {note}")
-    for name in ("read", "write"):
-        mean = np.mean([r["stages"][name]["mean_us"] for r in runs])
-        p99 = max(r["stages"][name]["p99_us"] for r in runs)
-        print(f"  loop stage {name} (DAQ I/O): mean {mean:.1f} µs, p99 up to {p99:.0f} µs")
-    ok = loop_total <= bare_total
-    print(f"  floor DAQ misses ≤ machine alone ({loop_total} vs {bare_total} in {seconds:g} s "
-          f"each): {'met' if ok else 'NOT met'}")  # fmt: skip
-    rig_file.unlink()
-    os.rmdir(where)
-    return ok
+        rig_file.unlink()
+        os.rmdir(where)

@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import pytest
 
-from controller.bench import paper, timing
+from controller.bench import backend_realtime, paper, timing
 from controller.config.schema import CrossFieldError
 
 STEP = next(s for s in paper.SCENARIOS if s.name == "step_up_10mm")
@@ -74,3 +74,13 @@ def test_pyfuzzylite_evaluates_the_same_system_as_the_compiled_fis(sim_config) -
     pytest.importorskip("fuzzylite")
     cost = timing.fuzzy_cost(sim_config, count=50)
     assert cost is not None and cost["max_abs_difference"] < 1e-12
+
+
+def test_the_backend_real_time_comparison_splits_into_equal_pieces_of_about_the_chunk() -> None:
+    assert backend_realtime.pieces(60.0, 10.0) == (6, 10.0)
+    assert backend_realtime.pieces(25.0, 10.0) == (2, 12.5)
+    assert backend_realtime.pieces(3.0, 10.0) == (1, 3.0)
+
+
+def test_the_backend_real_time_pairs_alternate_which_piece_runs_first() -> None:
+    assert [backend_realtime.loop_first(k) for k in range(4)] == [True, False, True, False]
