@@ -47,6 +47,7 @@ from hal.base import Backend, EventText, HalInitializationError, Note, RigIO, St
 from hal.can import protocol as co
 from hal.can import setup
 from hal.can.events import (
+    ERRNO_INTERFACES,
     K_OUTPUTS_STARTED,
     K_OUTPUTS_STOPPED,
     K_RECV,
@@ -76,6 +77,7 @@ class CanBackend(Backend):
         self._inputs = [i for i, n in enumerate(p.nodes) if n.role == "input"]
         self._ticks_per_s = 1.0 / rig.period_s
         self._events = EventRing()
+        self._errno_codes = p.interface in ERRNO_INTERFACES
         self._null_v = tuple(float(v) for v in rig.valve_null_v)
         self._cycle: Cycle | None = None
         self._watch: Watch | None = None
@@ -404,7 +406,7 @@ class CanBackend(Backend):
 
     def _failed(self, kind: int, cob: int, exc: BaseException) -> None:
         self._last_exc = exc
-        cls, number = exception_code(exc)
+        cls, number = exception_code(exc, self._errno_codes)
         self._events.record(kind, cob, cls, number, self.syncs_sent)
 
     def _texts(self) -> list[tuple[str, str]]:

@@ -9,8 +9,12 @@ backend's own ``last_error()`` / ``errors()`` use the same words.
 Fields per kind: ``K_STALE`` (COB-ID, ticks missing), ``K_HEARTBEAT`` (node, ticks
 without), ``K_STATE`` (node, state seen, state expected), ``K_EMCY`` / ``K_EMCY_RESET``
 (node, error code, error register), the error-frame kinds (error class bits of the frame's
-id, controller status byte), ``K_SEND`` (COB-ID, exception class, errno), ``K_RECV`` (0,
-exception class, errno), ``K_SHORT`` (COB-ID, data bytes).
+id, controller status byte), ``K_SEND`` (COB-ID of the frame, exception class | ERRNO,
+errno or code), ``K_RECV`` (0, exception class | ERRNO, errno or code), ``K_SHORT``
+(COB-ID, data bytes). A failed send or receive is put into words here, not where it
+happened: the frame by its name in the map (``RPDO2 0x302 of node 2 (...)``, ``SYNC
+0x080``, ``NMT``), the error by the operating system's text for its errno (``No buffer
+space available``), or by what the exception's class means where the interface gave none.
 """
 
 from __future__ import annotations
@@ -107,11 +111,38 @@ class EventRing:
         return out
 
 
-def exception_code(exc: BaseException) -> tuple[int, int]:
-    """(index in :data:`EXCEPTIONS`, errno or python-can's error code, else 0)."""
+# What each class of :data:`EXCEPTIONS` means, for an error that came without an errno.
+_MEANINGS = (
+    "the interface timed out (transmit queue full?)",
+    "the interface refused the operation",
+    "the interface is not initialised",
+    "CAN error",
+    "operating-system error",
+    "invalid frame or argument",
+    "unexpected error",
+)
+# Interfaces whose python-can ``error_code`` is the errno of the failed system call; the
+# others' codes are the vendor library's own.
+ERRNO_INTERFACES = frozenset({"socketcan"})
+ERRNO = 0x100
+"""Set in a send or receive event's b (beside the class index) when c is an errno."""
+
+
+def exception_code(exc: BaseException, errno_codes: bool) -> tuple[int, int]:
+    """(index in :data:`EXCEPTIONS`, | :data:`ERRNO` when the number is an errno; the
+    number, else 0). The number: an ``OSError``'s errno; python-can's ``error_code``, an
+    errno where ``errno_codes`` (:data:`ERRNO_INTERFACES`); without either, the errno of the
+    exception it was raised from (python-can's socketcand client wraps the socket's
+    ``OSError`` that way). Real-time safe: attribute reads only."""
     index = next(k for k, cls in enumerate(EXCEPTIONS) if isinstance(exc, cls))
-    number = getattr(exc, "errno", None) or getattr(exc, "error_code", None)
-    return index, number if isinstance(number, int) else 0
+    for number, is_errno in (
+        (getattr(exc, "errno", None), True),
+        (getattr(exc, "error_code", None), errno_codes),
+        (getattr(exc.__cause__, "errno", None), True),
+    ):
+        if isinstance(number, int) and number:
+            return index | (ERRNO if is_errno else 0), number
+    return index, 0
 
 
 def node_name(params: CanParams, node_id: int) -> str:
@@ -156,9 +187,9 @@ def _text(params: CanParams, kind: int, a: int, b: int, c: int) -> str:
     if kind in (K_ERROR_FRAME, K_BUS_OFF, K_PASSIVE, K_ACTIVE):
         return f"CAN error frame: {co.error_frame_text(a, bytes((0, b)))}"
     if kind == K_SEND:
-        return f"send of COB-ID {a:#05x} failed ({_exception_text(b, c)})"
+        return f"send of {frame_name(params, a)} failed: {_exception_text(b, c)}"
     if kind == K_RECV:
-        return f"receive failed ({_exception_text(b, c)})"
+        return f"receive failed: {_exception_text(b, c)}"
     if kind == K_SHORT:
         return f"{pdo_name(params, a)} has {b} data bytes, fewer than the map needs"
     if kind == K_OUTPUTS_STOPPED:
@@ -168,11 +199,33 @@ def _text(params: CanParams, kind: int, a: int, b: int, c: int) -> str:
     return f"event {kind} ({a}, {b}, {c})"
 
 
-def _exception_text(index: int, number: int) -> str:
-    name = EXCEPTIONS[index].__name__ if 0 <= index < len(EXCEPTIONS) else "error"
-    if not number:
-        return name
-    return f"{name}, errno {number}: {os.strerror(number)}"
+def frame_name(params: CanParams, cob: int) -> str:
+    """A frame the backend sends, by its name: ``NMT``, ``SYNC 0x080`` or :func:`pdo_name`."""
+    if cob == 0:
+        return "NMT"
+    if cob == params.sync_cob_id:
+        return f"SYNC {cob:#05x}"
+    return pdo_name(params, cob)
 
 
-__all__ = ["RING", "EventRing", "describe", "exception_code", "node_name", "pdo_name"]
+def _exception_text(code: int, number: int) -> str:
+    """``No buffer space available (CanOperationError, errno 105)``: the error in words."""
+    index = code & ~ERRNO
+    known = 0 <= index < len(EXCEPTIONS)
+    name = EXCEPTIONS[index].__name__ if known else "error"
+    if number and code & ERRNO:
+        return f"{os.strerror(number)} ({name}, errno {number})"
+    meaning = _MEANINGS[index] if known else "unknown error"
+    return f"{meaning} ({name}{f', error code {number}' if number else ''})"
+
+
+__all__ = [
+    "ERRNO_INTERFACES",
+    "RING",
+    "EventRing",
+    "describe",
+    "exception_code",
+    "frame_name",
+    "node_name",
+    "pdo_name",
+]

@@ -14,7 +14,7 @@ from controller.emulate.can import VirtualPeer, plant_for
 from hal.base import EVENT_WORDS, HalInitializationError, Status
 from hal.can import CanBackend
 from hal.can import protocol as co
-from hal.can.events import K_EMCY, K_OUTPUTS_STOPPED
+from hal.can.events import K_EMCY, K_OUTPUTS_STOPPED, K_SEND, frame_name
 
 from canrig import CONFIG, NULL_V, RIG, CanRig, can_params, open_can_rig
 
@@ -311,6 +311,28 @@ def test_a_failed_send_is_a_write_fault_with_the_interface_s_reason():
         assert writes[0] == Status.OK
         assert writes[-1] & Status.WRITE_FAILED
         assert "Could not send message to one or more recipients" in r.backend.last_error()
+    finally:
+        r.emulator.stall(False)
+        r.close()
+
+
+def test_a_failed_send_reaches_the_companion_as_ints_that_name_the_frame_in_words():
+    r = open_can_rig()
+    out = array.array("q", bytes(8 * EVENT_WORDS * 64))
+    try:
+        r.backend.take_events(out)
+        r.emulator.stall()
+        for _ in range(400):
+            r.tick()
+        n = r.backend.take_events(out)
+        sends = [out[k : k + 4] for k in range(0, EVENT_WORDS * n, EVENT_WORDS)]
+        kind, cob, code, number = next(e for e in sends if e[0] == K_SEND)
+        text = CanBackend.event_text(r.backend.params, kind, cob, code, number).text
+        assert text == (
+            f"send of {frame_name(r.backend.params, cob)} failed: the interface refused the "
+            "operation (CanOperationError)"
+        )
+        assert text.startswith("send of RPDO1 0x202 of node 2 (analog output module (CiA 401))")
     finally:
         r.emulator.stall(False)
         r.close()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import array
 import errno
+import os
 
 import can
 
@@ -38,16 +39,54 @@ def test_recoveries_are_info_and_the_outputs_stopping_a_warning():
     assert describe(PARAMS, ev.K_OUTPUTS_STOPPED, 0, 0, 0).level == "warning"
 
 
-def test_a_failed_send_carries_the_exception_class_and_errno_in_words():
-    cls, number = exception_code(BrokenPipeError(errno.EPIPE, "Broken pipe"))
-    text = describe(PARAMS, ev.K_SEND, 0x202, cls, number).text
-    assert text == f"send of COB-ID 0x202 failed (OSError, errno {errno.EPIPE}: Broken pipe)"
+def test_a_failed_send_names_the_frame_and_the_operating_system_s_error_text():
+    cls, number = exception_code(BrokenPipeError(errno.EPIPE, "Broken pipe"), False)
+    text = describe(PARAMS, ev.K_SEND, 0x302, cls, number).text
+    assert text == (
+        "send of RPDO2 0x302 of node 2 (analog output module (CiA 401)) failed: "
+        f"{os.strerror(errno.EPIPE)} (OSError, errno {errno.EPIPE})"
+    )
 
 
-def test_a_python_can_error_without_errno_is_named_by_its_class():
-    cls, number = exception_code(can.CanOperationError("Could not send"))
+def test_a_failed_sync_or_nmt_send_names_that_frame():
+    cls, number = exception_code(ConnectionResetError(errno.ECONNRESET, "reset"), False)
+    assert describe(PARAMS, ev.K_SEND, 0x080, cls, number).text.startswith(
+        "send of SYNC 0x080 failed: "
+    )
+    assert describe(PARAMS, ev.K_SEND, 0x000, cls, number).text.startswith("send of NMT failed")
+
+
+def test_socketcan_s_error_code_is_its_errno_and_other_interfaces_codes_are_their_own():
+    exc = can.CanOperationError("Failed to transmit", error_code=errno.ENOBUFS)
+    cls, number = exception_code(exc, errno_codes=True)
+    assert describe(PARAMS, ev.K_SEND, 0x202, cls, number).text.endswith(
+        f"failed: {os.strerror(errno.ENOBUFS)} (CanOperationError, errno {errno.ENOBUFS})"
+    )
+    cls, number = exception_code(exc, errno_codes=False)
+    assert describe(PARAMS, ev.K_SEND, 0x202, cls, number).text.endswith(
+        f"failed: the interface refused the operation (CanOperationError, error code "
+        f"{errno.ENOBUFS})"
+    )
+
+
+def test_a_python_can_error_without_errno_is_told_by_what_its_class_means():
+    cls, number = exception_code(can.CanTimeoutError("Could not send"), False)
     assert describe(PARAMS, ev.K_SEND, 0x080, cls, number).text == (
-        "send of COB-ID 0x080 failed (CanOperationError)"
+        "send of SYNC 0x080 failed: the interface timed out (transmit queue full?) "
+        "(CanTimeoutError)"
+    )
+
+
+def test_a_receive_wrapped_around_a_socket_error_carries_that_error_s_errno():
+    try:
+        try:
+            raise ConnectionResetError(errno.ECONNRESET, "Connection reset by peer")
+        except OSError as exc:
+            raise can.CanError(f"Failed to receive: {exc}") from exc
+    except can.CanError as wrapped:
+        cls, number = exception_code(wrapped, False)
+    assert describe(PARAMS, ev.K_RECV, 0, cls, number).text == (
+        f"receive failed: {os.strerror(errno.ECONNRESET)} (CanError, errno {errno.ECONNRESET})"
     )
 
 
