@@ -7,7 +7,11 @@ daq: :class:`~hal.daq.DaqBackend` on the emulated PCI-1710 + PCI-1723 (``transfe
 one ``comedi_do_insnlist`` in ``read`` and one in ``write``), and on one emulated card with
 ``transfer: combined`` (the tick's only list, in ``write``). Baseline in the same run: one
 bare ctypes call into the same library (``comedi_get_n_subdevices``), what any comedilib
-call costs from Python. The emulated library does no I/O, so on a card add the driver's
+call costs from Python. Paced (one call a period after the loop's sleep and spin, under its
+real-time set-up, what the loop sees): DAQ read, DAQ write and the simulated rig's read (the
+baseline: no ctypes, no card) take turns tick by tick, so that all three meet the same VM
+stalls and cold caches; the floor holds the DAQ calls, the baseline says how much of their
+p99 any call pays on this machine. The emulated library does no I/O, so on a card add the driver's
 conversion time (PCI-1710: about 10 µs per A/D channel).
 
 ``--realtime S`` (daq): the real-time comparison of the issue (:mod:`.backend_realtime`, the
@@ -80,23 +84,28 @@ def _daq_case(config, where: Path, label: str, **params) -> tuple[list[str], lis
     return lines, [reads, writes]
 
 
-def _paced(fn: Callable[[], object], count: int, clock, period_ns: int) -> np.ndarray:
-    """Durations (s) of ``fn()`` each called at a deadline ``clock`` waited for, as a tick."""
-    out = np.empty(count)
+def _paced(
+    fns: tuple[Callable[[], object], ...], count: int, clock, period_ns: int
+) -> list[np.ndarray]:
+    """Durations (s) of each of ``fns``, ``count`` calls each, one call a period at a deadline
+    ``clock`` waited for (as a tick), taking turns: tick k calls ``fns[k % len(fns)]``, so
+    every one sees the same stretch of the machine's time (its stalls, its cache state)."""
+    out = np.empty((len(fns), count))
     now = time.perf_counter_ns
     deadline = time.monotonic_ns() + period_ns
-    for k in range(count):
+    for k in range(count * len(fns)):
         clock.wait_until(deadline)
         deadline += period_ns
+        fn = fns[k % len(fns)]
         t0 = now()
         fn()
-        out[k] = now() - t0
-    return out * 1e-9
+        out[k % len(fns), k // len(fns)] = now() - t0
+    return list(out * 1e-9)
 
 
 def _paced_child(config_path: str, where: str, count: int, conn) -> None:
-    """In a fresh process with the loop's real-time set-up: DAQ read, write and the sim's
-    read (baseline), each called once a period after the loop's sleep-then-spin wait."""
+    """In a fresh process with the loop's real-time set-up: DAQ read, DAQ write and the sim's
+    read (the baseline), taking turns one call a period after the loop's sleep-then-spin."""
 
     config = load(config_path)
     daq = replace(config.hal.params, device=f"{where}/pci1710", ao_device=f"{where}/pci1723")
@@ -110,12 +119,9 @@ def _paced_child(config_path: str, where: str, count: int, conn) -> None:
     report = rt.enter_realtime(config.loop)
     clock, period = RealClock(config.loop.spin_s), round(config.loop.period_s * 1e9)
     volts, valves = np.zeros(6), np.zeros(6)
+    calls = (lambda: backend.read(volts), lambda: backend.write(valves), lambda: sim.read(volts))
     try:
-        result = [
-            _paced(lambda: backend.read(volts), count, clock, period),
-            _paced(lambda: backend.write(valves), count, clock, period),
-            _paced(lambda: sim.read(volts), count, clock, period),
-        ]
+        result = _paced(calls, count, clock, period)
     finally:
         rt.thaw_gc()
         backend.close()
@@ -170,9 +176,11 @@ def measure_daq(args: argparse.Namespace) -> bool:
     paced, warnings = _paced_daq(str(rig_file), where, PACED_CALLS)
     rig_file.unlink()
     print(f"  paced as in the loop (one call a period after its sleep and spin, real-time "
-          f"set-up{': ' + '; '.join(warnings) if warnings else ''}):")  # fmt: skip
+          f"set-up{': ' + '; '.join(warnings) if warnings else ''}; the three take turns, "
+          "tick by tick):")  # fmt: skip
     for label, samples in zip(("daq read", "daq write", "baseline: sim read"), paced, strict=True):
         print(timing_line(f"  {label} (paced)", samples, width=44))
+    print("  " + _beside_baseline(paced))
     b50 = float(np.median(base))
     tick_split = float(np.median(split[0]) + np.median(split[1]))
     tick_combined = float(np.median(combined[0]) + np.median(combined[1]))
@@ -188,6 +196,17 @@ def measure_daq(args: argparse.Namespace) -> bool:
     if args.realtime > 0:
         ok &= realtime_daq(args.daq_config, args.realtime, args.chunk)
     return ok
+
+
+def _beside_baseline(paced: list[np.ndarray]) -> str:
+    """The paced DAQ calls against the baseline measured in the same ticks: what the VM's
+    cold caches and stalls cost any call (the baseline) and what the DAQ path adds."""
+    base50, base99 = np.percentile(paced[2], [50, 99]) * 1e6
+    cells = []
+    for label, samples in zip(("read", "write"), paced[:2], strict=True):
+        p50, p99 = np.percentile(samples, [50, 99]) * 1e6
+        cells.append(f"{label} {p50 - base50:+.1f} / {p99 - base99:+.1f} µs")
+    return f"paced, beyond the baseline (median / p99): {', '.join(cells)}"
 
 
 def _floor(text: str, samples: list[np.ndarray]) -> bool:
