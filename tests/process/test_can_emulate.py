@@ -20,6 +20,7 @@ from hal.can import CanBackend
 
 ROOT = Path(__file__).resolve().parents[2]
 EMULATED = ROOT / "config" / "can-emulated.yaml"
+FAST_RAMP_M_S = 0.05
 CLI = [sys.executable, "-c", "import sys; from controller.cli import main; sys.exit(main())"]
 
 
@@ -31,10 +32,14 @@ def _free_port() -> int:
 
 @pytest.fixture
 def emulated(tmp_path: Path) -> Iterator[Path]:
-    """A copy of config/can-emulated.yaml on a free port, its emulator running."""
+    """A copy of config/can-emulated.yaml on a free port, its emulator running. The engage
+    and park ramps at 0.05 m/s (2.4 s from park to home, not 6 s; half the valves' no-load
+    speed, so the law still tracks them): the daemon test checks the CAN path and how the
+    run ends, not the ramp's speed."""
     port = _free_port()
     rig = tmp_path / "can-emulated.yaml"
-    rig.write_text(EMULATED.read_text().replace("port: 29536", f"port: {port}"))
+    text = EMULATED.read_text().replace("port: 29536", f"port: {port}")
+    rig.write_text(text.replace("ramp_speed_m_s: 0.020", f"ramp_speed_m_s: {FAST_RAMP_M_S}"))
     cmd = [*CLI, "emulate", "can", "--config", str(rig)]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
