@@ -9,7 +9,9 @@ on a shared machine reaches both alike. The machine alone busy-waits what the lo
 took (its compute median, backend I/O included, from the latest loop piece; 100 µs before
 the first), so that both ask the same of the CPU and a difference in misses is what our code
 does beyond its median (tails, blocking calls), not the size of the busy wait. Met when the
-loop misses no more deadlines than the machine alone in total.
+loop misses no more deadlines than the machine alone in total. Each piece also says how much
+CPU time the hypervisor stole from the VM meanwhile (``steal`` in /proc/stat), the usual cause
+of a missed deadline on a shared VM.
 """
 
 from __future__ import annotations
@@ -34,6 +36,11 @@ def loop_first(pair: int) -> bool:
     return pair % 2 == 0
 
 
+def _steal(run: dict) -> str:
+    steal = run.get("steal_s")
+    return "steal unknown" if steal is None else f"steal {1000 * steal:.0f} ms"
+
+
 def compare(name: str, rig_file: Path, seconds: float, chunk_s: float) -> bool:
     """Loop on ``rig_file``'s backend against the machine alone, interleaved (module doc);
     prints every pair, the loop's I/O stages and the floor; True when met."""
@@ -52,8 +59,9 @@ def compare(name: str, rig_file: Path, seconds: float, chunk_s: float) -> bool:
         alone_misses += alone["misses"]
         print(f"  {k + 1}: loop {stats['misses']:4d} missed, {stats['overruns']} overruns, wake "
               f"p99 {stats['wake_us']['p99']:.0f} µs, tick p50 {stats['compute_us']['p50']:.0f} "
-              f"/ p99 {stats['compute_us']['p99']:.0f} µs; machine alone ({busy_us:.0f} µs busy) "
-              f"{alone['misses']:4d} missed, worst wake {alone['worst_us']:.0f} µs")  # fmt: skip
+              f"/ p99 {stats['compute_us']['p99']:.0f} µs, {_steal(stats)}; machine alone "
+              f"({busy_us:.0f} µs busy) {alone['misses']:4d} missed, worst wake "
+              f"{alone['worst_us']:.0f} µs, {_steal(alone)}")  # fmt: skip
         busy_us = stats["compute_us"]["p50"]
     for note in dict.fromkeys(n for r in runs for n in timing.run_notes(r)):
         print(f"  {note}")

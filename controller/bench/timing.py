@@ -194,9 +194,12 @@ def bare(
     rate_hz: float | None = None,
     spin_s: float | None = None,
 ) -> dict:
-    """The machine alone (:func:`_bare_child`): ticks, misses, wake percentiles and histogram."""
+    """The machine alone (:func:`_bare_child`): ticks, misses, wake percentiles, histogram
+    and machine load (as :func:`measure`)."""
     args = (config_path, seconds, busy_us, rate_hz, spin_s)
+    before = _cpu_jiffies()
     out = _spawn(_bare_child, args, seconds + 60.0)
+    out.update(_load(before, _cpu_jiffies()))
     hist = np.array(out["hist"])
     out["wake_us"] = {
         "p50": percentile_us(hist, 50),
@@ -230,6 +233,12 @@ def machine_load(before: tuple | None, after: tuple | None) -> str:
     )
 
 
+def _load(before: tuple | None, after: tuple | None) -> dict:
+    """The run's ``load`` line and ``steal_s``, the CPU-seconds the hypervisor took (or None)."""
+    steal = None if before is None or after is None else (after[2] - before[2]) / _HZ
+    return {"load": machine_load(before, after), "steal_s": steal}
+
+
 def measure(
     config_path: str,
     seconds: float,
@@ -245,7 +254,7 @@ def measure(
         words = np.array(shared.stats_block.words(), dtype=np.int64)
         out = shared.stats()
     out.update(info)
-    out["load"] = machine_load(before, _cpu_jiffies())
+    out.update(_load(before, _cpu_jiffies()))
     out["wake_hist"] = words[_WAKE:_COMPUTE].tolist()
     out["compute_hist"] = words[_COMPUTE:_STAGE_HIST].tolist()
     return out
