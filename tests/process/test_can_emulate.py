@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -74,6 +76,20 @@ def test_the_backend_drives_the_emulated_rig_over_python_can_s_socketcand_client
         assert statuses.count(Status.OK) > 250
         backend.read(volts)
         assert np.all(volts - start > 0.05)  # every leg extended: commands and sensors flow
+    finally:
+        backend.close()
+
+
+def test_the_backend_on_the_socketcand_client_starts_no_thread_in_the_loop_process(emulated):
+    config = load(emulated)
+    backend = CanBackend(config.hal.params, rig_io(config))
+    threads, tasks = threading.active_count(), len(os.listdir("/proc/self/task"))
+    backend.open()
+    try:
+        backend.enable()
+        _ticks(backend, 50, np.array(backend.rig.valve_null_v))
+        assert threading.active_count() == threads
+        assert len(os.listdir("/proc/self/task")) == tasks
     finally:
         backend.close()
 

@@ -303,6 +303,34 @@ def test_error_passive_is_a_read_fault_until_error_active(rig):
     assert rig.tick()[0] == Status.OK
 
 
+class _TimeoutSpy:
+    """The bus, with every timeout the backend passes to ``recv`` and ``send`` noted."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus, self.timeouts = bus, []
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        self.timeouts.append(("recv", timeout))
+        return self.bus.recv(timeout)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.timeouts.append(("send", timeout))
+        self.bus.send(msg, timeout)
+
+
+def test_a_tick_s_receives_and_sends_never_wait(rig):
+    spy = _TimeoutSpy(rig.backend.bus)
+    rig.backend.bus = spy
+    try:
+        rig.ticks(20)
+        rig.emulator.emcy(OUTPUT_NODE, 0x2310, 0x03)  # a fault's NMT stop is sent in the tick too
+        rig.ticks(5)
+    finally:
+        rig.backend.bus = spy.bus
+    assert {kind for kind, _ in spy.timeouts} == {"recv", "send"}
+    assert {timeout for _, timeout in spy.timeouts} == {0.0}
+
+
 def test_a_failed_send_is_a_write_fault_with_the_interface_s_reason():
     r = open_can_rig()
     try:
