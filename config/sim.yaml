@@ -63,14 +63,15 @@ controller:
   law: fuzzy_mrac          # or: paper (the paper's law, literal), pid (the baseline)
   reference_model: {wn_rad_s: 15.0, zeta: 1.0}
   # fuzzy_mrac: the T-S fuzzy model-reference adaptive law (docs/control.md), tuned by
-  # tools/tune_control.py on this realistic rig.
+  # tools/tune_control.py --robustness on this realistic rig.
   fuzzy_mrac:
-    kp_v_per_m: 2000.0          # feedback slope at e = 0 (the bounded local slope)
-    kp_far_v_per_m: 8000.0      # slope of the large-error rule
-    far_error_m: 0.0002         # |e| at which the two feedback rules weigh equally
-    kd_v_s_per_m: 20.0          # feedback on the filtered ė
-    edot_filter_hz: 40.0
-    feedforward_lead_s: 0.006   # w = ẏ_m + τ_ff·ÿ_m: leads the valve, delay and fluid lag
+    kp_v_per_m: 4000.0          # feedback slope at e = 0 (the bounded local slope)
+    kp_far_v_per_m: 7000.0      # slope of the large-error rule
+    far_error_m: 0.0001         # |e| at which the two feedback rules weigh equally
+    error_filter_hz: 450.0      # low-pass on the e the two rules see
+    kd_v_s_per_m: 40.0          # feedback on the filtered ė
+    edot_filter_hz: 32.8        # two first-order stages
+    feedforward_lead_s: 0.00774 # w = ẏ_m + τ_ff·ÿ_m: leads the valve, delay and fluid lag
     prefilter: true             # r̃ = Gm⁻¹ on the feasible part of r, so y_m ≈ r
     prefilter_accel_max_m_s2: 2.0
     prefilter_speed_filter_hz: 30.0   # ṙ and r̈ low-passed: a host stream slower than the
@@ -79,10 +80,16 @@ controller:
     kff_retract_v_s_per_m: 47.6 # seed of k⁻: Ap2/Ku
     kff_bounds_ratio: [0.4, 2.5]  # projection: k± within these multiples of the seeds
     bias_limit_v: 9.0           # projection: |b_i| <= this
-    gamma_ff: 2.0e5             # adaptation gain of k±
-    gamma_bias: 2.0e4           # adaptation gain of the bias consequents b_i
-    bias_speed_m_s: 0.005       # the bias adapts at half rate at this model speed
+    gamma_ff: 4.05e6            # adaptation gain of k±
+    gamma_bias: 43500.0         # adaptation gain of the bias consequents b_i
+    adaptation_near_ratio: 0.179 # Γ's share at e = 0 (s₀; the far rule adapts in full)
+    bias_speed_m_s: 0.000728    # the bias adapts at half rate at this (remembered) model speed
+    bias_hold_s: 0.248          # the model's speed is remembered this long (decay time)
     sigma_per_s: 0.01           # σ-modification: leakage towards the seeds
+    friction_extend_v: 0.92     # seed of k_c⁺: 1.5 × Kc·Fc/(Ap1·Ku) (0.61 V at Fc = 150 N)
+    friction_retract_v: 1.79    # seed of k_c⁻: 1.5 × Kc·Fc/(Ap2·Ku) (1.19 V)
+    friction_filter_hz: 10.0    # low-pass on c: a halt crossing w = 0 is no valve step
+    gamma_friction: 292.0       # adaptation gain of k_c±
   paper:                   # the paper's law (controller.law: paper), literal; tuned on
     kp_v_per_m: 445.0      # the ideal rig of config/paper.yaml (docs/tuning.md)
     ke_per_m: 46500.0      # 129 µm of error reaches the edge of the fuzzy domain (±6)

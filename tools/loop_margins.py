@@ -5,10 +5,11 @@
 The loop broken at the valve command: the plant is the simulated cylinder's own exact-ZOH
 model (hal.sim.cylinder: spool, fluid, mass, friction B; Mt the leg's share of the payload)
 with the rig's whole-tick transport delay; the law is its linearisation about e = 0 with the
-parameters frozen: C(z) = Kp·e-filter(z) + Kd·ė-filter(z) (the feedforward and the prefilter
-act outside the feedback loop), plus the bias adaptation, which about a fixed operating point is an
-integrator γ_bias·T/(z − 1) on e. L(z) = C(z)·z^(−d)·P(z), evaluated on the unit circle
-(numpy frequency response of the discrete loop). Printed: crossover, phase margin, the
+parameters frozen: C(z) = Kp·e-filter(z) + Kd·ė-filter(z) (the feedforward, the friction
+term and the prefilter act outside the feedback loop), plus the bias adaptation, which about a
+fixed operating point is an integrator s₀·γ_bias·T/(z − 1) on e (s₀ = adaptation_near_ratio:
+the rate at e ≈ 0). L(z) = C(z)·z^(−d)·P(z), evaluated on the unit circle (numpy
+frequency response of the discrete loop). Printed: crossover, phase margin, the
 phase-crossover frequency and gain margin. docs/control.md quotes the output.
 """
 
@@ -49,9 +50,10 @@ def loop_response(config: RigConfig, extending: bool, w: np.ndarray) -> np.ndarr
     plant = plant[:, 0, 0]
     delay = z ** (-p.delay_ticks)
     a = lowpass_alpha(g.edot_filter_hz, h)
-    # ė_f[k] = (1 − a)·ė_f[k−1] + a·(e[k] − e[k−1])/T
-    edot = a * (1 - 1 / z) / h / (1 - (1 - a) / z)
-    integ = g.gamma_bias * h / (z - 1)
+    # ė_f: (e[k] − e[k−1])/T through two stages x[k] = (1 − a)·x[k−1] + a·input[k]
+    stage = a / (1 - (1 - a) / z)
+    edot = (1 - 1 / z) / h * stage * stage
+    integ = g.gamma_bias * g.adaptation_near_ratio * h / (z - 1)  # at e ≈ 0: the near rate
     ap = lowpass_alpha(g.error_filter_hz, h) if g.error_filter_hz else 1.0
     proportional = g.kp_v_per_m * ap / (1 - (1 - ap) / z)  # Kp on the filtered e
     controller = proportional + g.kd_v_s_per_m * edot + integ

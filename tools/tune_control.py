@@ -18,6 +18,18 @@ candidates the score is the load test's steady error plus the sine tracking erro
 candidates are ranked by how far they miss. The same procedure tunes the PID (its sine
 error is |y − r|: the PID follows r, not the model). Random log-uniform sampling, then a
 coordinate refinement around the best; everything is seeded, so a run is reproducible.
+
+``--robustness`` (``fuzzy_mrac``) scores on issue 9's whole matrix instead
+(``stewartd bench robustness``, without the random-motion soak): each floor missed costs
+50 + 30·ln(value/limit), a candidate whose single uncoupled, frictionless leg does not hold a
+±500 N load quietly with Kp ×1.5 and Kp_far ×1.2 (the gain-margin test of
+tests/closed_loop/test_fuzzy_mrac_floors.py), or whose |y − y_m| on the soak test's motions
+within the valves (demo, the 50 mm sine, the 10 mm step; 3 s each) reaches 0.9 mm, is
+refused (the matrix alone let γ_ff grow until the demo motion burst), and the samples are log-normal
+steps (σ = 0.5) around the best so far, starting from the rig file's gains. The shipped
+sim.yaml gains came from such runs, chained by hand while the law gained its friction and
+hold terms (the last: seed 91 from the previous best, stopped after 38 refinement steps), so
+a run from today's file refines them rather than reproducing them; docs/control.md.
 """
 
 from __future__ import annotations
@@ -30,6 +42,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from controller.bench import closed_loop as cl
+from controller.bench import robustness as rb
+from controller.bench.plant import closed_loop, worst_model_error_m
 from controller.config.load import load
 from controller.config.records import RigConfig
 from controller.rig.kinematics import Kinematics
@@ -59,6 +73,26 @@ SPACES = {
         "d_filter_hz": (10.0, 200.0),
     },
 }
+ROBUST_SPACE = {
+    "kp_v_per_m": (1500.0, 7000.0),
+    "kp_far_v_per_m": (1000.0, 12000.0),
+    "far_error_m": (5e-5, 2e-3),
+    "kd_v_s_per_m": (2.0, 40.0),
+    "edot_filter_hz": (15.0, 200.0),
+    "error_filter_hz": (20.0, 450.0),
+    "feedforward_lead_s": (1e-3, 0.012),
+    "gamma_ff": (1e5, 3e7),
+    "gamma_bias": (5e3, 1e5),
+    "adaptation_near_ratio": (0.02, 1.0),
+    "bias_speed_m_s": (3e-4, 0.01),
+    "friction_extend_v": (0.3, 1.5),
+    "friction_retract_v": (0.6, 3.0),
+    "gamma_friction": (3.0, 3e4),
+    "bias_hold_s": (0.01, 0.6),
+}
+MARGIN_U_STD_V = 0.04
+SOAK_MOTIONS = ("demo", "sine_50mm_0.25hz", "step_10mm")  # tests/closed_loop/test_sim_soak.py
+SOAK_MODEL_ERROR_M = 0.9e-3  # that test's floor is 1 mm
 NOISE_V = 0.0005
 MAX_CHATTER_V = 0.3
 
@@ -180,6 +214,76 @@ def search(config: RigConfig, law: str, samples: int, refine: int, seed: int) ->
     return best
 
 
+def margin_u_std_v(config: RigConfig) -> float:
+    """Valve std while one uncoupled, frictionless, noiseless leg holds ±500 N with the slopes
+    raised (Kp ×1.5, Kp_far ×1.2): a limit cycle here is a gain margin under 1.5."""
+    g = config.controller.fuzzy_mrac
+    bare = rb._cylinder(rb._sim(config, coupling=False, sensor_noise_v=(0.0,) * 6),
+                        coulomb_friction_n=0.0)  # fmt: skip
+    raised = cl.with_gains(bare, "fuzzy_mrac", kp_v_per_m=1.5 * g.kp_v_per_m,
+                           kp_far_v_per_m=1.2 * g.kp_far_v_per_m)  # fmt: skip
+    worst = 0.0
+    for force_n in (500.0, -500.0):
+        trace = cl.run(raised, rb.sine(0.0), 3.0, force_n=force_n, force_from_s=0.5)
+        worst = max(worst, float(trace.u_v[trace.t_s >= 2.5].std(axis=0).max()))
+    return worst
+
+
+def robust_cost(config: RigConfig) -> tuple[float, int]:
+    """(cost, floors missed) on the robustness matrix; refused: (inf, -1)."""
+    if margin_u_std_v(config) >= MARGIN_U_STD_V:
+        return math.inf, -1
+    model_error_m = max(worst_model_error_m(closed_loop(config, m, 3.0)) for m in SOAK_MOTIONS)
+    if model_error_m >= SOAK_MODEL_ERROR_M:
+        return math.inf, -1
+    total, missed = 0.0, 0
+    for check in rb.matrix(config, "fuzzy_mrac", minutes=0):
+        if math.isinf(check.limit) or check.limit <= 0.0:
+            continue
+        ratio = check.value / check.limit
+        if ratio >= 1.0:
+            missed += 1
+            total += 50.0 + 30.0 * math.log(ratio)
+        total += 0.05 * ratio
+    return total, missed
+
+
+def robust_search(config: RigConfig, samples: int, refine: int, seed: int) -> dict:
+    """Log-normal steps around the best, then coordinate refinement; prints each improvement."""
+    rng = random.Random(seed)
+
+    def clip(gains: dict) -> dict:
+        return {k: min(ROBUST_SPACE[k][1], max(ROBUST_SPACE[k][0], v)) for k, v in gains.items()}
+
+    def cost(gains: dict) -> tuple[float, int]:
+        return robust_cost(cl.with_gains(config, "fuzzy_mrac", **gains))
+
+    g0 = config.controller.fuzzy_mrac
+    best = {k: getattr(g0, k) for k in ROBUST_SPACE}
+    best_cost = cost(best)
+    print(f"start: cost {best_cost[0]:.2f}, {best_cost[1]} floors missed", flush=True)
+    for i in range(samples):
+        gains = clip({k: v * math.exp(rng.gauss(0.0, 0.5)) for k, v in best.items()})
+        c = cost(gains)
+        if c[0] < best_cost[0]:
+            best, best_cost = gains, c
+            print(f"sample {i}: cost {c[0]:.2f}, {c[1]} missed", flush=True)
+    factor = 1.5
+    names = list(ROBUST_SPACE)
+    for k in range(refine):
+        name = names[k % len(names)]
+        for f in (factor, 1.0 / factor):
+            gains = clip({**best, name: best[name] * f})
+            c = cost(gains)
+            if c[0] < best_cost[0]:
+                best, best_cost = gains, c
+                print(f"refine {k} {name}: cost {c[0]:.2f}, {c[1]} missed", flush=True)
+                break
+        if k % len(names) == len(names) - 1:
+            factor = 1.0 + (factor - 1.0) * 0.7
+    return best
+
+
 def report(law: str, gains: dict, s: Scores) -> str:
     def m(x: cl.StepMetrics) -> str:
         return (
@@ -211,8 +315,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--refine", type=int, default=60)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--score-only", action="store_true", help="score the file's gains")
+    parser.add_argument("--robustness", action="store_true", help="fuzzy_mrac on issue 9's matrix")
     args = parser.parse_args(argv)
     config = load(args.config)
+    if args.robustness:
+        gains = robust_search(config, args.samples, args.refine, args.seed)
+        rounded = {k: float(f"{v:.3g}") for k, v in gains.items()}
+        cost, missed = robust_cost(cl.with_gains(config, "fuzzy_mrac", **rounded))
+        print(f"rounded to 3 digits (the shipped form): cost {cost:.2f}, {missed} missed")
+        print("\n".join(f"    {k}: {v:g}" for k, v in rounded.items()))
+        return 0
     for law in args.law or sorted(SPACES):
         if args.score_only:
             gains = {k: getattr(getattr(config.controller, law), k) for k in SPACES[law]}

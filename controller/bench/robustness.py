@@ -35,7 +35,7 @@ import numpy as np
 from controller.bench import closed_loop as cl
 from controller.config.backend import rig_io
 from controller.config.load import load
-from controller.config.records import ConfigError, RigConfig, kff_bounds
+from controller.config.records import ConfigError, RigConfig, adaptive_bounds
 from controller.config.schema import N_CHANNELS
 from hal.sim import SimBackend
 
@@ -257,9 +257,7 @@ def random_motion_bounds(config: RigConfig, seconds: float) -> tuple[Check, cl.T
     trace = cl.run(config, random_reference(config, seconds), seconds)
     worst = -math.inf
     for n, g in enumerate(config.controller.fuzzy_mrac_channels):
-        (elo, ehi), (rlo, rhi) = kff_bounds(g)
-        lo = np.array([elo, rlo] + [-g.bias_limit_v] * 3)
-        hi = np.array([ehi, rhi] + [g.bias_limit_v] * 3)
+        lo, hi = (np.array(b) for b in adaptive_bounds(g))
         worst = max(worst, float(np.max(trace.theta_max[n] - hi)),
                     float(np.max(lo - trace.theta_min[n])))  # fmt: skip
     check = Check("adaptation", f"{seconds / 60:g} min random motion: past bounds",

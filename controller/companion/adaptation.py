@@ -39,8 +39,8 @@ def save_adaptation(path: str, summary: TelemetrySummary, config: RigConfig) -> 
         print(f"--save-adaptation: law {config.controller.law!r} adapts nothing; "
               f"{path} not written", file=sys.stderr)  # fmt: skip
         return False
-    seeds = tuple(AdaptationSeed(float(r[0]), float(r[1]), tuple(float(b) for b in r[2:5]))
-                  for r in a)  # fmt: skip
+    seeds = tuple(AdaptationSeed(float(r[0]), float(r[1]), tuple(float(b) for b in r[2:5]),
+                                 (float(r[5]), float(r[6]))) for r in a)  # fmt: skip
     try:
         Path(path).write_text(adaptation_text(seeds, f"rig: {config.source}"), encoding="utf-8")
     except OSError as exc:

@@ -129,9 +129,12 @@ def format_report(
         lines.append("tracking error: never engaged")
     if np.any(summary.adaptation):
         lines.append("adaptive parameters at the end (fuzzy_mrac):")
-        lines.append("  leg   k+ V·s/m   k- V·s/m   bias retracted / mid / extended, V")
+        lines.append(
+            "  leg   k+ V·s/m   k- V·s/m   bias retracted / mid / extended, V   friction +/-, V"
+        )
         lines += [
             f"  {n + 1:>3} {a[0]:>10.2f} {a[1]:>10.2f}   {a[2]:+8.3f} {a[3]:+8.3f} {a[4]:+8.3f}"
+            f"        {a[5]:6.3f} {a[6]:6.3f}"
             for n, a in enumerate(summary.adaptation)
         ]
     t = summary.timing_us()

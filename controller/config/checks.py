@@ -111,6 +111,7 @@ def _filters(config: RigConfig) -> list[Problem]:
         ("fuzzy_mrac", "error_filter_hz", g.fuzzy_mrac_channels),
         ("fuzzy_mrac", "prefilter_speed_filter_hz", g.fuzzy_mrac_channels),
         ("fuzzy_mrac", "prefilter_accel_filter_hz", g.fuzzy_mrac_channels),
+        ("fuzzy_mrac", "friction_filter_hz", g.fuzzy_mrac_channels),
         ("paper", "edot_filter_hz", g.paper_channels),
         ("pid", "d_filter_hz", g.pid_channels),
     ):

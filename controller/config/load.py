@@ -170,6 +170,7 @@ def adaptation_text(seeds: tuple[AdaptationSeed, ...], note: str = "") -> str:
             "kff_extend_v_s_per_m": float(s.kff_extend_v_s_per_m),
             "kff_retract_v_s_per_m": float(s.kff_retract_v_s_per_m),
             "bias_v": [float(b) for b in s.bias_v],
+            **({} if s.friction_v is None else {"friction_v": [float(k) for k in s.friction_v]}),
         }
         for n, s in enumerate(seeds)
     }

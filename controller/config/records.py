@@ -299,30 +299,30 @@ class FuzzyMracGains:
     """
 
     kp_v_per_m: float = num(
-        2000.0, ge=0.0, le=KP_MAX_V_PER_M, unit="V/m", doc="feedback slope at e = 0", why=_WHY_KP
+        4000.0, ge=0.0, le=KP_MAX_V_PER_M, unit="V/m", doc="feedback slope at e = 0", why=_WHY_KP
     )
     kp_far_v_per_m: float = num(
-        8000.0, ge=0.0, le=KP_MAX_V_PER_M, unit="V/m", doc="slope of the large-|e| rule",
+        7000.0, ge=0.0, le=KP_MAX_V_PER_M, unit="V/m", doc="slope of the large-|e| rule",
         why=_WHY_KP,
     )  # fmt: skip
     far_error_m: float = num(
-        2e-4, gt=0.0, le=0.01, unit="m", doc="|e| where the two rules weigh equally",
+        0.0001, gt=0.0, le=0.01, unit="m", doc="|e| where the two rules weigh equally",
         why="beyond 10 mm the large-error rule would never act inside the tracking limit",
     )  # fmt: skip
     error_filter_hz: float = num(
-        0.0, ge=0.0, le=NYQUIST_MAX_HZ, unit="Hz",
+        450.0, ge=0.0, le=NYQUIST_MAX_HZ, unit="Hz",
         doc="corner of the low-pass on e that the two feedback rules see (0: none)",
         why=_WHY_FILTER,
     )  # fmt: skip
     kd_v_s_per_m: float = num(
-        20.0, ge=0.0, le=1e4, unit="V·s/m", doc="feedback on ė",
+        40.0, ge=0.0, le=1e4, unit="V·s/m", doc="feedback on ė",
         why="at 1e4 V·s/m an error rate of 1 mm/s alone is the full 10 V",
     )  # fmt: skip
     edot_filter_hz: float = num(
-        40.0, gt=0.0, le=NYQUIST_MAX_HZ, unit="Hz", doc="corner of the ė low-pass",
+        32.8, gt=0.0, le=NYQUIST_MAX_HZ, unit="Hz", doc="corner of the two-stage ė low-pass",
         why=_WHY_FILTER,
     )  # fmt: skip
-    feedforward_lead_s: float = num(0.006, ge=0.0, le=0.1, unit="s", doc="τ_ff")
+    feedforward_lead_s: float = num(0.00774, ge=0.0, le=0.1, unit="s", doc="τ_ff")
     prefilter: bool = True
     prefilter_accel_max_m_s2: float = num(2.0, gt=0.0, le=100.0, unit="m/s²", doc="bound on r̈")
     prefilter_speed_filter_hz: float = num(
@@ -342,19 +342,51 @@ class FuzzyMracGains:
     kff_bounds_ratio: tuple[float, float] = (0.4, 2.5)
     bias_limit_v: float = num(9.0, gt=0.0, le=10.0, unit="V", doc="|b_i| bound")
     gamma_ff: float = num(
-        2.0e5, ge=0.0, le=1e10, unit="V·s/m per m²", doc="adaptation gain of k±",
+        4.05e6, ge=0.0, le=1e10, unit="V·s/m per m²", doc="adaptation gain of k±",
         why="at 1e10 one tick's update at 1 mm of error and 0.1 m/s is already 1 V·s/m",
     )  # fmt: skip
     gamma_bias: float = num(
-        2.0e4, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i",
+        43500.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i",
         why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
     )  # fmt: skip
+    adaptation_near_ratio: float = num(
+        0.179, gt=0.0, le=1.0,
+        doc="s at e = 0: Γ is scaled by s(e) = s0 + λ(e)·(1 − s0), the near rule's share",
+    )  # fmt: skip
     bias_speed_m_s: float = num(
-        0.005, gt=0.0, le=1.0, unit="m/s", doc="w_b: the bias adapts at half rate at this speed"
+        0.000728, gt=0.0, le=1.0, unit="m/s", doc="w_b: the bias adapts at half rate at this speed"
     )
+    bias_hold_s: float = num(
+        0.248, ge=0.0, le=10.0, unit="s",
+        doc="decay time of the model-speed memory that gates the bias (0: the speed itself)",
+    )  # fmt: skip
     sigma_per_s: float = num(0.01, ge=0.0, le=10.0, unit="1/s", doc="σ-modification leakage")
+    friction_extend_v: float = num(
+        0.92, ge=0.0, le=10.0, unit="V",
+        doc="seed of k_c⁺, the volts seal friction costs extending (Kc·Fc/(Ap1·Ku))",
+    )  # fmt: skip
+    friction_retract_v: float = num(
+        1.79, ge=0.0, le=10.0, unit="V",
+        doc="seed of k_c⁻, the volts seal friction costs retracting (Kc·Fc/(Ap2·Ku))",
+    )  # fmt: skip
+    friction_limit_v: float = num(4.0, ge=0.0, le=10.0, unit="V", doc="projection: k_c± <= this")
+    friction_speed_m_s: float = num(
+        0.001, gt=0.0, le=0.1, unit="m/s", doc="w_c: k_c's regressor is w/(|w| + w_c)"
+    )
+    friction_filter_hz: float = num(
+        10.0, gt=0.0, le=NYQUIST_MAX_HZ, unit="Hz", doc="corner of the low-pass on c",
+        why=_WHY_FILTER,
+    )  # fmt: skip
+    gamma_friction: float = num(
+        292.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of k_c",
+        why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
+        for key in ("friction_extend_v", "friction_retract_v"):
+            if getattr(self, key) > self.friction_limit_v:
+                allowed = f"must be within [0, friction_limit_v] ({self.friction_limit_v:g} V)"
+                raise CrossFieldError((key, getattr(self, key), allowed))
         lo, hi = self.kff_bounds_ratio
         if not 0.0 < lo <= 1.0 <= hi:
             allowed = "expected [low, high] with 0 < low <= 1 <= high"
@@ -371,6 +403,8 @@ class AdaptationSeed:
     kff_extend_v_s_per_m: float = num(gt=0.0, unit="V·s/m")
     kff_retract_v_s_per_m: float = num(gt=0.0, unit="V·s/m")
     bias_v: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    friction_v: tuple[float, float] | None = None
+    """k_c⁺, k_c⁻ in V (absent: the rig file's friction_extend_v, friction_retract_v)."""
 
 
 @dataclass(frozen=True)
@@ -463,6 +497,14 @@ def kff_bounds(g: FuzzyMracGains) -> tuple[tuple[float, float], tuple[float, flo
     return (lo * ext, hi * ext), (lo * ret, hi * ret)
 
 
+def adaptive_bounds(g: FuzzyMracGains) -> tuple[list[float], list[float]]:
+    """One leg's projection bounds (low, high) in ``ADAPTIVE_NAMES`` order: k±, b_1..b_3,
+    k_c±."""
+    (elo, ehi), (rlo, rhi) = kff_bounds(g)
+    b, c = g.bias_limit_v, g.friction_limit_v
+    return [elo, rlo] + [-b] * N_BIAS_RULES + [0.0, 0.0], [ehi, rhi] + [b] * N_BIAS_RULES + [c, c]
+
+
 def _seed_problems(seeds: tuple[AdaptationSeed, ...], gains: list) -> list[tuple[str, Any, str]]:
     """Adaptation seeds outside the bounds of the rig's ``fuzzy_mrac`` gains."""
     problems: list[tuple[str, Any, str]] = []
@@ -481,6 +523,10 @@ def _seed_problems(seeds: tuple[AdaptationSeed, ...], gains: list) -> list[tuple
             if abs(b) > g.bias_limit_v:
                 allowed = f"must be within ±bias_limit_v ({g.bias_limit_v:g} V)"
                 problems.append((f"adaptation.channels.{n + 1}.bias_v[{i}]", b, allowed))
+        for i, k in enumerate(seed.friction_v or ()):
+            if not 0.0 <= k <= g.friction_limit_v:
+                allowed = f"must be within [0, friction_limit_v] ({g.friction_limit_v:g} V)"
+                problems.append((f"adaptation.channels.{n + 1}.friction_v[{i}]", k, allowed))
     return problems
 
 

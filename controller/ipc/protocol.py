@@ -121,11 +121,20 @@ TELEMETRY_COLUMNS: tuple[str, ...] = (
     *(f"ym_m{n}" for n in range(1, 7)),  # reference-model output (m)
     *(f"u_v{n}" for n in range(1, 7)),  # valve command after the safety clamp (V)
     # fuzzy_mrac's adaptive parameters per leg (0 for paper and pid): feedforward gains k⁺,
-    # k⁻ (V·s/m) and the three stroke-scheduled bias consequents b_1..b_3 (V)
+    # k⁻ (V·s/m), the three stroke-scheduled bias consequents b_1..b_3 (V) and the friction
+    # feedforward k_c⁺, k_c⁻ (V)
     *(
         f"{name}_{n}"
         for n in range(1, 7)
-        for name in ("kff_extend", "kff_retract", "bias1", "bias2", "bias3")
+        for name in (
+            "kff_extend",
+            "kff_retract",
+            "bias1",
+            "bias2",
+            "bias3",
+            "friction_ext",
+            "friction_ret",
+        )
     ),
     # Simulated rig only (NaN on hardware): the plant's true stroke and load force.
     *(f"true_stroke_m{n}" for n in range(1, 7)),  # y without sensor noise/quantisation (m)
@@ -134,7 +143,7 @@ TELEMETRY_COLUMNS: tuple[str, ...] = (
 N_COLUMNS = len(TELEMETRY_COLUMNS)
 COL_T, COL_TICK, COL_STATE, COL_FAULT, COL_MOTION, COL_WAKE, COL_COMPUTE = range(7)
 COL_R, COL_Y, COL_YM, COL_U, COL_ADAPT = 7, 13, 19, 25, 31
-N_ADAPT_PER_LEG = 5
+N_ADAPT_PER_LEG = 7
 COL_TRUE_STROKE = TELEMETRY_COLUMNS.index("true_stroke_m1")
 COL_LOAD_FORCE = TELEMETRY_COLUMNS.index("load_force_n1")
 

@@ -52,7 +52,7 @@ from controller.ipc import stats as _stats
 from controller.ipc.protocol import N_COLUMNS, LoopState
 
 MAGIC = 0x5354_4557_4152_5444  # "STEWARTD"
-VERSION = 2
+VERSION = 3
 
 
 EVENT_FIELDS = 5  # tick, code, a, b, value (stored as float64)

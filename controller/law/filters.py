@@ -14,6 +14,8 @@ ADAPTIVE_NAMES: tuple[str, ...] = (
     "kff_extend",
     "kff_retract",
     *(f"bias{i + 1}" for i in range(N_BIAS_RULES)),
+    "friction_ext",
+    "friction_ret",
 )
 """The adaptive parameters of one leg, in telemetry order (``fuzzy_mrac``; others: 0)."""
 

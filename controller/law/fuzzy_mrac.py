@@ -13,18 +13,31 @@ the equations, the Lyapunov argument and the margins are in docs/control.md):
                into valve steps)
     model      y_m, ẏ_m from Gm driven by r̃ (the one :class:`RefModel`), ÿ_m = ωn²(r̃ − y_m)
                − 2ζωn·ẏ_m; so y_m ≈ r wherever r is a motion the legs can follow
-    error      e = y_m − y,  ė_f: the filtered difference of e (corner ``edot_filter_hz``)
+    error      e = y_m − y,  ė_f: the difference of e through two first-order low-passes at
+               ``edot_filter_hz`` (differenced noise rises with frequency: one stage would
+               pass its top octaves, two take them out for the same phase at crossover)
     feedback   u_fb = (1 − λ(e))·Kp·e + λ(e)·Kp_far·e + Kd·ė_f,  λ = ε²/(1 + ε²), ε = e/e_far
                (two T-S rules, smooth: the slope at e = 0 is Kp, bounded everywhere)
-    adaptive   w = ẏ_m + τ_ff·ÿ_m,  u_ad = k⁺·max(w, 0) + k⁻·min(w, 0) + Σ_i μ_i(y)·b_i
-               (μ_i: three triangular sets over the stroke, retracted / mid / extended)
+    adaptive   w = ẏ_m + τ_ff·ÿ_m,  c = L_c(x/(|x| + w_c)), x = w + τ_c·ÿ_m  (L_c: a
+               first-order low-pass at ``friction_filter_hz``, so a halt's fast crossing of
+               w = 0 is no valve step; τ_c: its group delay, led back)
+               u_ad = k⁺·max(w, 0) + k⁻·min(w, 0) + k_c⁺·max(c, 0) + k_c⁻·min(c, 0)
+                      + Σ_i μ_i(y)·b_i
+               (μ_i: three triangular sets over the stroke, retracted / mid / extended; c: a
+               smooth sign of the model's motion, so k_c± are the volts seal friction costs
+               while the leg moves each way: the leak of the pressure Fc/Ap it takes)
     command    u = sat±limit(u_fb + u_ad)
-    adaptation θ ← Proj(θ + T·(γ·φ·e − σ·(θ − θ₀)))   for θ = (k⁺, k⁻, b_1..b_3),
-               φ = (max(w, 0), min(w, 0), ρ·μ_1..ρ·μ_3), γ = γ_ff for k±, γ_bias for b_i,
-               ρ = 1/(1 + (w/w_b)²): the bias learns what holding costs (load, leakage, null),
-               the feedforward gains what moving costs, so the two do not trade errors;
-               skipped while frozen (outside ENGAGED, in FAULT: :meth:`freeze`) and on a
-               tick whose command saturated; Proj clips to the rig file's bounds.
+    adaptation θ ← Proj(θ + T·(γ·φ·g − σ·(θ − θ₀)))   for θ = (k⁺, k⁻, b_1..b_3, k_c±),
+               φ = (max(w, 0), min(w, 0), ρ·μ_1..ρ·μ_3, max(c, 0), min(c, 0)), γ = γ_ff
+               for k±, γ_bias for b_i, γ_friction for k_c±; g = s(e)·e with s = s₀ + λ·(1 −
+               s₀), s₀ = ``adaptation_near_ratio`` (λ the feedback's membership);
+               ρ = 1/(1 + (q/w_b)²) with q = max(|w|, q⁻·e^(−T/τ_h))
+               the model's speed remembered for ``bias_hold_s``: the bias learns what holding
+               costs (load, leakage, null) once the leg has had time to arrive, not the lag
+               of the motion that just ended; the feedforward gains learn what moving costs,
+               so the two do not trade errors; skipped while frozen (outside ENGAGED, in
+               FAULT: :meth:`freeze`) and on a tick whose command saturated; Proj clips to
+               the rig file's bounds.
 
 θ₀ are the seeds: ``controller.adaptation`` (an adaptation file) or the gains' own seeds;
 :meth:`reset` (on engage) puts θ back to them. Plain floats; ``update`` allocates nothing
@@ -33,14 +46,14 @@ that outlives it (tests/unit/test_fuzzy_mrac.py measures it).
 
 from __future__ import annotations
 
+import math
 from collections.abc import MutableSequence, Sequence
 
 from controller.config.records import (
-    N_BIAS_RULES,
     AdaptationSeed,
     FuzzyMracGains,
     RigConfig,
-    kff_bounds,
+    adaptive_bounds,
 )
 from controller.config.schema import N_CHANNELS
 from controller.law.filters import ADAPTIVE_NAMES, law_timing, lowpass_alpha
@@ -117,22 +130,36 @@ class FuzzyMracChannels:
         self.c_acc = [self.c1 * t + self.c2 for t in tau_v]
         self.g_ff_t = [g.gamma_ff * period_s for g in gains]
         self.g_b_t = [g.gamma_bias * period_s for g in gains]
+        self.near = [g.adaptation_near_ratio for g in gains]
         self.inv_wb = [1.0 / g.bias_speed_m_s for g in gains]
+        self.hold_decay = [math.exp(-period_s / g.bias_hold_s) if g.bias_hold_s else 0.0
+                           for g in gains]  # fmt: skip
+        self.inv_wc = [1.0 / g.friction_speed_m_s for g in gains]
+        self.alpha_c = [lowpass_alpha(g.friction_filter_hz, period_s) for g in gains]
+        self.c_filtered = [0.0] * N_CHANNELS
+        # L_c's group delay, (1 − a)/a ticks, led back through ÿ_m
+        self.tau_c = [period_s * (1.0 - a) / a for a in self.alpha_c]
+        self.g_c_t = [g.gamma_friction * period_s for g in gains]
         self.sigma_t = [g.sigma_per_s * period_s for g in gains]
         self.lo: list[list[float]] = []
         self.hi: list[list[float]] = []
         for g in gains:
-            (elo, ehi), (rlo, rhi) = kff_bounds(g)
-            b = g.bias_limit_v
-            self.lo.append([elo, rlo] + [-b] * N_BIAS_RULES)
-            self.hi.append([ehi, rhi] + [b] * N_BIAS_RULES)
-        self.theta0 = [[s.kff_extend_v_s_per_m, s.kff_retract_v_s_per_m, *s.bias_v] for s in seeds]
+            lo, hi = adaptive_bounds(g)
+            self.lo.append(lo)
+            self.hi.append(hi)
+        self.theta0 = [
+            [s.kff_extend_v_s_per_m, s.kff_retract_v_s_per_m, *s.bias_v,
+             *((g.friction_extend_v, g.friction_retract_v) if s.friction_v is None
+               else s.friction_v)]
+            for s, g in zip(seeds, gains, strict=True)
+        ]  # fmt: skip
         self.theta = [list(t) for t in self.theta0]
         self.limit = [float(v) for v in limit_v]
         self.ym_m = [0.0] * N_CHANNELS
         self.e_m = [0.0] * N_CHANNELS
         self.e_filtered_m = [0.0] * N_CHANNELS
         self.edot_m_s = [0.0] * N_CHANNELS
+        self.edot1_m_s = [0.0] * N_CHANNELS
         self.r_prev_m = [0.0] * N_CHANNELS
         self.rdot_prev_m_s = [0.0] * N_CHANNELS
         self.rdot1_m_s = [0.0] * N_CHANNELS
@@ -140,6 +167,8 @@ class FuzzyMracChannels:
         self.rddot_m_s2 = [0.0] * N_CHANNELS
         self.r_model_m = [0.0] * N_CHANNELS
         self.w_m_s = [0.0] * N_CHANNELS
+        self.a_m_s2 = [0.0] * N_CHANNELS
+        self.moved_m_s = [0.0] * N_CHANNELS
         self.frozen = True
 
     @classmethod
@@ -161,13 +190,15 @@ class FuzzyMracChannels:
         for n in _CHANNELS:
             self.ym_m[n] = self.r_prev_m[n] = float(y_m[n])
             self.e_m[n] = self.edot_m_s[n] = self.rdot_prev_m_s[n] = self.w_m_s[n] = 0.0
-            self.e_filtered_m[n] = 0.0
+            self.edot1_m_s[n] = 0.0
+            self.e_filtered_m[n] = self.moved_m_s[n] = self.c_filtered[n] = 0.0
+            self.a_m_s2[n] = 0.0
             self.rdot1_m_s[n] = self.rdot2_m_s[n] = self.rddot_m_s2[n] = 0.0
             self.theta[n][:] = self.theta0[n]
 
     def seeds(self) -> tuple[AdaptationSeed, ...]:
         """The current adaptive parameters as six seeds (what ``--save-adaptation`` writes)."""
-        return tuple(AdaptationSeed(t[0], t[1], tuple(t[2:])) for t in self.theta)  # type: ignore[arg-type]
+        return tuple(AdaptationSeed(t[0], t[1], tuple(t[2:5]), (t[5], t[6])) for t in self.theta)  # type: ignore[arg-type]
 
     # ---- real time -----------------------------------------------------------------------
 
@@ -176,7 +207,7 @@ class FuzzyMracChannels:
         self.frozen = frozen
 
     def adaptation_into(self, out: MutableSequence[float], start: int) -> None:
-        """The 6 × 5 adaptive parameters, leg-major, from ``out[start]``. RT safe."""
+        """The 6 × 7 adaptive parameters, leg-major, from ``out[start]``. RT safe."""
         i = start
         for t in self.theta:
             for value in t:
@@ -191,7 +222,13 @@ class FuzzyMracChannels:
         c1, c_acc, wn2, tzw = self.c1, self.c_acc, self.wn2, self.two_zeta_wn
         v_ext, v_ret = self.v_ext, -self.v_ret
         fv_ext, fv_ret = self.frame_speed_m_s
-        rp, rdp, rm, w_out = self.r_prev_m, self.rdot_prev_m_s, self.r_model_m, self.w_m_s
+        rp, rdp, rm, w_out, a_out = (
+            self.r_prev_m,
+            self.rdot_prev_m_s,
+            self.r_model_m,
+            self.w_m_s,
+            self.a_m_s2,
+        )
         model_y, model_v = self.model.y_m, self.model.v_m_s
         prefilter, a_max, lead = self.prefilter, self.a_max, self.lead
         av, aa, rd1, rd2, rdd_f = (
@@ -217,24 +254,49 @@ class FuzzyMracChannels:
                 r = r + c1 * rd + c_acc[n] * rdd
             rm[n] = r
             vm = model_v[n]
-            w_out[n] = vm + lead[n] * (wn2 * (r - model_y[n]) - tzw * vm)
+            am = a_out[n] = wn2 * (r - model_y[n]) - tzw * vm
+            w_out[n] = vm + lead[n] * am
         ym = self.ym_m
         self._model_step(rm, ym)
-        ep, ed, theta, half = self.e_m, self.edot_m_s, self.theta, self.half_stroke
+        ep, ed, ed1, theta, half = (
+            self.e_m,
+            self.edot_m_s,
+            self.edot1_m_s,
+            self.theta,
+            self.half_stroke,
+        )
         kp, kp_far, inv_far, kd, alpha = self.kp, self.kp_far, self.inv_far, self.kd, self.alpha
         limit, frozen, ef, alpha_p = self.limit, self.frozen, self.e_filtered_m, self.alpha_p
+        moved, decay, inv_wb, inv_wc = self.moved_m_s, self.hold_decay, self.inv_wb, self.inv_wc
+        near, cf, alpha_c, tau_c, a_out = (
+            self.near,
+            self.c_filtered,
+            self.alpha_c,
+            self.tau_c,
+            self.a_m_s2,
+        )
         for n in _CHANNELS:
             y = y_m[n]
             e = ym[n] - y
-            edot = ed[n] + alpha[n] * ((e - ep[n]) * inv_t - ed[n])
-            ep[n], ed[n] = e, edot
+            a = alpha[n]
+            edot = ed1[n] = ed1[n] + a * ((e - ep[n]) * inv_t - ed1[n])
+            edot = ed[n] = ed[n] + a * (edot - ed[n])
+            ep[n] = e
             e_p = ef[n] = ef[n] + alpha_p[n] * (e - ef[n])
             x = e_p * inv_far[n]
             lam = x * x / (1.0 + x * x)
             u = ((1.0 - lam) * kp[n] + lam * kp_far[n]) * e_p + kd[n] * edot
             w = w_out[n]
+            c = (w + tau_c[n] * a_out[n]) * inv_wc[n]
+            c = c / (1.0 + c) if c > 0.0 else c / (1.0 - c)
+            c = cf[n] = cf[n] + alpha_c[n] * (c - cf[n])
             wp = w if w > 0.0 else 0.0
             wn = w - wp
+            speed = wp - wn
+            q = moved[n] * decay[n]
+            q = moved[n] = speed if speed > q else q
+            q *= inv_wb[n]
+            rho = 1.0 / (1.0 + q * q)
             s = y / half
             s = 1.0 if s > 1.0 else (-1.0 if s < -1.0 else s)
             if s >= 0.0:
@@ -242,7 +304,10 @@ class FuzzyMracChannels:
             else:
                 m0, m1, m2 = -s, 1.0 + s, 0.0
             th = theta[n]
+            cp = c if c > 0.0 else 0.0
+            cn = c - cp
             u += th[0] * wp + th[1] * wn + th[2] * m0 + th[3] * m1 + th[4] * m2
+            u += th[5] * cp + th[6] * cn
             lim = limit[n]
             if u > lim:
                 out_u_v[n] = lim
@@ -251,15 +316,16 @@ class FuzzyMracChannels:
             else:
                 out_u_v[n] = u
                 if not frozen:
-                    self._adapt(n, th, e, wp, wn, m0, m1, m2)
+                    g = e * (near[n] + lam * (1.0 - near[n]))
+                    self._adapt(n, th, g, wp, wn, m0 * rho, m1 * rho, m2 * rho, cp, cn)
 
     def _adapt(
         self, n: int, th: list[float], e: float, wp: float, wn: float, m0: float, m1: float,
-        m2: float,
+        m2: float, cp: float, cn: float,
     ) -> None:  # fmt: skip
-        """θ ← Proj(θ + T·(γ·φ·e − σ·(θ − θ₀))) for leg ``n``. RT safe."""
-        x = (wp + wn) * self.inv_wb[n]
-        gf, gb, sig = self.g_ff_t[n] * e, self.g_b_t[n] * e / (1.0 + x * x), self.sigma_t[n]
+        """θ ← Proj(θ + T·(Γ·φ·g − σ·(θ − θ₀))) for leg ``n``, ``g`` = s(e)·e (φ: wp, wn, then
+        m0..m2 already times ρ, then max(c, 0), min(c, 0)). RT safe."""
+        gf, gb, sig = self.g_ff_t[n] * e, self.g_b_t[n] * e, self.sigma_t[n]
         t0, lo, hi = self.theta0[n], self.lo[n], self.hi[n]
         v = th[0] + gf * wp - sig * (th[0] - t0[0])
         th[0] = hi[0] if v > hi[0] else (lo[0] if v < lo[0] else v)
@@ -271,3 +337,8 @@ class FuzzyMracChannels:
         th[3] = hi[3] if v > hi[3] else (lo[3] if v < lo[3] else v)
         v = th[4] + gb * m2 - sig * (th[4] - t0[4])
         th[4] = hi[4] if v > hi[4] else (lo[4] if v < lo[4] else v)
+        gc = self.g_c_t[n] * e
+        v = th[5] + gc * cp - sig * (th[5] - t0[5])
+        th[5] = hi[5] if v > hi[5] else (lo[5] if v < lo[5] else v)
+        v = th[6] + gc * cn - sig * (th[6] - t0[6])
+        th[6] = hi[6] if v > hi[6] else (lo[6] if v < lo[6] else v)

@@ -13,18 +13,13 @@ from pathlib import Path
 import pytest
 
 from controller.bench import closed_loop as cl
+from controller.bench import paper
 from controller.bench import robustness as rb
 from controller.config.load import load
+from controller.config.records import adaptive_bounds
 
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 CONFIG = cl.with_gains(load(Path(__file__).parents[2] / "config" / "sim.yaml"), "fuzzy_mrac")
-CREEP = (
-    "the last 0.5 s of a 2 s hold are still ~30 µm off (0.31 %, floor 0.05 %): near rest the "
-    "smoothed Coulomb friction (150 N, tanh over 1 mm/s) acts as 1.5e5 N·s/m of damping, "
-    "whose pressure the valve's Kc leaks, so the leg creeps in with ~1/7 of its loop gain and "
-    "the bias integrator and Kp = 2000 V/m leave a slow ~1 Hz mode; Kp ≈ 8000 V/m meets "
-    "it on the coupled rig but makes a single retracting leg limit-cycle (docs/control.md)"
-)
 
 
 def _by_name(checks: list[rb.Check]) -> dict[str, rb.Check]:
@@ -48,9 +43,54 @@ def test_holding_after_a_step_the_valves_ripple_less_than_half_a_volt(step) -> N
     assert step["valve ripple holding (u RMS)"].ok, step["valve ripple holding (u RMS)"].line()
 
 
-@pytest.mark.xfail(strict=True, reason=CREEP)
 def test_10mm_step_steady_error_of_the_reading_is_below_0_05_percent(step) -> None:
-    assert step["step steady error (measured y)"].ok
+    assert step["step steady error (measured y)"].ok, step["step steady error (measured y)"].line()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="0.16 % (floor 0.05 %): the offset is unknown at engage and the step comes 0.1 s "
+    "later, so the bias learns it only once the model has stopped and the near rule's slow "
+    "rate (adaptation_near_ratio, against the friction's slow mode) leaves ~16 µm after 1.5 s",
+)
+def test_with_a_0_2v_valve_null_offset_a_step_holds_within_0_05_percent() -> None:
+    check = rb.null_offset_checks(CONFIG)[0]
+    assert check.ok, check.line()
+
+
+@pytest.mark.parametrize("row", ["valve gain ×0.6", "noise ×5", "payload ×1.5"])
+def test_robustness_rows_hold_within_0_1_percent_after_a_step(row: str) -> None:
+    config, setup, _ = rb.variants(CONFIG)[row]
+    checks = _by_name(rb.step_checks(config, setup, row, False))
+    assert checks["step steady error (measured y)"].ok, checks[
+        "step steady error (measured y)"
+    ].line()
+    assert checks["valve ripple holding (u RMS)"].ok, checks["valve ripple holding (u RMS)"].line()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="settles in 0.70 s (floor 0.6 s) and holds 0.109 % off (floor 0.1 %): with Kc ×3 the "
+    "seal friction costs 1.8 V extending and 3.6 V retracting against the 0.92 / 1.79 V k_c± "
+    "start from, and they learn it over motions, not within one step; seeding k_c⁻ at 2.69 V "
+    "meets both but drifts k⁻ to its bound on the nominal rig's 12 s sine (1.4 mm off r)",
+)
+def test_with_three_times_the_leakage_a_step_settles_within_0_6s_and_holds_within_0_1_percent():
+    config, setup, _ = rb.variants(CONFIG)["leakage Kc ×3"]
+    checks = _by_name(rb.step_checks(config, setup, "leakage Kc ×3", False))
+    for name in ("step settling (2 %)", "step steady error (measured y)"):
+        assert checks[name].ok, checks[name].line()
+
+
+def test_a_12s_sine_on_all_legs_does_not_drift_the_feedforward_into_a_burst() -> None:
+    """Longer than the matrix's 5 s (``bench paper``'s enveloped 50 mm / 0.25 Hz, 12 s): a
+    friction seed that pushes too hard makes k⁻ wander to its projection bound and the valve
+    saturate after ~11 s (1.4 mm off r with k_c⁻ = 2.69 V; 0.27 mm as shipped)."""
+    scenario = next(s for s in paper.SCENARIOS if s.name == "six_sine_50mm_0.25hz")
+    trace = cl.run(CONFIG, paper.reference(scenario, CONFIG, 0.0), scenario.seconds)
+    assert float(abs(trace.stroke_m - trace.r_m).max()) < 1e-3
+    low, _ = adaptive_bounds(CONFIG.controller.fuzzy_mrac)
+    assert trace.theta_min[:, 1].min() > 1.2 * low[1]  # k⁻ stays clear of its lower bound
 
 
 def test_on_12_bit_sensors_a_step_holds_within_one_ad_count_without_chatter() -> None:
@@ -93,7 +133,9 @@ def test_2000n_step_while_holding_is_rejected() -> None:
     assert peak.ok, peak.line()
 
 
-@pytest.mark.parametrize("row", ["delay 2 ticks", "valve gain ×1.5", "payload ×1.5"])
+@pytest.mark.parametrize(
+    "row", ["delay 2 ticks", "valve gain ×1.5", "payload ×1.5", "valve bandwidth ×0.5"]
+)
 def test_robustness_rows_settle_quietly_and_follow_the_sine(row: str) -> None:
     config, setup, amplitude = rb.variants(CONFIG)[row]
     checks = _by_name(rb.step_checks(config, setup, row, False))
@@ -105,9 +147,9 @@ def test_robustness_rows_settle_quietly_and_follow_the_sine(row: str) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="after Ku ×0.6 mid-motion |y − y_m| is 0.61 mm 2 s later (floor 0.2 mm): the "
-    "feedforward gains adapt, but at γ_ff = 2e5 too slowly (faster adaptation destabilised "
-    "the sine with the bias adapting too)",
+    reason="after Ku ×0.6 mid-motion |y − y_m| is 0.31 mm 2 s later (floor 0.2 mm), largest "
+    "at the reversals: k± adapt at γ_ff = 4e6 and trade with k_c±; 1.2e7 gets 0.28 mm but "
+    "takes the demo motion 1.51 mm off the model (test_sim_soak.py, floor 1 mm)",
 )
 def test_after_valve_gain_drops_mid_motion_the_model_is_followed_within_0_2mm_in_2s() -> None:
     assert rb.adaptation_recovery(CONFIG).ok

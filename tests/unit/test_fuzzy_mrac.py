@@ -20,7 +20,9 @@ T = 1e-3
 
 
 def channels(seeds=None, **gains) -> FuzzyMracChannels:
-    g = replace(FuzzyMracGains(), **gains)
+    """Six channels of the defaults with ``gains`` changed; the formulas below are checked on
+    the raw e (no error filter) and at the full adaptation rate unless a test says otherwise."""
+    g = replace(FuzzyMracGains(), **{"error_filter_hz": 0.0, "adaptation_near_ratio": 1.0, **gains})
     return FuzzyMracChannels(
         [g] * 6, 15.0, 1.0, T, [10.0] * 6, half_stroke_m=0.13, speed_max_m_s=(0.1, 0.19),
         seeds=seeds,
@@ -106,7 +108,8 @@ def test_a_setpoint_staircase_slower_than_the_loop_is_not_differentiated_into_va
 
 def test_feedforward_uses_the_direction_gain_of_the_model_velocity() -> None:
     law = channels(kp_v_per_m=0.0, kp_far_v_per_m=0.0, kd_v_s_per_m=0.0, feedforward_lead_s=0.0,
-                   prefilter=False)  # fmt: skip
+                   prefilter=False, friction_extend_v=0.0,
+                   friction_retract_v=0.0)  # fmt: skip
     law.reset([0.0] * 6)
     u = [0.0] * 6
     r = [0.01, -0.01, 0.0, 0.0, 0.0, 0.0]
@@ -129,8 +132,80 @@ def test_bias_integrates_a_constant_error_while_holding() -> None:
         law.update([0.0] * 6, y, u)
     # each b_i grows by γ·μ_i(y)·e·T each tick: over 1 s, 1e4 · 1e-4 · μ_i = μ_i volts
     mu = bias_memberships(-1e-4, 0.13)
-    assert law.theta[0][2:] == pytest.approx(list(mu), rel=1e-9)
+    assert law.theta[0][2:5] == pytest.approx(list(mu), rel=1e-9)
     assert law.theta[0][3] > 0.99
+    g = FuzzyMracGains()  # no motion: the friction gains learn nothing
+    assert law.theta[0][5:] == [g.friction_extend_v, g.friction_retract_v]
+
+
+def test_adaptation_runs_at_the_near_ratio_for_small_errors_and_in_full_for_large() -> None:
+    def rate(error_m: float) -> float:  # V/s per m of error, over 10 ticks of holding
+        law = channels(gamma_bias=4e4, adaptation_near_ratio=0.025, sigma_per_s=0.0,
+                       far_error_m=2e-4, kp_v_per_m=0.0, kp_far_v_per_m=0.0,
+                       kd_v_s_per_m=0.0)  # fmt: skip
+        law.reset([0.0] * 6)
+        law.freeze(False)
+        u = [0.0] * 6
+        for _ in range(10):
+            law.update([0.0] * 6, [-error_m] * 6, u)
+        return law.theta[0][3] / (10 * T * error_m * bias_memberships(-error_m, 0.13)[1])
+
+    assert rate(2e-6) == pytest.approx(1e3, rel=0.01)  # λ(1 % of e_far) ≈ 1e-4
+    assert rate(2e-4) == pytest.approx(0.5 * (1e3 + 4e4), rel=0.01)  # λ(e_far) = ½
+    assert rate(2e-3) == pytest.approx(1e3 + 100 / 101 * 3.9e4, rel=0.01)
+
+
+def test_friction_feedforward_pushes_the_way_the_model_moves_and_is_zero_at_rest() -> None:
+    law = channels(kp_v_per_m=0.0, kp_far_v_per_m=0.0, kd_v_s_per_m=0.0, feedforward_lead_s=0.0,
+                   prefilter=False, kff_extend_v_s_per_m=1e-6, kff_retract_v_s_per_m=1e-6,
+                   friction_extend_v=0.8, friction_retract_v=1.5,
+                   friction_speed_m_s=0.001)  # fmt: skip
+    law.reset([0.0] * 6)
+    u = [0.0] * 6
+    law.update([0.0] * 6, [0.0] * 6, u)
+    assert u == [0.0] * 6
+    r = [0.01, -0.01, 0.0, 0.0, 0.0, 0.0]
+    for _ in range(20):
+        law.update(r, [0.0] * 6, u)
+    v = law.model.v_m_s[0]  # w this tick: the model's velocity before its step
+    law.update(r, [0.0] * 6, u)
+    assert v > 0.01  # well past w_c: c = w/(|w| + w_c) is close to ±1
+    assert u[0] == pytest.approx(0.8 * v / (v + 0.001), rel=1e-3)
+    assert u[1] == pytest.approx(-1.5 / 0.8 * u[0], rel=1e-6)  # the rod side's own gain
+    assert u[2:] == [0.0] * 4
+
+
+def test_friction_gain_learns_from_a_lag_in_motion_and_not_while_holding() -> None:
+    law = channels(gamma_friction=1e4, sigma_per_s=0.0, friction_extend_v=0.2,
+                   friction_retract_v=0.2)  # fmt: skip
+    law.reset([0.0] * 6)
+    law.freeze(False)
+    u = [0.0] * 6
+    for k in range(300):  # leg 1's model extends, leg 2's retracts; each leg 0.1 mm behind
+        r = [0.02 * k * T, -0.02 * k * T, 0.0, 0.0, 0.0, 0.0]
+        y = [law.ym_m[0] - 1e-4, law.ym_m[1] + 1e-4, 0.0, 0.0, 0.0, 0.0]
+        law.update(r, y, u)
+    learnt = 0.2 + 0.5 * 1e4 * 1e-4 * 0.25  # ≥ half of γ·e·T·ticks, |c| ≈ 1
+    assert law.theta[0][5] > learnt and law.theta[0][6] == 0.2
+    assert law.theta[1][6] > learnt and law.theta[1][5] == 0.2
+    assert law.theta[2][5:] == [0.2, 0.2]
+
+
+def test_the_bias_waits_bias_hold_s_after_the_model_stops_before_it_learns() -> None:
+    def bias_after_stop(hold_s: float) -> float:
+        law = channels(gamma_bias=1e4, sigma_per_s=0.0, bias_hold_s=hold_s, bias_speed_m_s=1e-3)
+        law.reset([0.0] * 6)
+        law.freeze(False)
+        u = [0.0] * 6
+        for _ in range(600):  # a 10 mm step: the model moves, then comes to rest
+            law.update([0.01] * 6, [law.ym_m[0]] * 6, u)
+        before = law.theta[0][3]
+        for _ in range(100):  # at rest, the leg 0.1 mm short
+            law.update([0.01] * 6, [law.ym_m[0] - 1e-4] * 6, u)
+        return law.theta[0][3] - before
+
+    assert bias_after_stop(0.0) > 0.08  # γ·e·T·100 = 0.1 V with nothing remembered
+    assert bias_after_stop(0.3) < 0.5 * bias_after_stop(0.0)
 
 
 def test_nothing_adapts_while_frozen() -> None:
@@ -156,9 +231,9 @@ def test_nothing_adapts_on_a_tick_whose_command_saturates() -> None:
 
 
 def test_projection_keeps_every_parameter_inside_its_bounds() -> None:
-    g = replace(FuzzyMracGains(), gamma_ff=1e12, gamma_bias=1e9)
-    law = channels(gamma_ff=1e12, gamma_bias=1e9, kp_v_per_m=0.0, kp_far_v_per_m=0.0,
-                   kd_v_s_per_m=0.0)  # fmt: skip
+    g = replace(FuzzyMracGains(), gamma_ff=1e12, gamma_bias=1e9, gamma_friction=1e9)
+    law = channels(gamma_ff=1e12, gamma_bias=1e9, gamma_friction=1e9, kp_v_per_m=0.0,
+                   kp_far_v_per_m=0.0, kd_v_s_per_m=0.0)  # fmt: skip
     law.reset([0.0] * 6)
     law.freeze(False)
     u = [0.0] * 6
@@ -168,30 +243,33 @@ def test_projection_keeps_every_parameter_inside_its_bounds() -> None:
         law.update(r, [0.0 if k % 2 else 0.001] * 6, u)
         for t in law.theta:
             assert elo <= t[0] <= ehi and rlo <= t[1] <= rhi
-            assert all(abs(b) <= g.bias_limit_v for b in t[2:])
+            assert all(abs(b) <= g.bias_limit_v for b in t[2:5])
+            assert all(0.0 <= k <= g.friction_limit_v for k in t[5:])
 
 
 def test_reset_on_engage_returns_to_the_seeds() -> None:
-    seeds = [AdaptationSeed(100.0, 50.0, (0.1, 0.2, 0.3))] * 6
+    seeds = [AdaptationSeed(100.0, 50.0, (0.1, 0.2, 0.3), (0.4, 0.5))] * 6
     law = channels(seeds=seeds)
     law.reset([0.0] * 6)
     law.freeze(False)
     u = [0.0] * 6
     for _ in range(200):
         law.update([0.0] * 6, [-1e-4] * 6, u)
-    assert law.theta[0] != [100.0, 50.0, 0.1, 0.2, 0.3]
+    assert law.theta[0] != [100.0, 50.0, 0.1, 0.2, 0.3, 0.4, 0.5]
     law.reset([0.0] * 6)
-    assert law.theta[0] == [100.0, 50.0, 0.1, 0.2, 0.3]
+    assert law.theta[0] == [100.0, 50.0, 0.1, 0.2, 0.3, 0.4, 0.5]
     assert law.seeds()[0] == seeds[0]
 
 
-def test_adaptation_into_writes_five_parameters_per_leg_in_order() -> None:
+def test_adaptation_into_writes_seven_parameters_per_leg_in_order() -> None:
     law = channels(seeds=[AdaptationSeed(90.0 + n, 45.0 + n, (n, -n, 2 * n)) for n in range(6)])
     law.reset([0.0] * 6)
     out = [0.0] * (3 + N_ADAPTIVE)
     law.adaptation_into(out, 3)
-    assert len(ADAPTIVE_NAMES) == 5 and N_ADAPTIVE == 30
-    assert out[3 + 5 * 2 : 3 + 5 * 3] == [92.0, 47.0, 2.0, -2.0, 4.0]
+    assert len(ADAPTIVE_NAMES) == 7 and N_ADAPTIVE == 42
+    g = FuzzyMracGains()  # a seed without friction_v: the rig file's
+    assert out[3 + 7 * 2 : 3 + 7 * 3] == [92.0, 47.0, 2.0, -2.0, 4.0, g.friction_extend_v,
+                                          g.friction_retract_v]  # fmt: skip
 
 
 @pytest.mark.parametrize("law_name", ["paper", "pid"])
