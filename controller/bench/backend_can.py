@@ -302,7 +302,7 @@ def realtime_can(config_path: str, seconds: float, chunk_s: float) -> bool:
     try:
         emulator = start_emulator(rig_file, extra=EMULATOR_OPTIONS)
         try:
-            ok = backend_realtime.compare("can", rig_file, seconds, chunk_s)
+            ok = backend_realtime.compare("can", rig_file, seconds, chunk_s, emulator.pid)
         finally:
             emulator.terminate()
             out = emulator.communicate(timeout=10)[0]

@@ -252,7 +252,7 @@ def realtime_daq(config_path: str, seconds: float, chunk_s: float) -> bool:
             print("daq real time: the DAQ emulator did not start")
             return False
         try:
-            return backend_realtime.compare("daq", rig_file, seconds, chunk_s)
+            return backend_realtime.compare("daq", rig_file, seconds, chunk_s, emulator.pid)
         finally:
             emulator.terminate()
             emulator.wait(10)

@@ -16,13 +16,21 @@ of a missed deadline on a shared VM.
 
 from __future__ import annotations
 
+import contextlib
+import resource
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from controller.bench import timing
+from controller.bench.burner import PERIOD_S, Burner, cpu_s
 
 FIRST_BUSY_US = 100.0
+MIN_SHARE = 0.01  # of a CPU: below it the burner's own wake-ups would add more than they match
+IDLE_SAMPLE_S = 1.0
 
 
 def pieces(seconds: float, chunk_s: float) -> tuple[int, float]:
@@ -41,28 +49,145 @@ def _steal(run: dict) -> str:
     return "steal unknown" if steal is None else f"steal {1000 * steal:.0f} ms"
 
 
-def compare(name: str, rig_file: Path, seconds: float, chunk_s: float) -> bool:
+@dataclass
+class Piece:
+    """Where the CPU time went during one piece: CPU-seconds in ``wall_s`` of wall clock, of
+    which the child ticked ``ticking_s`` (the rest: its start-up; None where /proc cannot be
+    read)."""
+
+    wall_s: float
+    ticking_s: float
+    child_s: float
+    """The real-time child's (the loop's or the machine alone's), its start-up included."""
+    emulator_s: float | None
+    burner_s: float
+    busy_s: float | None
+    """All CPUs, every process: the machine's busy time from /proc/stat."""
+
+    def rest_share(self) -> float | None:
+        """Every other process's CPU time (ours and other work on the machine), in CPUs."""
+        if self.busy_s is None or self.emulator_s is None:
+            return None
+        rest = self.busy_s - self.child_s - self.emulator_s - self.burner_s
+        return max(0.0, rest) / self.wall_s
+
+    def rest_text(self) -> str:
+        share = self.rest_share()
+        return "" if share is None else f", the rest of the machine {100 * share:.0f}%"
+
+
+def _children_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _accounted(
+    run: Callable[[], dict], seconds: float, emulator_pid: int, burner: Burner | None
+) -> dict:
+    """``run()``'s result with ``piece``: the CPU time each process used meanwhile."""
+    emu, kids, t0 = cpu_s(emulator_pid), _children_s(), time.monotonic()
+    with burner or contextlib.nullcontext():
+        out = run()
+    emu_after, wall = cpu_s(emulator_pid), time.monotonic() - t0
+    used = None if emu is None or emu_after is None else emu_after - emu
+    burned = 0.0 if burner is None else burner.cpu_s
+    out["piece"] = Piece(wall, seconds, _children_s() - kids, used, burned, out.get("busy_s"))
+    return out
+
+
+@dataclass
+class Matcher:
+    """The burner's busy wait a period, so that the emulator's CPU carries as much while the
+    machine alone ticks as it carried while the loop ticked (shares of a CPU).
+
+    The emulator's own work (heartbeats, a plant stepped on the clock) goes on in both pieces;
+    what the loop adds to it happens while the loop ticks. The burner runs through the whole
+    machine-alone piece at one rate, start-up included.
+    """
+
+    idle_share: float
+    """The emulator's own, without the loop (the latest machine-alone piece)."""
+    added_share: float = 0.0
+    """What the loop added to it while ticking (the latest loop piece)."""
+    per_asked: float = 1.0
+    """CPU time the burner used per CPU time asked of it (its wake-ups cost some, a stall
+    costs it ticks); kept within 0.5-2."""
+
+    def busy_us(self) -> float:
+        """0 when the loop adds less than :data:`MIN_SHARE` of a CPU."""
+        if self.added_share < MIN_SHARE:
+            return 0.0
+        return 1e6 * PERIOD_S * self.added_share / min(2.0, max(0.5, self.per_asked))
+
+    def saw_loop(self, piece: Piece) -> str:
+        """Take the loop piece's added share; its text for the report."""
+        if piece.emulator_s is None:
+            return "the emulator's CPU time unknown"
+        added = piece.emulator_s - self.idle_share * piece.wall_s
+        self.added_share = max(0.0, added / piece.ticking_s)
+        return (f"the emulator's CPU while the loop ticked "
+                f"{100 * (self.idle_share + self.added_share):.1f}%")  # fmt: skip
+
+    def saw_alone(self, piece: Piece, busy_us: float) -> str:
+        """Take the machine-alone piece's emulator share and the burner's yield; its text."""
+        burned = piece.burner_s / piece.wall_s
+        if busy_us > 0:
+            self.per_asked = burned / (busy_us * 1e-6 / PERIOD_S)
+        if piece.emulator_s is None:
+            return "the emulator's CPU time unknown"
+        self.idle_share = piece.emulator_s / piece.wall_s
+        return (f"the emulator's CPU {100 * self.idle_share:.1f}% + burner "
+                f"{100 * burned:.1f}% ({busy_us:.0f} µs a ms)")  # fmt: skip
+
+
+def idle_rate(emulator_pid: int, seconds: float = IDLE_SAMPLE_S) -> float:
+    """The emulator's share of a CPU with nothing talking to it (0 if unknown)."""
+    before = cpu_s(emulator_pid)
+    time.sleep(seconds)
+    after = cpu_s(emulator_pid)
+    return 0.0 if before is None or after is None else (after - before) / seconds
+
+
+def compare(name: str, rig_file: Path, seconds: float, chunk_s: float, emulator_pid: int) -> bool:
     """Loop on ``rig_file``'s backend against the machine alone, interleaved (module doc);
     prints every pair, the loop's I/O stages and the floor; True when met."""
     count, piece = pieces(seconds, chunk_s)
+    matcher = Matcher(idle_rate(emulator_pid))
     print(f"{name} real time: {count} × ({piece:g} s loop on {name}, {piece:g} s machine "
-          "alone), alternating which goes first, the emulator running throughout")  # fmt: skip
+          "alone), alternating which goes first, the emulator running throughout (on its "
+          f"own: {100 * matcher.idle_share:.1f}% of a CPU); in the machine-alone pieces a "
+          "burner with the emulator's CPU and priority adds what the loop added to the "
+          "emulator's work")  # fmt: skip
     busy_us, runs, alone_misses = FIRST_BUSY_US, [], 0
+
+    def loop() -> dict:
+        nonlocal busy_us
+        stats = _accounted(lambda: timing.measure(str(rig_file), piece, realtime=True),
+                           piece, emulator_pid, None)  # fmt: skip
+        busy_us = stats["compute_us"]["p50"]
+        stats["cpu_text"] = matcher.saw_loop(stats["piece"]) + stats["piece"].rest_text()
+        return stats
+
+    def alone() -> dict:
+        burner = Burner(matcher.busy_us(), emulator_pid)
+        out = _accounted(lambda: timing.bare(str(rig_file), piece, busy_us), piece,
+                         emulator_pid, burner)  # fmt: skip
+        out["busy_us"] = busy_us
+        out["cpu_text"] = matcher.saw_alone(out["piece"], burner.busy_us) + out["piece"].rest_text()
+        return out
+
     for k in range(count):
-        if not loop_first(k):
-            alone = timing.bare(str(rig_file), piece, busy_us)
-        stats = timing.measure(str(rig_file), piece, realtime=True)
-        if loop_first(k):
-            busy_us = stats["compute_us"]["p50"]
-            alone = timing.bare(str(rig_file), piece, busy_us)
+        a, b = (loop(), alone()) if loop_first(k) else (alone(), loop())
+        stats, bare = (a, b) if loop_first(k) else (b, a)
         runs.append(stats)
-        alone_misses += alone["misses"]
+        alone_misses += bare["misses"]
         print(f"  {k + 1}: loop {stats['misses']:4d} missed, {stats['overruns']} overruns, wake "
               f"p99 {stats['wake_us']['p99']:.0f} µs, tick p50 {stats['compute_us']['p50']:.0f} "
-              f"/ p99 {stats['compute_us']['p99']:.0f} µs, {_steal(stats)}; machine alone "
-              f"({busy_us:.0f} µs busy) {alone['misses']:4d} missed, worst wake "
-              f"{alone['worst_us']:.0f} µs, {_steal(alone)}")  # fmt: skip
-        busy_us = stats["compute_us"]["p50"]
+              f"/ p99 {stats['compute_us']['p99']:.0f} µs, {_steal(stats)}; "
+              f"{stats['cpu_text']}")  # fmt: skip
+        print(f"     machine alone ({bare['busy_us']:.0f} µs busy) {bare['misses']:4d} missed, "
+              f"worst wake {bare['worst_us']:.0f} µs, {_steal(bare)}; "
+              f"{bare['cpu_text']}")  # fmt: skip
     for note in dict.fromkeys(n for r in runs for n in timing.run_notes(r)):
         print(f"  {note}")
     print(f"  last piece's {runs[-1]['load']}")

@@ -234,9 +234,12 @@ def machine_load(before: tuple | None, after: tuple | None) -> str:
 
 
 def _load(before: tuple | None, after: tuple | None) -> dict:
-    """The run's ``load`` line and ``steal_s``, the CPU-seconds the hypervisor took (or None)."""
-    steal = None if before is None or after is None else (after[2] - before[2]) / _HZ
-    return {"load": machine_load(before, after), "steal_s": steal}
+    """The run's ``load`` line, ``steal_s`` (the CPU-seconds the hypervisor took) and
+    ``busy_s`` (CPU-seconds all CPUs were busy, every process included), each None off Linux."""
+    if before is None or after is None:
+        return {"load": machine_load(before, after), "steal_s": None, "busy_s": None}
+    steal, busy = (after[2] - before[2]) / _HZ, (after[0] - before[0]) / _HZ
+    return {"load": machine_load(before, after), "steal_s": steal, "busy_s": busy}
 
 
 def measure(
