@@ -12,6 +12,17 @@ does beyond its median (tails, blocking calls), not the size of the busy wait. M
 loop misses no more deadlines than the machine alone in total. Each piece also says how much
 CPU time the hypervisor stole from the VM meanwhile (``steal`` in /proc/stat), the usual cause
 of a missed deadline on a shared VM.
+
+The emulator stands in for hardware, which costs a rig PC no CPU, but here it works on the
+other CPU for every tick of the loop and idles while the machine alone runs; a VM whose two
+vCPUs are both busy may be descheduled by its host more. So the machine alone gets the same
+load there: each loop piece measures the emulator's CPU time (/proc/PID/stat) beyond its own
+(its share without the loop, sampled for 1 s before the first piece and then in every
+machine-alone piece), and the next machine-alone piece runs a :class:`~.burner.Burner` with
+the emulator's CPU set and priority that burns that share at 1 kHz (corrected by what the
+burner actually used last time). Every piece prints the emulator's share (and the burner's)
+and the rest of the machine's (every other process: this one, other work on the VM), so a
+reader sees that both sides carried the same.
 """
 
 from __future__ import annotations
@@ -72,8 +83,10 @@ class Piece:
         return max(0.0, rest) / self.wall_s
 
     def rest_text(self) -> str:
+        """The child's share and the rest of the machine's, for the report."""
+        child = f", the child {100 * self.child_s / self.wall_s:.0f}%"
         share = self.rest_share()
-        return "" if share is None else f", the rest of the machine {100 * share:.0f}%"
+        return child + ("" if share is None else f", the rest of the machine {100 * share:.0f}%")
 
 
 def _children_s() -> float:

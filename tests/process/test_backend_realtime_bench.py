@@ -1,8 +1,8 @@
 """The real-time comparisons of ``stewartd bench backends --realtime S`` run end to end.
 
 Short form (two 0.5 s pairs): the numbers mean little at that length, so only that each
-backend's comparison runs the shared interleaved pairs and reports them is checked; the
-floors are the bench's.
+backend's comparison runs the shared interleaved pairs and reports them, the emulator's and
+the burner's CPU share beside each, is checked; the floors are the bench's.
 """
 
 from __future__ import annotations
@@ -26,4 +26,6 @@ def test_each_backend_runs_the_same_interleaved_comparison_with_its_emulator(
     assert f"{name} real time: 2 × (0.5 s loop on {name}, 0.5 s machine alone)" in out
     assert "  1: loop " in out and "  2: loop " in out
     assert out.count(" µs busy) ") == 2
+    assert out.count("the emulator's CPU while the loop ticked ") == 2
+    assert out.count("% + burner ") == 2
     assert f"floor {name} misses ≤ machine alone (" in out
