@@ -101,10 +101,11 @@ def _accounted(
     emu, kids, t0 = cpu_s(emulator_pid), _children_s(), time.monotonic()
     with burner or contextlib.nullcontext():
         out = run()
+        child = _children_s() - kids  # before the burner, also our child, is reaped
     emu_after, wall = cpu_s(emulator_pid), time.monotonic() - t0
     used = None if emu is None or emu_after is None else emu_after - emu
     burned = 0.0 if burner is None else burner.cpu_s
-    out["piece"] = Piece(wall, seconds, _children_s() - kids, used, burned, out.get("busy_s"))
+    out["piece"] = Piece(wall, seconds, child, used, burned, out.get("busy_s"))
     return out
 
 
@@ -171,7 +172,7 @@ def compare(name: str, rig_file: Path, seconds: float, chunk_s: float, emulator_
           f"own: {100 * matcher.idle_share:.1f}% of a CPU); in the machine-alone pieces a "
           "burner with the emulator's CPU and priority adds what the loop added to the "
           "emulator's work")  # fmt: skip
-    busy_us, runs, alone_misses = FIRST_BUSY_US, [], 0
+    busy_us, runs, alone_misses, alone_overruns = FIRST_BUSY_US, [], 0, 0
 
     def loop() -> dict:
         nonlocal busy_us
@@ -194,12 +195,13 @@ def compare(name: str, rig_file: Path, seconds: float, chunk_s: float, emulator_
         stats, bare = (a, b) if loop_first(k) else (b, a)
         runs.append(stats)
         alone_misses += bare["misses"]
+        alone_overruns += bare["overruns"]
         print(f"  {k + 1}: loop {stats['misses']:4d} missed, {stats['overruns']} overruns, wake "
               f"p99 {stats['wake_us']['p99']:.0f} µs, tick p50 {stats['compute_us']['p50']:.0f} "
               f"/ p99 {stats['compute_us']['p99']:.0f} µs, {_steal(stats)}; "
               f"{stats['cpu_text']}")  # fmt: skip
         print(f"     machine alone ({bare['busy_us']:.0f} µs busy) {bare['misses']:4d} missed, "
-              f"worst wake {bare['worst_us']:.0f} µs, {_steal(bare)}; "
+              f"{bare['overruns']} overruns, worst wake {bare['worst_us']:.0f} µs, {_steal(bare)}; "
               f"{bare['cpu_text']}")  # fmt: skip
     for note in dict.fromkeys(n for r in runs for n in timing.run_notes(r)):
         print(f"  {note}")
@@ -209,7 +211,9 @@ def compare(name: str, rig_file: Path, seconds: float, chunk_s: float, emulator_
         p99 = max(r["stages"][stage]["p99_us"] for r in runs)
         print(f"  loop stage {stage} ({name} I/O): mean {mean:.1f} µs, p99 up to {p99:.0f} µs")
     loop_misses = sum(r["misses"] for r in runs)
+    stalls = f"{sum(r['overruns'] for r in runs)} vs {alone_overruns}"
     ok = loop_misses <= alone_misses
     print(f"  floor {name} misses ≤ machine alone ({loop_misses} vs {alone_misses} in "
-          f"{seconds:g} s each): {'met' if ok else 'NOT met'}")  # fmt: skip
+          f"{seconds:g} s each; overruns, one a stall however long: {stalls}): "
+          f"{'met' if ok else 'NOT met'}")  # fmt: skip
     return ok

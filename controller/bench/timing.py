@@ -149,7 +149,7 @@ def _bare_child(
     period, busy = round(config.loop.period_s * 1e9), round(busy_us * 1e3)
     hist = [0] * WAKE_BINS
     top = WAKE_BINS - 1
-    now, misses, worst, ticks = time.monotonic_ns, 0, 0, 0
+    now, misses, overruns, worst, ticks = time.monotonic_ns, 0, 0, 0, 0
     deadline = now() + period
     for _ in range(round(seconds * 1e9 / period)):
         clock.wait_until(deadline)
@@ -165,9 +165,11 @@ def _bare_child(
         if end >= deadline:
             skipped = (end - deadline) // period + 1
             misses += skipped
+            overruns += 1
             deadline += skipped * period
     rt.thaw_gc()
-    conn.send({"ticks": ticks, "misses": misses, "worst_us": worst / 1e3, "hist": hist})
+    conn.send({"ticks": ticks, "misses": misses, "overruns": overruns, "worst_us": worst / 1e3,
+               "hist": hist})  # fmt: skip
 
 
 def _spawn(target: Any, args: tuple, timeout_s: float) -> Any:
@@ -194,8 +196,9 @@ def bare(
     rate_hz: float | None = None,
     spin_s: float | None = None,
 ) -> dict:
-    """The machine alone (:func:`_bare_child`): ticks, misses, wake percentiles, histogram
-    and machine load (as :func:`measure`)."""
+    """The machine alone (:func:`_bare_child`): ticks, misses, overruns (ticks that ended
+    past the next deadline, as the loop counts them), wake percentiles, histogram and machine
+    load (as :func:`measure`)."""
     args = (config_path, seconds, busy_us, rate_hz, spin_s)
     before = _cpu_jiffies()
     out = _spawn(_bare_child, args, seconds + 60.0)

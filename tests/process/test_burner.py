@@ -6,6 +6,7 @@ import os
 import subprocess
 import time
 
+from controller.bench import backend_realtime
 from controller.bench.burner import Burner
 
 
@@ -22,3 +23,14 @@ def test_a_burner_takes_the_cpu_set_of_the_process_it_stands_in_for_and_uses_cpu
         stand_in.wait()
     assert b.cpu_s > 0.0
     assert b._proc is None
+
+
+def test_a_pieces_child_cpu_time_leaves_out_the_burner_reaped_after_it() -> None:
+    def run() -> dict:
+        time.sleep(0.5)
+        return {"busy_s": None}
+
+    out = backend_realtime._accounted(run, 0.5, os.getpid(), Burner(500.0, os.getpid()))
+    piece = out["piece"]
+    assert piece.burner_s > 0.0
+    assert piece.child_s == 0.0
