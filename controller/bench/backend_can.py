@@ -18,8 +18,9 @@ tests' transport). On a real adapter (SocketCAN) a frame costs a
 ``--realtime S`` (can): the real-time comparison of the issue (:mod:`.backend_realtime`, the
 same for every backend) with ``stewartd emulate can`` (SCHED_FIFO 70, the other CPU) running
 in another process throughout: the loop on the CAN backend and the machine alone, S s each in
-alternating ``--chunk`` pieces; met when the loop misses no more deadlines than the machine
-alone in total.
+alternating ``--chunk`` pieces (a burner on the emulator's CPU adds in the machine-alone
+pieces what the loop added to the emulator's work); met when the loop misses no more
+deadlines than the machine alone in total.
 """
 
 from __future__ import annotations

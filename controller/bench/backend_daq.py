@@ -16,8 +16,10 @@ conversion time (PCI-1710: about 10 µs per A/D channel).
 
 ``--realtime S`` (daq): the real-time comparison of the issue (:mod:`.backend_realtime`, the
 same for every backend) with ``stewartd emulate daq`` running in another process throughout:
-the loop on the DAQ backend and the machine alone, S s each in alternating ``--chunk`` pieces;
-met when the loop misses no more deadlines than the machine alone in total.
+the loop on the DAQ backend and the machine alone, S s each in alternating ``--chunk`` pieces
+(the emulator steps its plant on the clock in both, so the burner that stands in for what the
+loop adds to an emulator's work stays off); met when the loop misses no more deadlines than
+the machine alone in total.
 """
 
 from __future__ import annotations
