@@ -12,6 +12,7 @@ way for the emulator and the burner, so a report can set the two side by side.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import time
@@ -49,11 +50,13 @@ def _burn(busy_us: float, period_s: float) -> None:
 
 
 def _child(busy_us: float, period_s: float, like: dict[str, Any]) -> None:
-    """The burner process: take ``like``'s affinity and scheduling, then burn."""
-    if like.get("cpus"):
-        os.sched_setaffinity(0, like["cpus"])
-    if like.get("policy") not in (None, os.SCHED_OTHER):
-        os.sched_setscheduler(0, like["policy"], os.sched_param(like["priority"]))
+    """The burner process: take ``like``'s affinity and scheduling (what it is allowed), then
+    burn."""
+    with contextlib.suppress(OSError):
+        if like.get("cpus"):
+            os.sched_setaffinity(0, like["cpus"])
+        if like.get("policy") not in (None, os.SCHED_OTHER):
+            os.sched_setscheduler(0, like["policy"], os.sched_param(like["priority"]))
     _burn(busy_us, period_s)
 
 
