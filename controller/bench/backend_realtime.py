@@ -14,15 +14,17 @@ CPU time the hypervisor stole from the VM meanwhile (``steal`` in /proc/stat), t
 of a missed deadline on a shared VM.
 
 The emulator stands in for hardware, which costs a rig PC no CPU, but here it works on the
-other CPU for every tick of the loop and idles while the machine alone runs; a VM whose two
-vCPUs are both busy may be descheduled by its host more. So the machine alone gets the same
+other CPU for every tick of the loop, and (CAN) idles while the machine alone runs; a VM whose
+two vCPUs are both busy may be descheduled by its host more. (The DAQ emulator steps its plant
+on the clock either way: nothing to add, the burner stays off.) So the machine alone gets the same
 load there: each loop piece measures the emulator's CPU time (/proc/PID/stat) beyond its own
 (its share without the loop, sampled for 1 s before the first piece and then in every
 machine-alone piece), and the next machine-alone piece runs a :class:`~.burner.Burner` with
 the emulator's CPU set and priority that burns that share at 1 kHz (corrected by what the
 burner actually used last time). Every piece prints the emulator's share (and the burner's)
 and the rest of the machine's (every other process: this one, other work on the VM), so a
-reader sees that both sides carried the same.
+reader sees that both sides carried the same; and both sides' overruns (one per stall,
+however many deadlines it skipped) beside their misses.
 """
 
 from __future__ import annotations
