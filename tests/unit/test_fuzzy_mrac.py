@@ -158,8 +158,8 @@ def test_adaptation_runs_at_the_near_ratio_for_small_errors_and_in_full_for_larg
 def test_friction_feedforward_pushes_the_way_the_model_moves_and_is_zero_at_rest() -> None:
     law = channels(kp_v_per_m=0.0, kp_far_v_per_m=0.0, kd_v_s_per_m=0.0, feedforward_lead_s=0.0,
                    prefilter=False, kff_extend_v_s_per_m=1e-6, kff_retract_v_s_per_m=1e-6,
-                   friction_extend_v=0.8, friction_retract_v=1.5,
-                   friction_speed_m_s=0.001)  # fmt: skip
+                   friction_extend_v=0.8, friction_retract_v=1.5, friction_speed_m_s=0.001,
+                   friction_filter_hz=2500.0)  # fmt: skip  # c's low-pass off (a = 1 − 1.5e-7)
     law.reset([0.0] * 6)
     u = [0.0] * 6
     law.update([0.0] * 6, [0.0] * 6, u)
