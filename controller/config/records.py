@@ -363,15 +363,15 @@ class FuzzyMracGains:
     sigma_per_s: float = num(0.01, ge=0.0, le=10.0, unit="1/s", doc="σ-modification leakage")
     friction_extend_v: float = num(
         0.92, ge=0.0, le=10.0, unit="V",
-        doc="seed of k_c⁺, the volts seal friction costs extending (Kc·Fc/(Ap1·Ku))",
+        doc="seed of k_c⁺, the volts seal friction costs extending (~Kc·Fc/(Ap1·Ku))",
     )  # fmt: skip
     friction_retract_v: float = num(
         1.79, ge=0.0, le=10.0, unit="V",
-        doc="seed of k_c⁻, the volts seal friction costs retracting (Kc·Fc/(Ap2·Ku))",
+        doc="seed of k_c⁻, the volts seal friction costs retracting (~Kc·Fc/(Ap2·Ku))",
     )  # fmt: skip
     friction_limit_v: float = num(4.0, ge=0.0, le=10.0, unit="V", doc="projection: k_c± <= this")
     friction_speed_m_s: float = num(
-        0.001, gt=0.0, le=0.1, unit="m/s", doc="w_c: k_c's regressor is w/(|w| + w_c)"
+        0.001, gt=0.0, le=0.1, unit="m/s", doc="w_c: k_c±'s regressor is x/(|x| + w_c)"
     )
     friction_filter_hz: float = num(
         10.0, gt=0.0, le=NYQUIST_MAX_HZ, unit="Hz", doc="corner of the low-pass on c",

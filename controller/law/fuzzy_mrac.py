@@ -31,8 +31,8 @@ the equations, the Lyapunov argument and the margins are in docs/control.md):
                φ = (max(w, 0), min(w, 0), ρ·μ_1..ρ·μ_3, max(c, 0), min(c, 0)), γ = γ_ff
                for k±, γ_bias for b_i, γ_friction for k_c±; g = s(e)·e with s = s₀ + λ·(1 −
                s₀), s₀ = ``adaptation_near_ratio`` (λ the feedback's membership);
-               ρ = 1/(1 + (q/w_b)²) with q = max(|w|, q⁻·e^(−T/τ_h))
-               the model's speed remembered for ``bias_hold_s``: the bias learns what holding
+               ρ = 1/(1 + (q/w_b)²) with q = max(|w|, q⁻·e^(−T/τ_h)), the model's speed
+               remembered for τ_h = ``bias_hold_s``: the bias learns what holding
                costs (load, leakage, null) once the leg has had time to arrive, not the lag
                of the motion that just ended; the feedforward gains learn what moving costs,
                so the two do not trade errors; skipped while frozen (outside ENGAGED, in
