@@ -217,16 +217,7 @@ def search(config: RigConfig, law: str, samples: int, refine: int, seed: int) ->
 def margin_u_std_v(config: RigConfig) -> float:
     """Valve std while one uncoupled, frictionless, noiseless leg holds ±500 N with the slopes
     raised (Kp ×1.5, Kp_far ×1.2): a limit cycle here is a gain margin under 1.5."""
-    g = config.controller.fuzzy_mrac
-    bare = rb._cylinder(rb._sim(config, coupling=False, sensor_noise_v=(0.0,) * 6),
-                        coulomb_friction_n=0.0)  # fmt: skip
-    raised = cl.with_gains(bare, "fuzzy_mrac", kp_v_per_m=1.5 * g.kp_v_per_m,
-                           kp_far_v_per_m=1.2 * g.kp_far_v_per_m)  # fmt: skip
-    worst = 0.0
-    for force_n in (500.0, -500.0):
-        trace = cl.run(raised, rb.sine(0.0), 3.0, force_n=force_n, force_from_s=0.5)
-        worst = max(worst, float(trace.u_v[trace.t_s >= 2.5].std(axis=0).max()))
-    return worst
+    return max(float(rb.single_leg_hold(config, f).std(axis=0).max()) for f in (500.0, -500.0))
 
 
 def robust_cost(config: RigConfig) -> tuple[float, int]:

@@ -229,6 +229,20 @@ def adaptation_recovery(config: RigConfig, drop_at_s: float = 3.0) -> Check:
     return Check("adaptation", "gain ×0.6 mid-motion: |y − y_m| +2 s", value, 0.2, "mm")
 
 
+def single_leg_hold(config: RigConfig, force_n: float) -> np.ndarray:
+    """The valve commands (V, 0.5 s before the end of 3 s) while one uncoupled leg (its Table 1
+    mass), with no noise or friction, holds a ``force_n`` load step from 0.5 s, the slope at
+    e = 0 raised by half and the far rule's by a fifth: a gain margin the coupled platform
+    and the friction hide (+: the cap side holds, −: the rod side, twice the speed per volt)."""
+    g = config.controller.fuzzy_mrac
+    bare = _cylinder(_sim(config, coupling=False, sensor_noise_v=(0.0,) * 6),
+                     coulomb_friction_n=0.0)  # fmt: skip
+    raised = cl.with_gains(bare, "fuzzy_mrac", kp_v_per_m=1.5 * g.kp_v_per_m,
+                           kp_far_v_per_m=1.2 * g.kp_far_v_per_m)  # fmt: skip
+    trace = cl.run(raised, sine(0.0), 3.0, force_n=force_n, force_from_s=0.5)
+    return trace.u_v[trace.t_s >= 2.5]
+
+
 def random_reference(config: RigConfig, seconds: float, seed: int = 9) -> cl.Reference:
     """A sum of three sines per leg with random phases, inside the legs' speed limits."""
     rng = random.Random(seed)

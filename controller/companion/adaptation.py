@@ -39,8 +39,7 @@ def save_adaptation(path: str, summary: TelemetrySummary, config: RigConfig) -> 
         print(f"--save-adaptation: law {config.controller.law!r} adapts nothing; "
               f"{path} not written", file=sys.stderr)  # fmt: skip
         return False
-    seeds = tuple(AdaptationSeed(float(r[0]), float(r[1]), tuple(float(b) for b in r[2:5]),
-                                 (float(r[5]), float(r[6]))) for r in a)  # fmt: skip
+    seeds = tuple(AdaptationSeed.from_row(r) for r in a)
     try:
         Path(path).write_text(adaptation_text(seeds, f"rig: {config.source}"), encoding="utf-8")
     except OSError as exc:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ipaddress
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -378,7 +379,7 @@ class FuzzyMracGains:
         why=_WHY_FILTER,
     )  # fmt: skip
     gamma_friction: float = num(
-        292.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of k_c",
+        292.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of k_c±",
         why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
     )  # fmt: skip
 
@@ -405,6 +406,17 @@ class AdaptationSeed:
     bias_v: tuple[float, float, float] = (0.0, 0.0, 0.0)
     friction_v: tuple[float, float] | None = None
     """k_c⁺, k_c⁻ in V (absent: the rig file's friction_extend_v, friction_retract_v)."""
+
+    @classmethod
+    def from_row(cls, row: Sequence[float]) -> AdaptationSeed:
+        """The seed of one leg's θ in ``ADAPTIVE_NAMES`` order (k±, b_1..b_3, k_c±)."""
+        r = [float(x) for x in row]
+        return cls(r[0], r[1], (r[2], r[3], r[4]), (r[5], r[6]))
+
+    def row(self, g: FuzzyMracGains) -> list[float]:
+        """θ in ``ADAPTIVE_NAMES`` order, k_c± from ``g`` where this seed has none."""
+        friction = self.friction_v or (g.friction_extend_v, g.friction_retract_v)
+        return [self.kff_extend_v_s_per_m, self.kff_retract_v_s_per_m, *self.bias_v, *friction]
 
 
 @dataclass(frozen=True)

@@ -147,12 +147,7 @@ class FuzzyMracChannels:
             lo, hi = adaptive_bounds(g)
             self.lo.append(lo)
             self.hi.append(hi)
-        self.theta0 = [
-            [s.kff_extend_v_s_per_m, s.kff_retract_v_s_per_m, *s.bias_v,
-             *((g.friction_extend_v, g.friction_retract_v) if s.friction_v is None
-               else s.friction_v)]
-            for s, g in zip(seeds, gains, strict=True)
-        ]  # fmt: skip
+        self.theta0 = [s.row(g) for s, g in zip(seeds, gains, strict=True)]
         self.theta = [list(t) for t in self.theta0]
         self.limit = [float(v) for v in limit_v]
         self.ym_m = [0.0] * N_CHANNELS
@@ -169,6 +164,12 @@ class FuzzyMracChannels:
         self.w_m_s = [0.0] * N_CHANNELS
         self.a_m_s2 = [0.0] * N_CHANNELS
         self.moved_m_s = [0.0] * N_CHANNELS
+        self._state_at_rest = (
+            self.e_m, self.e_filtered_m, self.edot_m_s, self.edot1_m_s, self.rdot_prev_m_s,
+            self.rdot1_m_s, self.rdot2_m_s, self.rddot_m_s2, self.w_m_s, self.a_m_s2,
+            self.moved_m_s, self.c_filtered,
+        )  # fmt: skip
+        """The per-channel filter and memory states that :meth:`reset` puts to 0."""
         self.frozen = True
 
     @classmethod
@@ -189,16 +190,13 @@ class FuzzyMracChannels:
         self.model.reset(y_m)
         for n in _CHANNELS:
             self.ym_m[n] = self.r_prev_m[n] = float(y_m[n])
-            self.e_m[n] = self.edot_m_s[n] = self.rdot_prev_m_s[n] = self.w_m_s[n] = 0.0
-            self.edot1_m_s[n] = 0.0
-            self.e_filtered_m[n] = self.moved_m_s[n] = self.c_filtered[n] = 0.0
-            self.a_m_s2[n] = 0.0
-            self.rdot1_m_s[n] = self.rdot2_m_s[n] = self.rddot_m_s2[n] = 0.0
+            for state in self._state_at_rest:
+                state[n] = 0.0
             self.theta[n][:] = self.theta0[n]
 
     def seeds(self) -> tuple[AdaptationSeed, ...]:
         """The current adaptive parameters as six seeds (what ``--save-adaptation`` writes)."""
-        return tuple(AdaptationSeed(t[0], t[1], tuple(t[2:5]), (t[5], t[6])) for t in self.theta)  # type: ignore[arg-type]
+        return tuple(AdaptationSeed.from_row(t) for t in self.theta)
 
     # ---- real time -----------------------------------------------------------------------
 

@@ -110,14 +110,7 @@ def test_a_single_leg_holds_quietly_on_either_valve_side_with_the_feedback_slope
     (−, twice the speed per volt), with the slope at e = 0 raised by half and the far rule's
     by a fifth (its large-signal margin on the rod side is the smaller one: docs/control.md).
     Kp = 8000 V/m fails this by limit-cycling at ±3 V."""
-    g = CONFIG.controller.fuzzy_mrac
-    bare = rb._cylinder(
-        rb._sim(CONFIG, coupling=False, sensor_noise_v=(0.0,) * 6), coulomb_friction_n=0.0
-    )
-    config = cl.with_gains(bare, "fuzzy_mrac", kp_v_per_m=1.5 * g.kp_v_per_m,
-                           kp_far_v_per_m=1.2 * g.kp_far_v_per_m)  # fmt: skip
-    trace = cl.run(config, rb.sine(0.0), 3.0, force_n=force_n, force_from_s=0.5)
-    holding = trace.u_v[trace.t_s >= 2.5]
+    holding = rb.single_leg_hold(CONFIG, force_n)
     assert abs(holding.mean()) > 1.0  # the valve really holds the load on that side
     assert holding.std(axis=0).max() < 0.05
 
