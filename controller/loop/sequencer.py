@@ -1,8 +1,8 @@
 """Operating states and the leg reference each one produces (ros2_control-style lifecycle).
 
     OFF → READY (sensors live, valves null) → ENGAGING (ramp from where the legs are to the
-    home pose) → ENGAGED (tracking: a built-in motion or the trajectory ring, else the
-    setpoint slot's last target, home at first) → PARKING
+    home pose, until every leg has arrived) → ENGAGED (tracking: a built-in motion or the
+    trajectory ring, else the setpoint slot's last target, home at first) → PARKING
     (ramp to ``stroke.park_m`` on every leg) → READY;  FAULT (latched) from anywhere.
 
 The loop always starts in READY, so a restart never resumes motion. Ramps move all six legs
@@ -72,7 +72,8 @@ OFF, READY, ENGAGING, ENGAGED, PARKING, FAULT = (
 )
 SP_POSE, SP_LEGS = int(SetpointMode.POSE), int(SetpointMode.LEGS)
 PARK_SETTLE_M = 0.002  # every leg this close to park ends PARKING …
-PARK_SETTLE_S = 2.0  # … or this long after the ramp ended, whichever comes first
+ENGAGE_SETTLE_M = 0.0005  # … this close to home ends ENGAGING (a motion starts from rest) …
+SETTLE_S = 2.0  # … or this long after the ramp ended, whichever comes first
 HOME_TOLERANCE_M = 0.0005  # PLAY needs the reference this close to home (motions start there)
 ACTIVE = (ENGAGING, ENGAGED, PARKING)
 POSE = 1  # demand flag: self.pose holds a pose whose leg outputs go to self.target
@@ -361,12 +362,12 @@ class Sequencer:
         """
         state, r = self.state, self.r
         if state == ENGAGING:
-            if self._ramp_into(t_s, r):
+            if self._ramp_into(t_s, r) and self._settled(t_s, y_m, ENGAGE_SETTLE_M):
                 self._target[:] = self.home_legs
                 self._set(ENGAGED)
             return 0
         if state == PARKING:
-            if self._ramp_into(t_s, r) and self._settled(t_s, y_m):
+            if self._ramp_into(t_s, r) and self._settled(t_s, y_m, PARK_SETTLE_M):
                 self._set(READY)
                 if self.shutdown:
                     self.finished = True
@@ -399,11 +400,13 @@ class Sequencer:
     def target(self) -> list[float]:
         return self._target
 
-    def _settled(self, t_s: float, y_m: Sequence[float]) -> bool:
-        if t_s - self._ramp_t0 - self._ramp_len >= PARK_SETTLE_S:
+    def _settled(self, t_s: float, y_m: Sequence[float], tolerance_m: float) -> bool:
+        """Whether every leg is within ``tolerance_m`` of where the ramp went, or the ramp
+        ended :data:`SETTLE_S` ago (a leg that cannot get there is the tracking check's)."""
+        if t_s - self._ramp_t0 - self._ramp_len >= SETTLE_S:
             return True
-        park = self.park_m
-        return all(abs(y_m[n] - park) <= PARK_SETTLE_M for n in range(N_CHANNELS))
+        goal = self._to
+        return all(abs(y_m[n] - goal[n]) <= tolerance_m for n in range(N_CHANNELS))
 
     def _motion_into(self, t_s: float, r: MutableSequence[float]) -> int:
         motion = self.motions[self.motion]
