@@ -190,7 +190,10 @@ class CanEmulator:
         Lockstep (``real_time`` false): one period per SYNC. Real time: the plant's time
         follows the clock (whole periods, at most ``MAX_CATCH_UP`` at once), so the rig keeps
         moving with the valves held while the loop stalls, as a real one does, and a backlog
-        of SYNCs costs no extra plant steps.
+        of SYNCs costs no extra plant steps. It is rounded to the nearest period, not floored:
+        SYNCs a period apart then step once each for any jitter under half a period (floored,
+        a SYNC a microsecond early stepped 0 periods and the next 2, and the loop saw its legs
+        stop and jump at random).
         """
         self.syncs += 1
         while self._late and self._late[0][0] <= self.syncs:
@@ -224,7 +227,7 @@ class CanEmulator:
         if self.real_time:
             if self._plant_s is None:
                 self._plant_s = now_s - self.period_s
-            steps = int((now_s - self._plant_s) / self.period_s)
+            steps = round((now_s - self._plant_s) / self.period_s)
             if steps > MAX_CATCH_UP:
                 steps, self._plant_s = MAX_CATCH_UP, now_s - MAX_CATCH_UP * self.period_s
             self._plant_s += steps * self.period_s

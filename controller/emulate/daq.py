@@ -11,6 +11,16 @@ calls (lockstep); :func:`run` calls it every period on the wall clock (real time
 The hydraulics follow the optional lines: with ``safety_output`` fitted the valves pass flow
 only while it is high; with ``heartbeat_output`` fitted, only while it toggled within the last
 ``WATCHDOG_S`` (an external watchdog relay). Otherwise the valves see their null.
+
+In real time the plant is the realistic simulated rig of ``config/sim.yaml`` (``--sim-config``
+names another) and steps :data:`PLANT_SUBSTEPS` times a loop period. A card samples a
+continuous plant whenever the loop reads it; a plant stepped once a period on a clock of its
+own is read 0 or 2 steps apart when the two clocks' phases meet, so the loop saw its legs stop
+and jump by a tick's motion at random. With the once-a-period plant the demo and the hold
+after it went into a ±10 V sway oscillation on the coupled platform and latched a tracking
+fault (lockstep, which steps once a read, does not show it); four substeps a period leave a
+read at most a quarter period stale, and the run stays quiet. The sim file's
+``delay_ticks`` then counts substeps.
 """
 
 from __future__ import annotations
@@ -21,6 +31,7 @@ import signal
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +45,8 @@ from hal.daq.emulator import BOARD_MULTI, BOARD_PCI1710, BOARD_PCI1723, CardFile
 from hal.sim import SimBackend, SimParams
 
 DEFAULT_CONFIG = "config/daq-emulated.yaml"
+DEFAULT_PLANT = Path(__file__).resolve().parents[2] / "config" / "sim.yaml"
+PLANT_SUBSTEPS = 4
 WATCHDOG_S = 0.020
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 EXIT_USAGE = 2
@@ -42,13 +55,18 @@ EXIT_USAGE = 2
 class EmulatedRig:
     """The card file(s) of ``config`` with the simulated plant behind them; ``sim`` is public."""
 
-    def __init__(self, config: RigConfig, sim_params: SimParams | None = None) -> None:
+    def __init__(
+        self, config: RigConfig, sim_params: SimParams | None = None, substeps: int = 1
+    ) -> None:
+        """``substeps``: plant steps per loop period (:meth:`step` advances one of them)."""
         p = config.hal.params
         if not isinstance(p, DaqParams):
             raise ValueError(f"{config.source}: hal.backend is {config.hal.backend!r}, not 'daq'")
         self.params = p
-        self.null_v = np.array(rig_io(config).valve_null_v)
-        self.sim = SimBackend(sim_params or SimParams(), rig_io(config))
+        io = rig_io(config)
+        self.period_s = io.period_s / substeps
+        self.null_v = np.array(io.valve_null_v)
+        self.sim = SimBackend(sim_params or SimParams(), replace(io, period_s=self.period_s))
         same = p.output_device == p.device
         self.ai_card = CardFile.create(p.device, BOARD_MULTI if same else BOARD_PCI1710)
         self.ao_card = self.ai_card if same else CardFile.create(p.output_device, BOARD_PCI1723)
@@ -56,7 +74,7 @@ class EmulatedRig:
         self._ao = list(p.ao_channels)
         self.volts = np.zeros(6)
         self.valves = np.zeros(6)
-        self._watchdog_ticks = max(1, round(WATCHDOG_S / config.loop.period_s))
+        self._watchdog_ticks = max(1, round(WATCHDOG_S / self.period_s))
         self._since_beat = self._watchdog_ticks
         self._last_beat = False
         self.sim.open()
@@ -74,7 +92,7 @@ class EmulatedRig:
         return p.heartbeat_output is None or self._since_beat < self._watchdog_ticks
 
     def step(self) -> None:
-        """One loop period: output volts → plant (or null without hydraulics) → input volts."""
+        """One plant period: output volts → plant (or null without hydraulics) → input volts."""
         beat = self.params.heartbeat_output
         if beat is not None:
             level = self.ao_card.dio(beat.subdevice, beat.channel)
@@ -170,7 +188,8 @@ def run(config_path: str, argv: Sequence[str]) -> int:
         "--sim-config",
         default=None,
         metavar="FILE",
-        help="take the plant (hal.sim) from this rig file",
+        help="take the plant (hal.sim) from this rig file (default: config/sim.yaml, the "
+        "realistic rig)",
     )
     args = parser.parse_args(argv)
     config = load(config_path)
@@ -179,32 +198,31 @@ def run(config_path: str, argv: Sequence[str]) -> int:
             f"{config_path}: hal.backend is {config.hal.backend!r}; expected 'daq'", file=sys.stderr
         )
         return EXIT_USAGE
-    sim_params = None
-    if args.sim_config is not None:
-        sim_params = load(args.sim_config).hal.params
-        if not isinstance(sim_params, SimParams):
-            print(f"{args.sim_config}: hal.backend must be 'sim'", file=sys.stderr)
-            return EXIT_USAGE
+    sim_config = args.sim_config or DEFAULT_PLANT
+    sim_params = load(sim_config).hal.params
+    if not isinstance(sim_params, SimParams):
+        print(f"{sim_config}: hal.backend must be 'sim'", file=sys.stderr)
+        return EXIT_USAGE
     try:
         library = prepare_library(config.hal.params)
     except (ValueError, HalError) as exc:
         print(f"{config_path}: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    rig = EmulatedRig(config, sim_params)
+    rig = EmulatedRig(config, sim_params, PLANT_SUBSTEPS)
     p = config.hal.params
     if rig.ao_card is rig.ai_card:
         cards = f"one card with A/D and D/A at {p.device}"
     else:
         cards = f"PCI-1710 at {p.device}, PCI-1723 at {p.output_device}"
-    rate = 1 / config.loop.period_s
+    rate = 1 / rig.period_s
     sched = _realtime_priority(config.loop.rt_priority)
-    print(f"emulating {cards} (library {library}); plant at {rate:g} Hz, {sched}; Ctrl-C stops",
-          flush=True)  # fmt: skip
+    print(f"emulating {cards} (library {library}); plant {sim_config} at {rate:g} Hz "
+          f"({PLANT_SUBSTEPS} steps a loop period), {sched}; Ctrl-C stops", flush=True)  # fmt: skip
     try:
-        steps, skipped = run_realtime(rig, config.loop.period_s, args.seconds)
+        steps, skipped = run_realtime(rig, rig.period_s, args.seconds)
     finally:
         rig.close()
-    plant_s = steps * config.loop.period_s
+    plant_s = steps * rig.period_s
     print(f"emulator stopped after {steps} ticks ({plant_s:.3f} s of plant time; "
           f"{skipped} periods skipped after stalls)")  # fmt: skip
     return 0
