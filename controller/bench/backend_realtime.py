@@ -178,8 +178,11 @@ def compare(name: str, rig_file: Path, seconds: float, chunk_s: float, emulator_
 
     def loop() -> dict:
         nonlocal busy_us
-        stats = _accounted(lambda: timing.measure(str(rig_file), piece, realtime=True),
-                           piece, emulator_pid, None)  # fmt: skip
+
+        def run() -> dict:
+            return timing.measure(str(rig_file), piece, realtime=True, at_rest=True)
+
+        stats = _accounted(run, piece, emulator_pid, None)
         busy_us = stats["compute_us"]["p50"]
         stats["cpu_text"] = matcher.saw_loop(stats["piece"]) + stats["piece"].rest_text()
         return stats

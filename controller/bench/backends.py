@@ -27,8 +27,9 @@ def run(config_path: str, argv: list[str]) -> int:
     parser.add_argument("--can-config", default=CAN_CONFIG, help="CAN rig file (emulated)")
     parser.add_argument("--realtime", type=float, default=0.0, metavar="S",
                         help="also the real-time run of S s against the machine alone")  # fmt: skip
-    parser.add_argument("--chunk", type=float, default=10.0, metavar="S",
-                        help="interleave the real-time runs in pieces of S s")  # fmt: skip
+    parser.add_argument("--chunk", type=float, default=12.0, metavar="S",
+                        help="interleave the real-time runs in pieces of S s (12: one 10 s demo a "
+                             "loop piece, then the rig holds at home, still)")  # fmt: skip
     args = parser.parse_args(argv)
     ok = True
     for name, section in SECTIONS.items():

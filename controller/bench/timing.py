@@ -60,6 +60,10 @@ FLOOR_COMPUTE_P99_US = 150.0
 SWEEP_RATES_HZ = (1000.0, 2000.0, 4000.0, 8000.0)
 SWEEP_SECONDS = 20.0
 SPIN_FRACTION = 0.3
+REST_S = 1.0
+"""An ``at_rest`` run holds at home this long before it ends: a loop that exits mid-motion
+leaves an emulated platform coasting on its valves' leak, and the next run would engage from
+wherever it swayed to."""
 _HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100  # /proc/stat tick
 
 
@@ -97,9 +101,11 @@ def _child(
     realtime: bool,
     rate_hz: float | None,
     spin_s: float | None,
+    at_rest: bool,
     conn: Any,
 ) -> None:
-    """Loop process of one run: engage, repeat the demo, stop after ``seconds``."""
+    """Loop process of one run: engage, repeat the demo, stop after ``seconds`` (with
+    ``at_rest``, only demos that end :data:`REST_S` before then: the rig is home and still)."""
 
     shared = Shared.attach(shared_name)
     config = at_rate(load(config_path), rate_hz, spin_s)
@@ -116,8 +122,10 @@ def _child(
             shared.mark_started(False, False)
         loop.request(Command.ENGAGE)
         chunk = round(config.loop.rate_hz / 10)
-        for _ in range(round(seconds * 10)):
-            if loop.seq.motion < 0 and loop.fault == FaultCode.NONE:
+        last_start_s = seconds - (loop.seq.motions[demo].duration_s + REST_S if at_rest else 0.0)
+        for k in range(round(seconds * 10)):
+            idle = loop.seq.motion < 0 and loop.fault == FaultCode.NONE
+            if idle and k / 10 <= last_start_s:
                 loop.request(Command.PLAY, demo)
             loop.run(max_ticks=chunk)
     finally:
@@ -251,11 +259,14 @@ def measure(
     realtime: bool,
     rate_hz: float | None = None,
     spin_s: float | None = None,
+    at_rest: bool = False,
 ) -> dict:
-    """One loop run in a child: the stats summary, its raw histograms, set-up and load."""
+    """One loop run in a child: the stats summary, its raw histograms, set-up and load.
+    ``at_rest``: leave the rig home and still at the end (:func:`_child`), for runs that
+    follow one another on the same emulated rig."""
     with Shared.create(telemetry_rows=4096, event_slots=4096) as shared:
         before = _cpu_jiffies()
-        args = (config_path, shared.name, seconds, realtime, rate_hz, spin_s)
+        args = (config_path, shared.name, seconds, realtime, rate_hz, spin_s, at_rest)
         info = _spawn(_child, args, seconds + 60.0)
         words = np.array(shared.stats_block.words(), dtype=np.int64)
         out = shared.stats()
