@@ -21,11 +21,16 @@ coordinate refinement around the best; everything is seeded, so a run is reprodu
 
 ``--robustness`` (``fuzzy_mrac``) scores on issue 9's whole matrix instead
 (``stewartd bench robustness``, without the random-motion soak): each floor missed costs
-50 + 30·ln(value/limit), a candidate whose single uncoupled, frictionless leg does not hold a
-±500 N load quietly with Kp ×1.5 and Kp_far ×1.2 (the gain-margin test of
+50 + 30·ln(value/limit), a candidate whose linearised loop (tools/loop_margins.py) has less
+than 30° of phase margin or 6 dB of gain margin either way (unconstrained, the search took
+Kp to 7000 V/m: 7.9° and 2.2 dB retracting), or whose single uncoupled, frictionless leg does
+not hold a ±500 N load quietly with Kp ×1.5 and Kp_far ×1.2 (the gain-margin test of
 tests/closed_loop/test_fuzzy_mrac_floors.py), or whose |y − y_m| on the soak test's motions
-within the valves (demo, the 50 mm sine, the 10 mm step; 3 s each) reaches 0.9 mm, is
-refused (the matrix alone let γ_ff grow until the demo motion burst), and the samples are log-normal
+within the valves (demo, the 50 mm sine, the 10 mm step; 3 s each) reaches 0.9 mm, or that
+misses a floor of the matrix's "platform" row (the whole demo, then holding: the coupled
+platform's sway and yaw, which a fast bias or feedforward adaptation drove into an 8 mm
+oscillation after the demo with the gains before it), is refused (the matrix alone let γ_ff
+grow until the demo motion burst), and the samples are log-normal
 steps (σ = 0.5) around the best so far, starting from the rig file's gains. The shipped
 sim.yaml gains came from such runs, chained by hand while the law gained its friction and
 hold terms (the last: seed 91 from the previous best, stopped after 38 refinement steps), so
@@ -47,6 +52,11 @@ from controller.bench.plant import closed_loop, worst_model_error_m
 from controller.config.load import load
 from controller.config.records import RigConfig
 from controller.rig.kinematics import Kinematics
+
+try:
+    from loop_margins import margins
+except ImportError:  # imported as tools.tune_control
+    from tools.loop_margins import margins
 
 SPACES = {
     "fuzzy_mrac": {
@@ -82,7 +92,7 @@ ROBUST_SPACE = {
     "error_filter_hz": (20.0, 450.0),
     "feedforward_lead_s": (1e-3, 0.012),
     "gamma_ff": (1e5, 3e7),
-    "gamma_bias": (5e3, 1e5),
+    "gamma_bias": (1e3, 1e5),
     "adaptation_near_ratio": (0.02, 1.0),
     "bias_speed_m_s": (3e-4, 0.01),
     "friction_extend_v": (0.3, 1.5),
@@ -91,6 +101,8 @@ ROBUST_SPACE = {
     "bias_hold_s": (0.01, 0.6),
 }
 MARGIN_U_STD_V = 0.04
+MIN_PHASE_MARGIN_DEG = 30.0
+MIN_GAIN_MARGIN_DB = 6.0
 SOAK_MOTIONS = ("demo", "sine_50mm_0.25hz", "step_10mm")  # tests/closed_loop/test_sim_soak.py
 SOAK_MODEL_ERROR_M = 0.9e-3  # that test's floor is 1 mm
 NOISE_V = 0.0005
@@ -222,13 +234,22 @@ def margin_u_std_v(config: RigConfig) -> float:
 
 def robust_cost(config: RigConfig) -> tuple[float, int]:
     """(cost, floors missed) on the robustness matrix; refused: (inf, -1)."""
+    for extending in (True, False):
+        m = margins(config, extending)
+        if not (m.phase_margin_deg >= MIN_PHASE_MARGIN_DEG) or not (  # NaN: no crossover
+            m.gain_margin_db >= MIN_GAIN_MARGIN_DB
+        ):
+            return math.inf, -1
     if margin_u_std_v(config) >= MARGIN_U_STD_V:
         return math.inf, -1
     model_error_m = max(worst_model_error_m(closed_loop(config, m, 3.0)) for m in SOAK_MOTIONS)
     if model_error_m >= SOAK_MODEL_ERROR_M:
         return math.inf, -1
     total, missed = 0.0, 0
-    for check in rb.matrix(config, "fuzzy_mrac", minutes=0):
+    checks = rb.matrix(config, "fuzzy_mrac", minutes=0)
+    if not all(check.ok for check in checks if check.row == "platform"):
+        return math.inf, -1
+    for check in checks:
         if math.isinf(check.limit) or check.limit <= 0.0:
             continue
         ratio = check.value / check.limit

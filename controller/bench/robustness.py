@@ -16,7 +16,13 @@ Deterministic, so the floors are correctness checks, not timings. Rows:
   steady error (< 0.1 %; on the 12-bit row within one A/D count, 68 µm, of both the reading
   and the true stroke, as the issue counts it), sine max |y − r| (30 mm with valve gain ×0.6);
 - adaptation: valve gain ×0.6 from mid-motion (30 mm / 0.25 Hz sine), |y − y_m| 2 s later;
-  random feasible motion with noise (``--minutes``), every adaptive parameter in its bounds.
+  random feasible motion with noise (``--minutes``), every adaptive parameter in its bounds;
+- platform (our floor, not the issue's): the demo motion (heave, roll and yaw through the
+  IK) and then 3 s at home. Yaw and sway barely change the nearly upright legs' strokes, so
+  the legs hold them only through large forces on their leaky oil columns: seen from a leg,
+  a slow extra pole (Kc/Ap² times the platform's inertia in that mode, 3–11 rad/s) that a
+  fast adaptation can drive into a growing oscillation after the motion. Max |y − r| during
+  the demo; holding, the valve ripple and max |y − y_m| over the last second.
 
 Exit 1 if a floor of ``fuzzy_mrac`` fails (``paper`` and ``pid`` are printed for
 comparison), 2 for a bad rig file. ``--quick`` runs only ``fuzzy_mrac``.
@@ -37,14 +43,23 @@ from controller.config.backend import rig_io
 from controller.config.load import load
 from controller.config.records import ConfigError, RigConfig, adaptive_bounds
 from controller.config.schema import N_CHANNELS
+from controller.rig.motions import make_motion
 from hal.sim import SimBackend
 
-__all__ = ["Check", "adaptation_recovery", "matrix", "random_motion_bounds", "run"]
+__all__ = [
+    "Check",
+    "adaptation_recovery",
+    "matrix",
+    "platform_hold_checks",
+    "random_motion_bounds",
+    "run",
+]
 
 LAWS = ("fuzzy_mrac", "paper", "pid")
 STEP_M = 0.01
 STEP_AT_S = 0.1
 HOLD_S = 2.0
+PLATFORM_HOLD_S = 3.0
 QUANTISED_ROW = "12-bit sensors"
 """The DAQ example card's A/D (PCI-1710): its steady-error floor is one count (68 µm)."""
 
@@ -229,8 +244,33 @@ def adaptation_recovery(config: RigConfig, drop_at_s: float = 3.0) -> Check:
     return Check("adaptation", "gain ×0.6 mid-motion: |y − y_m| +2 s", value, 0.2, "mm")
 
 
+def platform_hold_checks(config: RigConfig) -> list[Check]:
+    """The demo, then holding home for :data:`PLATFORM_HOLD_S` (module doc, "platform")."""
+    demo = make_motion("demo", config)
+    moving = cl.motion_reference(config, demo)
+
+    def ref(t_s: float, out: list[float]) -> None:
+        if t_s < demo.duration_s:
+            moving(t_s, out)
+        else:
+            out[:] = [0.0] * N_CHANNELS
+
+    trace = cl.run(config, ref, demo.duration_s + PLATFORM_HOLD_S)
+    during = trace.t_s < demo.duration_s
+    late = trace.t_s >= demo.duration_s + PLATFORM_HOLD_S - 1.0
+    follow = float(np.abs(trace.y_m[during] - trace.r_m[during]).max()) * 1e3
+    ripple = float(trace.u_v[late].std(axis=0).max())
+    drift = float(np.abs(trace.y_m[late] - trace.ym_m[late]).max()) * 1e3
+    return [
+        Check("platform", "demo: max |y − r|", follow, 2.0, "mm"),
+        Check("platform", "then holding: valve ripple (u RMS)", ripple, 0.5, "V"),
+        Check("platform", "then holding: max |y − y_m|", drift, 0.2, "mm"),
+    ]
+
+
 def single_leg_hold(config: RigConfig, force_n: float) -> np.ndarray:
-    """The valve commands (V, 0.5 s before the end of 3 s) while one uncoupled leg (its Table 1
+    """The valve commands (V, the last 0.5 s of 6 s: a limit cycle, not the load step's decaying
+    transient, which a slow bias takes seconds to absorb) while one uncoupled leg (its Table 1
     mass), with no noise or friction, holds a ``force_n`` load step from 0.5 s, the slope at
     e = 0 raised by half and the far rule's by a fifth: a gain margin the coupled platform
     and the friction hide (+: the cap side holds, −: the rod side, twice the speed per volt)."""
@@ -239,8 +279,8 @@ def single_leg_hold(config: RigConfig, force_n: float) -> np.ndarray:
                      coulomb_friction_n=0.0)  # fmt: skip
     raised = cl.with_gains(bare, "fuzzy_mrac", kp_v_per_m=1.5 * g.kp_v_per_m,
                            kp_far_v_per_m=1.2 * g.kp_far_v_per_m)  # fmt: skip
-    trace = cl.run(raised, sine(0.0), 3.0, force_n=force_n, force_from_s=0.5)
-    return trace.u_v[trace.t_s >= 2.5]
+    trace = cl.run(raised, sine(0.0), 6.0, force_n=force_n, force_from_s=0.5)
+    return trace.u_v[trace.t_s >= 5.5]
 
 
 def random_reference(config: RigConfig, seconds: float, seed: int = 9) -> cl.Reference:
@@ -292,6 +332,7 @@ def matrix(config: RigConfig, law: str, *, rows: tuple[str, ...] | None = None,
             continue
         checks += step_checks(vc, setup, row, False)
         checks += sine_checks(vc, setup, row, amplitude, 2.0)
+    checks += platform_hold_checks(c)
     checks.append(adaptation_recovery(c))
     if law == "fuzzy_mrac" and minutes > 0:
         checks.append(random_motion_bounds(c, minutes * 60.0)[0])

@@ -343,11 +343,11 @@ class FuzzyMracGains:
     kff_bounds_ratio: tuple[float, float] = (0.4, 2.5)
     bias_limit_v: float = num(9.0, gt=0.0, le=10.0, unit="V", doc="|b_i| bound")
     gamma_ff: float = num(
-        4.05e6, ge=0.0, le=1e10, unit="V·s/m per m²", doc="adaptation gain of k±",
+        1.22e6, ge=0.0, le=1e10, unit="V·s/m per m²", doc="adaptation gain of k±",
         why="at 1e10 one tick's update at 1 mm of error and 0.1 m/s is already 1 V·s/m",
     )  # fmt: skip
     gamma_bias: float = num(
-        43500.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i",
+        4350.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i",
         why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
     )  # fmt: skip
     adaptation_near_ratio: float = num(

@@ -36,7 +36,7 @@ YAW_SHORT = pytest.param(
     "yaw_20deg_0.25hz",
     marks=pytest.mark.xfail(
         strict=not SOAK,
-        reason="fuzzy_mrac's model follows r (prefilter), so this is |y − r| too: 1.40 mm on "
+        reason="fuzzy_mrac's model follows r (prefilter), so this is |y − r| too: 1.17 mm on "
         "the realistic rig (paper law 8.1 mm, PID 3.8 mm from r); the yaw's inertial leg "
         "forces cost flow through the leakage faster than the bias and gains adapt",
     ),
