@@ -132,13 +132,15 @@ def prepare_library(params: DaqParams) -> Path:
 
 
 def run_realtime(
-    rig: EmulatedRig, period_s: float, seconds: float | None = None
+    rig: EmulatedRig, period_s: float, seconds: float | None = None, catch_up: int = 0
 ) -> tuple[int, int]:
     """Step ``rig`` once per ``period_s`` of wall-clock time; (steps, periods skipped).
 
-    After a stall the plant skips the missed periods rather than bursting through them (a
-    burst would move the sensors by many ticks' worth at once, which the loop's jump check
-    rightly calls implausible); the sensors then look frozen for the stall instead.
+    After a stall the plant makes up at most ``catch_up`` missed periods at once and skips
+    the rest rather than bursting through them (a burst would move the sensors by many ticks'
+    worth at once, which the loop's jump check rightly calls implausible); the sensors then
+    look frozen for the stall instead. With substeps, making up a loop period's worth
+    (``PLANT_SUBSTEPS - 1``) keeps a late wake-up of the emulator from losing plant time.
     """
     period_ns = round(period_s * 1e9)
     now = time.monotonic_ns
@@ -157,9 +159,10 @@ def run_realtime(
             deadline += period_ns
             late = now() - deadline
             if late >= 0:
-                missed = late // period_ns + 1
-                skipped += missed
-                deadline += missed * period_ns
+                missed = late // period_ns + 1 - catch_up
+                if missed > 0:
+                    skipped += missed
+                    deadline += missed * period_ns
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
@@ -219,7 +222,7 @@ def run(config_path: str, argv: Sequence[str]) -> int:
     print(f"emulating {cards} (library {library}); plant {sim_config} at {rate:g} Hz "
           f"({PLANT_SUBSTEPS} steps a loop period), {sched}; Ctrl-C stops", flush=True)  # fmt: skip
     try:
-        steps, skipped = run_realtime(rig, rig.period_s, args.seconds)
+        steps, skipped = run_realtime(rig, rig.period_s, args.seconds, PLANT_SUBSTEPS - 1)
     finally:
         rig.close()
     plant_s = steps * rig.period_s

@@ -188,15 +188,39 @@ def test_emulate_daq_refuses_a_rig_file_of_another_backend(capsys):
     assert "expected 'daq'" in capsys.readouterr().err
 
 
+class StallingRig:
+    """Steps instantly, except the 10th, which takes 25 ms."""
+
+    def __init__(self) -> None:
+        self.steps = 0
+        self.burst = 0
+        self._last = 0.0
+
+    def step(self) -> None:
+        now = time.monotonic()
+        self.burst = self.burst + 1 if now - self._last < 2e-4 else 1
+        self._last = now
+        self.steps += 1
+        if self.steps == 10:
+            time.sleep(0.025)
+
+
 def test_after_a_stall_the_real_time_emulator_skips_the_missed_periods_instead_of_bursting():
-    class StallingRig:
-        steps = 0
-
-        def step(self) -> None:
-            self.steps += 1
-            if self.steps == 10:
-                time.sleep(0.025)
-
     steps, skipped = run_realtime(StallingRig(), 0.001, seconds=0.1)
     assert skipped >= 24
     assert steps + skipped <= 101
+
+
+def test_after_a_stall_the_emulator_makes_up_only_catch_up_periods_at_once():
+    rig = StallingRig()
+    bursts = []
+    original = rig.step
+
+    def step() -> None:
+        original()
+        bursts.append(rig.burst)
+
+    rig.step = step  # type: ignore[method-assign]
+    _, skipped = run_realtime(rig, 0.001, seconds=0.1, catch_up=3)
+    assert 3 <= max(bursts) <= 4  # the step after the stall, then three made up
+    assert 21 <= skipped <= 24
