@@ -83,7 +83,8 @@ controller:
     kff_bounds_ratio: [0.4, 2.5]  # projection: k± within these multiples of the seeds
     bias_limit_v: 9.0           # projection: |b_i| <= this
     gamma_ff: 1.22e6            # adaptation gain of k±
-    gamma_bias: 4350.0          # adaptation gain of the bias consequents b_i
+    gamma_bias: 43500.0         # adaptation gain of the bias consequents b_i (the legs' mean)
+    bias_differential_ratio: 0.1  # its share for the legs' differences (yaw, sway: the leak)
     adaptation_near_ratio: 0.179 # Γ's share at e = 0 (s₀; the far rule adapts in full)
     bias_speed_m_s: 0.000728    # the bias adapts at half rate at this (remembered) model speed
     bias_hold_s: 0.248          # the model's speed is remembered this long (decay time)

@@ -33,8 +33,11 @@ oscillation after the demo with the gains before it), is refused (the matrix alo
 grow until the demo motion burst), and the samples are log-normal
 steps (σ = 0.5) around the best so far, starting from the rig file's gains. The shipped
 sim.yaml gains came from such runs, chained by hand while the law gained its friction and
-hold terms (the last: seed 91 from the previous best, stopped after 38 refinement steps), so
-a run from today's file refines them rather than reproducing them; docs/control.md.
+hold terms (the last: seed 91 from the previous best, stopped after 38 refinement steps);
+then, for the "platform" row, γ_ff cut by hand to 0.3 of it and the bias split into the
+legs' mean and their differences (``bias_differential_ratio`` 0.1, by hand). A seed-94 run
+with the margin rule found one floor more, with four gains on the bounds of the box. So a run
+from today's file refines them rather than reproducing them; docs/control.md.
 """
 
 from __future__ import annotations
@@ -93,6 +96,7 @@ ROBUST_SPACE = {
     "feedforward_lead_s": (1e-3, 0.012),
     "gamma_ff": (1e5, 3e7),
     "gamma_bias": (1e3, 1e5),
+    "bias_differential_ratio": (0.02, 1.0),
     "adaptation_near_ratio": (0.02, 1.0),
     "bias_speed_m_s": (3e-4, 0.01),
     "friction_extend_v": (0.3, 1.5),

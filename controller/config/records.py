@@ -347,8 +347,14 @@ class FuzzyMracGains:
         why="at 1e10 one tick's update at 1 mm of error and 0.1 m/s is already 1 V·s/m",
     )  # fmt: skip
     gamma_bias: float = num(
-        4350.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i",
+        43500.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i",
         why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
+    )  # fmt: skip
+    bias_differential_ratio: float = num(
+        0.1, gt=0.0, le=1.0,
+        doc="the bias's rate on the legs' differences from their mean, as a share of gamma_bias",
+        why="the coupled platform's yaw and sway reach the legs as those differences, through "
+        "the valves' leak: a slow pole the full rate sets oscillating (docs/control.md)",
     )  # fmt: skip
     adaptation_near_ratio: float = num(
         0.179, gt=0.0, le=1.0,

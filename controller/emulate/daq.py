@@ -226,6 +226,6 @@ def run(config_path: str, argv: Sequence[str]) -> int:
     finally:
         rig.close()
     plant_s = steps * rig.period_s
-    print(f"emulator stopped after {steps} ticks ({plant_s:.3f} s of plant time; "
+    print(f"emulator stopped after {steps} plant steps ({plant_s:.3f} s of plant time; "
           f"{skipped} periods skipped after stalls)")  # fmt: skip
     return 0

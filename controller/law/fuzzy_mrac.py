@@ -37,7 +37,10 @@ the equations, the Lyapunov argument and the margins are in docs/control.md):
                of the motion that just ended; the feedforward gains learn what moving costs,
                so the two do not trade errors; skipped while frozen (outside ENGAGED, in
                FAULT: :meth:`freeze`) and on a tick whose command saturated; Proj clips to
-               the rig file's bounds.
+               the rig file's bounds. The b_i of the six legs adapt together: the legs'
+               mean of ρ·μ_i·g at γ_bias, each leg's difference from it at κ·γ_bias
+               (κ = ``bias_differential_ratio``; :meth:`_adapt_bias`), because the coupled
+               platform's yaw and sway reach the legs as such differences, through the leak.
 
 θ₀ are the seeds: ``controller.adaptation`` (an adaptation file) or the gains' own seeds;
 :meth:`reset` (on engage) puts θ back to them. Plain floats; ``update`` allocates nothing
@@ -69,6 +72,7 @@ full at any feasible speed, one that holds for four (250 Hz) up to half the spee
 larger jump is a step, not a motion, and only that much of it leads the model (the model
 then stays within a millimetre of the leg through a 10 mm step)."""
 _PER_LEG = len(ADAPTIVE_NAMES)
+_SIXTH = 1.0 / N_CHANNELS
 
 
 def bias_memberships(y_m: float, half_stroke_m: float) -> tuple[float, float, float]:
@@ -130,6 +134,10 @@ class FuzzyMracChannels:
         self.c_acc = [self.c1 * t + self.c2 for t in tau_v]
         self.g_ff_t = [g.gamma_ff * period_s for g in gains]
         self.g_b_t = [g.gamma_bias * period_s for g in gains]
+        self.ratio_b = [g.bias_differential_ratio for g in gains]
+        self._bias_drive = [[0.0] * 3 for _ in _CHANNELS]
+        """Per leg, g·ρ·μ_i (i = retracted, mid, extended) this tick; 0 for a leg not adapting."""
+        self._adapting = [False] * N_CHANNELS
         self.near = [g.adaptation_near_ratio for g in gains]
         self.inv_wb = [1.0 / g.bias_speed_m_s for g in gains]
         self.hold_decay = [math.exp(-period_s / g.bias_hold_s) if g.bias_hold_s else 0.0
@@ -265,6 +273,7 @@ class FuzzyMracChannels:
         )
         kp, kp_far, inv_far, kd, alpha = self.kp, self.kp_far, self.inv_far, self.kd, self.alpha
         limit, frozen, ef, alpha_p = self.limit, self.frozen, self.e_filtered_m, self.alpha_p
+        bias_drive, adapting = self._bias_drive, self._adapting
         moved, decay, inv_wb, inv_wc = self.moved_m_s, self.hold_decay, self.inv_wb, self.inv_wc
         near, cf, alpha_c, tau_c, a_out = (
             self.near,
@@ -307,36 +316,59 @@ class FuzzyMracChannels:
             u += th[0] * wp + th[1] * wn + th[2] * m0 + th[3] * m1 + th[4] * m2
             u += th[5] * cp + th[6] * cn
             lim = limit[n]
-            if u > lim:
-                out_u_v[n] = lim
-            elif u < -lim:
-                out_u_v[n] = -lim
+            drive = bias_drive[n]
+            if u > lim or u < -lim or frozen:
+                out_u_v[n] = lim if u > lim else (-lim if u < -lim else u)
+                adapting[n] = False
+                drive[0] = drive[1] = drive[2] = 0.0
             else:
                 out_u_v[n] = u
-                if not frozen:
-                    g = e * (near[n] + lam * (1.0 - near[n]))
-                    self._adapt(n, th, g, wp, wn, m0 * rho, m1 * rho, m2 * rho, cp, cn)
+                g = e * (near[n] + lam * (1.0 - near[n]))
+                adapting[n] = True
+                g_rho = g * rho
+                drive[0], drive[1], drive[2] = g_rho * m0, g_rho * m1, g_rho * m2
+                self._adapt(n, th, g, wp, wn, cp, cn)
+        if not frozen:
+            self._adapt_bias()
 
     def _adapt(
-        self, n: int, th: list[float], e: float, wp: float, wn: float, m0: float, m1: float,
-        m2: float, cp: float, cn: float,
-    ) -> None:  # fmt: skip
-        """θ ← Proj(θ + T·(Γ·φ·g − σ·(θ − θ₀))) for leg ``n``, ``g`` = s(e)·e (φ: wp, wn, then
-        m0..m2 already times ρ, then max(c, 0), min(c, 0)). RT safe."""
-        gf, gb, sig = self.g_ff_t[n] * e, self.g_b_t[n] * e, self.sigma_t[n]
+        self, n: int, th: list[float], e: float, wp: float, wn: float, cp: float, cn: float
+    ) -> None:
+        """θ ← Proj(θ + T·(Γ·φ·g − σ·(θ − θ₀))) for leg ``n``'s k± and k_c±, ``g`` = s(e)·e
+        (φ: wp, wn, max(c, 0), min(c, 0)). RT safe."""
+        gf, sig = self.g_ff_t[n] * e, self.sigma_t[n]
         t0, lo, hi = self.theta0[n], self.lo[n], self.hi[n]
         v = th[0] + gf * wp - sig * (th[0] - t0[0])
         th[0] = hi[0] if v > hi[0] else (lo[0] if v < lo[0] else v)
         v = th[1] + gf * wn - sig * (th[1] - t0[1])
         th[1] = hi[1] if v > hi[1] else (lo[1] if v < lo[1] else v)
-        v = th[2] + gb * m0 - sig * (th[2] - t0[2])
-        th[2] = hi[2] if v > hi[2] else (lo[2] if v < lo[2] else v)
-        v = th[3] + gb * m1 - sig * (th[3] - t0[3])
-        th[3] = hi[3] if v > hi[3] else (lo[3] if v < lo[3] else v)
-        v = th[4] + gb * m2 - sig * (th[4] - t0[4])
-        th[4] = hi[4] if v > hi[4] else (lo[4] if v < lo[4] else v)
         gc = self.g_c_t[n] * e
         v = th[5] + gc * cp - sig * (th[5] - t0[5])
         th[5] = hi[5] if v > hi[5] else (lo[5] if v < lo[5] else v)
         v = th[6] + gc * cn - sig * (th[6] - t0[6])
         th[6] = hi[6] if v > hi[6] else (lo[6] if v < lo[6] else v)
+
+    def _adapt_bias(self) -> None:
+        """b ← Proj(b + T·(Γ_b·(M ⊗ 1)·Φᵀ·g − σ·(b − b₀))) for the legs adapting this tick,
+        M = κ·1 + (1 − κ)·(1/6)·11ᵀ (κ = ``bias_differential_ratio``): the legs' mean drive
+        at the full rate, each leg's difference from it at κ of it. M is symmetric positive
+        definite, so the Lyapunov argument holds with Γ_b·M for Γ_b (docs/control.md). RT safe."""
+        drive, adapting = self._bias_drive, self._adapting
+        d0, d1, d2 = drive[0], drive[1], drive[2]
+        e0, e1, e2 = drive[3], drive[4], drive[5]
+        mean0 = (d0[0] + d1[0] + d2[0] + e0[0] + e1[0] + e2[0]) * _SIXTH
+        mean1 = (d0[1] + d1[1] + d2[1] + e0[1] + e1[1] + e2[1]) * _SIXTH
+        mean2 = (d0[2] + d1[2] + d2[2] + e0[2] + e1[2] + e2[2]) * _SIXTH
+        theta, theta0, lo_all, hi_all = self.theta, self.theta0, self.lo, self.hi
+        g_b, ratio, sigma = self.g_b_t, self.ratio_b, self.sigma_t
+        for n in _CHANNELS:
+            if not adapting[n]:
+                continue
+            th, t0, lo, hi, d = theta[n], theta0[n], lo_all[n], hi_all[n], drive[n]
+            gb, k, sig = g_b[n], ratio[n], sigma[n]
+            v = th[2] + gb * (mean0 + k * (d[0] - mean0)) - sig * (th[2] - t0[2])
+            th[2] = hi[2] if v > hi[2] else (lo[2] if v < lo[2] else v)
+            v = th[3] + gb * (mean1 + k * (d[1] - mean1)) - sig * (th[3] - t0[3])
+            th[3] = hi[3] if v > hi[3] else (lo[3] if v < lo[3] else v)
+            v = th[4] + gb * (mean2 + k * (d[2] - mean2)) - sig * (th[4] - t0[4])
+            th[4] = hi[4] if v > hi[4] else (lo[4] if v < lo[4] else v)

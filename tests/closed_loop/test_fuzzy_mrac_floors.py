@@ -49,25 +49,16 @@ def test_10mm_step_steady_error_of_the_reading_is_below_0_05_percent(step) -> No
 
 @pytest.mark.xfail(
     strict=True,
-    reason="0.42 % (floor 0.05 %): the offset is unknown at engage and the step comes 0.1 s "
-    "later, so the bias learns it only once the model has stopped, at a rate the coupled "
-    "platform's sway bounds (docs/control.md): ~42 µm are left after 1.5 s",
+    reason="0.16 % (floor 0.05 %): the offset is unknown at engage and the step comes 0.1 s "
+    "later, so the bias learns it only once the model has stopped and the near rule's slow "
+    "rate (adaptation_near_ratio, against the friction's slow mode) leaves ~16 µm after 1.5 s",
 )
 def test_with_a_0_2v_valve_null_offset_a_step_holds_within_0_05_percent() -> None:
     check = rb.null_offset_checks(CONFIG)[0]
     assert check.ok, check.line()
 
 
-NOISE_X5_STEADY = pytest.mark.xfail(
-    strict=True,
-    reason="noise ×5: 0.114 % (floor 0.1 %): the slow bias leaves the noise's share of the "
-    "near rule's offset for longer than the 2 s hold (docs/control.md)",
-)
-
-
-@pytest.mark.parametrize(
-    "row", ["valve gain ×0.6", pytest.param("noise ×5", marks=NOISE_X5_STEADY), "payload ×1.5"]
-)
+@pytest.mark.parametrize("row", ["valve gain ×0.6", "noise ×5", "payload ×1.5"])
 def test_robustness_rows_hold_within_0_1_percent_after_a_step(row: str) -> None:
     config, setup, _ = rb.variants(CONFIG)[row]
     checks = _by_name(rb.step_checks(config, setup, row, False))
@@ -79,7 +70,7 @@ def test_robustness_rows_hold_within_0_1_percent_after_a_step(row: str) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="settles in 0.70 s (floor 0.6 s) and holds 0.36 % off (floor 0.1 %): with Kc ×3 the "
+    reason="settles in 0.70 s (floor 0.6 s) and holds 0.112 % off (floor 0.1 %): with Kc ×3 the "
     "seal friction costs 1.8 V extending and 3.6 V retracting against the 0.92 / 1.79 V k_c± "
     "start from, and they learn it over motions, not within one step; seeding k_c⁻ at 2.69 V "
     "meets both but drifts k⁻ to its bound on the nominal rig's 12 s sine (1.4 mm off r)",
@@ -142,9 +133,9 @@ def test_a_2000n_step_while_holding_moves_a_leg_less_than_1_5mm(load_step) -> No
 
 @pytest.mark.xfail(
     strict=True,
-    reason="5.0 % after 1 s (floor 0.05 %): taking 8 V of load in a second needs a bias ten "
-    "times faster, which sets the coupled platform's sway oscillating after the demo "
-    "(test_after_the_demo_the_coupled_platform_holds_still; docs/control.md)",
+    reason="0.101 % after 1 s (floor 0.05 %): the legs' mean takes the load at the full rate, "
+    "but what differs from leg to leg adapts at a tenth of it, since at more the coupled "
+    "platform sways after the demo (test_after_the_demo_the_coupled_platform_holds_still)",
 )
 def test_a_2000n_step_while_holding_is_taken_within_0_05_percent_in_a_second(load_step) -> None:
     error = load_step[0]
@@ -175,7 +166,8 @@ def test_the_demo_moves_the_coupled_platform_within_2mm_of_the_command(platform)
 
 def test_after_the_demo_the_coupled_platform_holds_still(platform) -> None:
     """Yaw and sway load the nearly upright legs' leaky oil columns hard: a bias adapting at
-    10× today's rate left an 8 mm, ±10 V oscillation here after the demo (docs/control.md)."""
+    its full rate on each leg alone left an 8 mm, ±10 V oscillation here after the demo
+    (docs/control.md)."""
     for name in ("then holding: valve ripple (u RMS)", "then holding: max |y − y_m|"):
         assert platform[name].ok, platform[name].line()
 

@@ -138,6 +138,22 @@ def test_bias_integrates_a_constant_error_while_holding() -> None:
     assert law.theta[0][5:] == [g.friction_extend_v, g.friction_retract_v]
 
 
+def test_the_bias_learns_the_legs_mean_in_full_and_their_differences_at_the_ratio() -> None:
+    """One leg 0.1 mm low, the others on the model: the mean (1/6 of it) adapts every leg at
+    γ, the difference (5/6 on that leg, −1/6 on the others) at κ·γ."""
+    law = channels(gamma_bias=1e4, bias_differential_ratio=0.1, sigma_per_s=0.0)
+    law.reset([0.0] * 6)
+    law.freeze(False)
+    u = [0.0] * 6
+    y = [-1e-4, 0.0, 0.0, 0.0, 0.0, 0.0]
+    for _ in range(1000):
+        law.update([0.0] * 6, y, u)
+    mid = bias_memberships(-1e-4, 0.13)[1] * 1e4 * 1e-4  # γ·μ·e over 1 s: the full-rate volts
+    assert law.theta[0][3] == pytest.approx(mid * (1 / 6 + 0.1 * 5 / 6), rel=1e-9)
+    for leg in range(1, 6):
+        assert law.theta[leg][3] == pytest.approx(mid * (1 / 6) * (1 - 0.1), rel=1e-9)
+
+
 def test_adaptation_runs_at_the_near_ratio_for_small_errors_and_in_full_for_large() -> None:
     def rate(error_m: float) -> float:  # V/s per m of error, over 10 ticks of holding
         law = channels(gamma_bias=4e4, adaptation_near_ratio=0.025, sigma_per_s=0.0,
