@@ -352,13 +352,13 @@ class FuzzyMracChannels:
         """b ← Proj(b + T·(Γ_b·(M ⊗ 1)·Φᵀ·g − σ·(b − b₀))) for the legs adapting this tick,
         M = κ·1 + (1 − κ)·(1/6)·11ᵀ (κ = ``bias_differential_ratio``): the legs' mean drive
         at the full rate, each leg's difference from it at κ of it. M is symmetric positive
-        definite, so the Lyapunov argument holds with Γ_b·M for Γ_b (docs/control.md). RT safe."""
+        definite, so with one γ_bias for all legs the Lyapunov argument holds with γ_b·M for
+        γ_b (docs/control.md; channel overrides of γ_bias or κ make it approximate). RT safe."""
         drive, adapting = self._bias_drive, self._adapting
-        d0, d1, d2 = drive[0], drive[1], drive[2]
-        e0, e1, e2 = drive[3], drive[4], drive[5]
-        mean0 = (d0[0] + d1[0] + d2[0] + e0[0] + e1[0] + e2[0]) * _SIXTH
-        mean1 = (d0[1] + d1[1] + d2[1] + e0[1] + e1[1] + e2[1]) * _SIXTH
-        mean2 = (d0[2] + d1[2] + d2[2] + e0[2] + e1[2] + e2[2]) * _SIXTH
+        l0, l1, l2, l3, l4, l5 = drive
+        mean0 = (l0[0] + l1[0] + l2[0] + l3[0] + l4[0] + l5[0]) * _SIXTH
+        mean1 = (l0[1] + l1[1] + l2[1] + l3[1] + l4[1] + l5[1]) * _SIXTH
+        mean2 = (l0[2] + l1[2] + l2[2] + l3[2] + l4[2] + l5[2]) * _SIXTH
         theta, theta0, lo_all, hi_all = self.theta, self.theta0, self.lo, self.hi
         g_b, ratio, sigma = self.g_b_t, self.ratio_b, self.sigma_t
         for n in _CHANNELS:

@@ -284,25 +284,25 @@ def test_parking_waits_for_the_legs_to_settle():
     assert rig.seq.state == LoopState.PARKING
 
 
-def test_engaging_ends_only_once_the_legs_have_arrived_at_home():
-    """A leg still on its way (a valve saturated against the platform) must not start a
-    motion: ENGAGED waits for every leg within 0.5 mm of home, or 2 s after the ramp."""
+def _engaging_with_legs_lagging(seconds: float) -> Rig:
+    """ENGAGE at home, then ``seconds`` with every leg held 3 mm off home."""
     rig = Rig()
     rig.command(Command.ENGAGE)
     lagging = [h + 0.003 for h in HOME]
-    for _ in range(round(1.0 / DT)):
+    for _ in range(round(seconds / DT)):
         rig.seq.reference_into(rig.t, lagging, -1, rig.setpoint)
         rig.t += DT
+    return rig
+
+
+def test_engaging_ends_only_once_the_legs_have_arrived_at_home():
+    """A leg still on its way (a valve saturated against the platform) must not start a
+    motion: ENGAGED waits for every leg within 0.5 mm of home, or 2 s after the ramp."""
+    rig = _engaging_with_legs_lagging(1.0)
     assert rig.seq.state == LoopState.ENGAGING
     rig.seq.reference_into(rig.t, list(HOME), -1, rig.setpoint)
     assert rig.seq.state == LoopState.ENGAGED
 
 
 def test_engaging_gives_up_waiting_two_seconds_after_the_ramp():
-    rig = Rig()
-    rig.command(Command.ENGAGE)
-    lagging = [h + 0.003 for h in HOME]
-    for _ in range(round(2.5 / DT)):
-        rig.seq.reference_into(rig.t, lagging, -1, rig.setpoint)
-        rig.t += DT
-    assert rig.seq.state == LoopState.ENGAGED
+    assert _engaging_with_legs_lagging(2.5).seq.state == LoopState.ENGAGED
