@@ -401,6 +401,16 @@ class FuzzyMracGains:
 
 
 N_BIAS_RULES = 3
+ADAPTIVE_NAMES: tuple[str, ...] = (
+    "kff_extend",
+    "kff_retract",
+    *(f"bias{i + 1}" for i in range(N_BIAS_RULES)),
+    "friction_ext",
+    "friction_ret",
+)
+"""The adaptive parameters of one ``fuzzy_mrac`` leg, in θ and telemetry order: k⁺, k⁻
+(V·s/m), the stroke-scheduled bias consequents b_1..b_3 (V), the friction feedforward
+k_c⁺, k_c⁻ (V)."""
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from controller.config.records import ADAPTIVE_NAMES
+
 
 class LoopState(IntEnum):
     OFF = 0
@@ -120,22 +122,8 @@ TELEMETRY_COLUMNS: tuple[str, ...] = (
     *(f"y_m{n}" for n in range(1, 7)),  # measured leg output (m)
     *(f"ym_m{n}" for n in range(1, 7)),  # reference-model output (m)
     *(f"u_v{n}" for n in range(1, 7)),  # valve command after the safety clamp (V)
-    # fuzzy_mrac's adaptive parameters per leg (0 for paper and pid): feedforward gains k⁺,
-    # k⁻ (V·s/m), the three stroke-scheduled bias consequents b_1..b_3 (V) and the friction
-    # feedforward k_c⁺, k_c⁻ (V)
-    *(
-        f"{name}_{n}"
-        for n in range(1, 7)
-        for name in (
-            "kff_extend",
-            "kff_retract",
-            "bias1",
-            "bias2",
-            "bias3",
-            "friction_ext",
-            "friction_ret",
-        )
-    ),
+    # fuzzy_mrac's adaptive parameters per leg (0 for paper and pid), ADAPTIVE_NAMES order
+    *(f"{name}_{n}" for n in range(1, 7) for name in ADAPTIVE_NAMES),
     # Simulated rig only (NaN on hardware): the plant's true stroke and load force.
     *(f"true_stroke_m{n}" for n in range(1, 7)),  # y without sensor noise/quantisation (m)
     *(f"load_force_n{n}" for n in range(1, 7)),  # load force F_l on each leg (N)
@@ -143,7 +131,7 @@ TELEMETRY_COLUMNS: tuple[str, ...] = (
 N_COLUMNS = len(TELEMETRY_COLUMNS)
 COL_T, COL_TICK, COL_STATE, COL_FAULT, COL_MOTION, COL_WAKE, COL_COMPUTE = range(7)
 COL_R, COL_Y, COL_YM, COL_U, COL_ADAPT = 7, 13, 19, 25, 31
-N_ADAPT_PER_LEG = 7
+N_ADAPT_PER_LEG = len(ADAPTIVE_NAMES)
 COL_TRUE_STROKE = TELEMETRY_COLUMNS.index("true_stroke_m1")
 COL_LOAD_FORCE = TELEMETRY_COLUMNS.index("load_force_n1")
 

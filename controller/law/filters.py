@@ -5,19 +5,10 @@ from __future__ import annotations
 import math
 from collections.abc import MutableSequence
 
-from controller.config.records import N_BIAS_RULES, RigConfig
+from controller.config.records import ADAPTIVE_NAMES, RigConfig
 from controller.config.schema import N_CHANNELS
 
 __all__ = ["ADAPTIVE_NAMES", "N_ADAPTIVE", "FixedGains", "law_timing", "lowpass_alpha"]
-
-ADAPTIVE_NAMES: tuple[str, ...] = (
-    "kff_extend",
-    "kff_retract",
-    *(f"bias{i + 1}" for i in range(N_BIAS_RULES)),
-    "friction_ext",
-    "friction_ret",
-)
-"""The adaptive parameters of one leg, in telemetry order (``fuzzy_mrac``; others: 0)."""
 
 N_ADAPTIVE = len(ADAPTIVE_NAMES) * N_CHANNELS
 
