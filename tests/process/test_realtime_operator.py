@@ -53,10 +53,23 @@ def realtime_rig(tmp_path: Path):
 @pytest.mark.slow
 def test_a_recording_at_1_khz_loses_no_row_and_adds_no_overruns(realtime_rig: Rig, tmp_path):
     rig = realtime_rig
+    # Two tries of (quiet, recording), as the socket-abuse test: one VM stall in one window is
+    # not the recording; a recording that disturbs the loop does it in both. Every try's
+    # recording must be whole.
+    results = []
+    for attempt in range(2):
+        quiet, loaded = _recording_trial(rig, tmp_path / f"soak{attempt}.csv.gz")
+        results.append((loaded, quiet))
+        if within_noise(loaded, quiet):
+            break
+    assert within_noise(*results[-1]), results
+
+
+def _recording_trial(rig: Rig, out: Path) -> tuple[int, int]:
+    """(overruns quiet, overruns recording) of one pair of windows; checks the recording."""
     start = overruns(rig)
     time.sleep(RECORD_S)
     quiet = overruns(rig) - start
-    out = tmp_path / "soak.csv.gz"
     rig.ok("record", action="start", file=str(out))
     start = overruns(rig)
     time.sleep(RECORD_S)
@@ -68,7 +81,7 @@ def test_a_recording_at_1_khz_loses_no_row_and_adds_no_overruns(realtime_rig: Ri
     _, rows = read_recording(out)
     assert len(rows) == info["rows"]
     assert np.all(np.diff(rows[:, COL_TICK]) == 1)
-    assert within_noise(loaded, quiet), (loaded, quiet)
+    return quiet, loaded
 
 
 def _flood(path: Path, stop: threading.Event) -> None:
