@@ -80,17 +80,24 @@ controller:
     kff_retract_v_s_per_m: 47.6 # seed of k⁻: Ap2/Ku
     kff_bounds_ratio: [0.4, 2.5]  # projection: k± within these multiples of the seeds
     bias_limit_v: 9.0           # projection: |b_i| <= this
-    gamma_ff: 1.22e6            # adaptation gain of k±
-    gamma_bias: 43500.0         # adaptation gain of the bias consequents b_i (the legs' mean)
-    bias_differential_ratio: 0.1  # its share for the legs' differences (yaw, sway: the leak)
-    adaptation_near_ratio: 0.179 # Γ's share at e = 0 (s₀; the far rule adapts in full)
+    # Each adaptation gain is the rate of the legs' mean (what every leg shares: supply
+    # pressure, oil temperature, the payload); *_differential_ratio is the share its
+    # legs' differences adapt at (yaw and sway reach the legs as those, through the leak).
+    gamma_ff: 5.0e6             # adaptation gain of k±
+    feedforward_differential_ratio: 0.24
+    feedforward_direction_ratio: 0.1  # k⁺:k⁻ learnt at this share of γ_ff (1: each on its own)
+    gamma_bias: 21750.0         # adaptation gain of the bias consequents b_i
+    bias_differential_ratio: 0.1
+    adaptation_near_ratio: 1.0  # Γ's share at e = 0 (s₀; the far rule in full): 1, no schedule
     bias_speed_m_s: 0.000728    # the bias adapts at half rate at this (remembered) model speed
     bias_hold_s: 0.248          # the model's speed is remembered this long (decay time)
     sigma_per_s: 0.01           # σ-modification: leakage towards the seeds
     friction_extend_v: 0.92     # seed of k_c⁺: 1.5 × Kc·Fc/(Ap1·Ku) (0.61 V at Fc = 150 N)
     friction_retract_v: 1.79    # seed of k_c⁻: 1.5 × Kc·Fc/(Ap2·Ku) (1.19 V)
     friction_filter_hz: 10.0    # low-pass on c: a halt crossing w = 0 is no valve step
-    gamma_friction: 292.0       # adaptation gain of k_c±
+    gamma_friction: 30000.0     # adaptation gain of k_c±
+    friction_differential_ratio: 0.0097
+    friction_direction_ratio: 0.4
   paper:                   # the paper's law (controller.law: paper), literal; tuned on
     kp_v_per_m: 445.0      # the ideal rig of config/paper.yaml (docs/tuning.md)
     ke_per_m: 46500.0      # 129 µm of error reaches the edge of the fuzzy domain (±6)

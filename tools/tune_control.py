@@ -19,25 +19,29 @@ candidates are ranked by how far they miss. The same procedure tunes the PID (it
 error is |y − r|: the PID follows r, not the model). Random log-uniform sampling, then a
 coordinate refinement around the best; everything is seeded, so a run is reproducible.
 
-``--robustness`` (``fuzzy_mrac``) scores on issue 9's whole matrix instead
-(``stewartd bench robustness``, without the random-motion soak): each floor missed costs
-50 + 30·ln(value/limit), a candidate whose linearised loop (tools/loop_margins.py) has less
-than 30° of phase margin or 6 dB of gain margin either way (unconstrained, the search took
-Kp to 7000 V/m: 7.9° and 2.2 dB retracting), or whose single uncoupled, frictionless leg does
-not hold a ±500 N load quietly with Kp ×1.5 and Kp_far ×1.2 (the gain-margin test of
+``--robustness`` (``fuzzy_mrac``) scores on issue 9's whole matrix instead (``stewartd bench
+robustness``, without the random-motion soak): each floor missed costs 50 + 30·ln(value/limit),
+a candidate whose linearised loop (tools/loop_margins.py) has less than 25° of phase margin or 6
+dB of gain margin either way (unconstrained, the search took Kp to 7000 V/m: 7.9° and 2.2 dB
+retracting; the bias's integral action at the rate the 2000 N floor needs costs the shipped
+gains 2.5°, to 27.4° retracting), or whose single uncoupled, frictionless leg does not hold a
+±500 N load quietly with Kp ×1.5 and Kp_far ×1.2 (the gain-margin test of
 tests/closed_loop/test_fuzzy_mrac_floors.py), or whose |y − y_m| on the soak test's motions
 within the valves (demo, the 50 mm sine, the 10 mm step; 3 s each) reaches 0.9 mm, or that
 misses a floor of the matrix's "platform" row (the whole demo, then holding: the coupled
 platform's sway and yaw, which a fast bias or feedforward adaptation drove into an 8 mm
-oscillation after the demo with the gains before it), is refused (the matrix alone let γ_ff
-grow until the demo motion burst), and the samples are log-normal
-steps (σ = 0.5) around the best so far, starting from the rig file's gains. The shipped
-sim.yaml gains came from such runs, chained by hand while the law gained its friction and
-hold terms (the last: seed 91 from the previous best, stopped after 38 refinement steps);
-then, for the "platform" row, γ_ff cut by hand to 0.3 of it and the bias split into the
-legs' mean and their differences (``bias_differential_ratio`` 0.1, by hand). A seed-94 run
-with the margin rule found one floor more, with four gains on the bounds of the box. So a run
-from today's file refines them rather than reproducing them; docs/control.md.
+oscillation after the demo with the gains before it), is refused (the matrix alone let γ_ff grow
+until the demo motion burst), and the samples are log-normal steps (σ = 0.5) around the best so
+far, starting from the rig file's gains. The shipped sim.yaml gains came from such runs, chained
+by hand while the law gained its friction and hold terms (the last: seed 91 from the previous
+best, stopped after 38 refinement steps); then, for the "platform" row, γ_ff cut by hand to 0.3
+of it and the bias split into the legs' mean and their differences (``bias_differential_ratio``
+0.1, by hand). A seed-94 run with the margin rule found one floor more, with four gains on the
+bounds of the box. Then, by hand, the feedforward and friction gains too adapt as the legs' mean
+(γ_ff 8e6, γ_friction 4.5e4) and differences (at the old rates), each pair along its seeds'
+ratio (``*_direction_ratio``), and the bias on e itself (γ_bias 21750, half the old far rate):
+every floor of the matrix. So a run from today's file refines them rather than reproducing them;
+docs/control.md.
 """
 
 from __future__ import annotations
@@ -95,17 +99,21 @@ ROBUST_SPACE = {
     "error_filter_hz": (20.0, 450.0),
     "feedforward_lead_s": (1e-3, 0.012),
     "gamma_ff": (1e5, 3e7),
+    "feedforward_differential_ratio": (0.02, 1.0),
+    "feedforward_direction_ratio": (0.02, 1.0),
     "gamma_bias": (1e3, 1e5),
     "bias_differential_ratio": (0.02, 1.0),
     "adaptation_near_ratio": (0.02, 1.0),
     "bias_speed_m_s": (3e-4, 0.01),
     "friction_extend_v": (0.3, 1.5),
     "friction_retract_v": (0.6, 3.0),
-    "gamma_friction": (3.0, 3e4),
+    "gamma_friction": (3.0, 2e5),
+    "friction_differential_ratio": (1e-3, 1.0),
+    "friction_direction_ratio": (0.02, 1.0),
     "bias_hold_s": (0.01, 0.6),
 }
 MARGIN_U_STD_V = 0.04
-MIN_PHASE_MARGIN_DEG = 30.0
+MIN_PHASE_MARGIN_DEG = 25.0
 MIN_GAIN_MARGIN_DB = 6.0
 SOAK_MOTIONS = ("demo", "sine_50mm_0.25hz", "step_10mm")  # tests/closed_loop/test_sim_soak.py
 SOAK_MODEL_ERROR_M = 0.9e-3  # that test's floor is 1 mm

@@ -45,6 +45,12 @@ _WHY_KP = (
 )
 _WHY_FILTER = "a filter above half the loop rate does not filter (Nyquist)"
 _WHY_KFF = "at 1e4 V·s/m a model speed of 1 mm/s alone asks the full 10 V"
+_WHY_DIFFERENTIAL = (
+    "above 0 so the legs can still differ (the Lyapunov argument needs it); the coupled "
+    "platform's yaw and sway reach the legs as those differences, through the valves' leak: "
+    "a slow pole the full rate sets oscillating (docs/control.md)"
+)
+_WHY_DIRECTION = "above 0 so the two directions can still differ (the Lyapunov argument needs it)"
 
 
 @dataclass(frozen=True)
@@ -343,22 +349,31 @@ class FuzzyMracGains:
     kff_bounds_ratio: tuple[float, float] = (0.4, 2.5)
     bias_limit_v: float = num(9.0, gt=0.0, le=10.0, unit="V", doc="|b_i| bound")
     gamma_ff: float = num(
-        1.22e6, ge=0.0, le=1e10, unit="V·s/m per m²", doc="adaptation gain of k±",
+        5.0e6, ge=0.0, le=1e10, unit="V·s/m per m²", doc="adaptation gain of k± (the legs' mean)",
         why="at 1e10 one tick's update at 1 mm of error and 0.1 m/s is already 1 V·s/m",
     )  # fmt: skip
+    feedforward_differential_ratio: float = num(
+        0.24, gt=0.0, le=1.0,
+        doc="k±'s rate on the legs' differences from their mean, as a share of gamma_ff",
+        why=_WHY_DIFFERENTIAL,
+    )  # fmt: skip
+    feedforward_direction_ratio: float = num(
+        0.1, gt=0.0, le=1.0,
+        doc="k±'s rate on their ratio (away from the seeds' k⁺:k⁻), as a share of gamma_ff",
+        why=_WHY_DIRECTION,
+    )  # fmt: skip
     gamma_bias: float = num(
-        43500.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i",
+        21750.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i (the legs' mean)",
         why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
     )  # fmt: skip
     bias_differential_ratio: float = num(
         0.1, gt=0.0, le=1.0,
         doc="the bias's rate on the legs' differences from their mean, as a share of gamma_bias",
-        why="the coupled platform's yaw and sway reach the legs as those differences, through "
-        "the valves' leak: a slow pole the full rate sets oscillating (docs/control.md)",
+        why=_WHY_DIFFERENTIAL,
     )  # fmt: skip
     adaptation_near_ratio: float = num(
-        0.179, gt=0.0, le=1.0,
-        doc="s at e = 0: Γ is scaled by s(e) = s0 + λ(e)·(1 − s0), the near rule's share",
+        1.0, gt=0.0, le=1.0,
+        doc="s at e = 0: Γ is scaled by s(e) = s0 + λ(e)·(1 − s0), the near rule's share (1: none)",
     )  # fmt: skip
     bias_speed_m_s: float = num(
         0.000728, gt=0.0, le=1.0, unit="m/s", doc="w_b: the bias adapts at half rate at this speed"
@@ -385,8 +400,19 @@ class FuzzyMracGains:
         why=_WHY_FILTER,
     )  # fmt: skip
     gamma_friction: float = num(
-        292.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of k_c±",
+        30000.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of k_c± (the legs' mean)",
         why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
+    )  # fmt: skip
+    friction_differential_ratio: float = num(
+        0.0097, gt=0.0, le=1.0,
+        doc="k_c±'s rate on the legs' differences from their mean, as a share of gamma_friction",
+        why=_WHY_DIFFERENTIAL,
+    )  # fmt: skip
+    friction_direction_ratio: float = num(
+        0.4, gt=0.0, le=1.0,
+        doc="k_c±'s rate on their ratio (away from the seeds' k_c⁺:k_c⁻), as a share of "
+        "gamma_friction",
+        why=_WHY_DIRECTION,
     )  # fmt: skip
 
     def __post_init__(self) -> None:

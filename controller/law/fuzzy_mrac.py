@@ -27,20 +27,27 @@ the equations, the Lyapunov argument and the margins are in docs/control.md):
                smooth sign of the model's motion, so k_c± are the volts seal friction costs
                while the leg moves each way: the leak of the pressure Fc/Ap it takes)
     command    u = sat±limit(u_fb + u_ad)
-    adaptation θ ← Proj(θ + T·(γ·φ·g − σ·(θ − θ₀)))   for θ = (k⁺, k⁻, b_1..b_3, k_c±),
-               φ = (max(w, 0), min(w, 0), ρ·μ_1..ρ·μ_3, max(c, 0), min(c, 0)), γ = γ_ff
-               for k±, γ_bias for b_i, γ_friction for k_c±; g = s(e)·e with s = s₀ + λ·(1 −
-               s₀), s₀ = ``adaptation_near_ratio`` (λ the feedback's membership);
+    adaptation θ ← Proj(θ + T·(Γ·(M ⊗ M_d)·φ·g − σ·(θ − θ₀)))   for θ = (k⁺, k⁻, b_1..b_3,
+               k_c±), φ = (max(w, 0), min(w, 0), ρ·μ_1..ρ·μ_3, max(c, 0), min(c, 0)),
+               Γ = γ_ff for k±, γ_bias for b_i, γ_friction for k_c±; g = s(e)·e with s = s₀ +
+               λ·(1 − s₀), s₀ = ``adaptation_near_ratio`` (λ the feedback's membership; the
+               default 1 is no schedule: a rate that rose with |e| overshot a load step, then
+               crept back at s₀);
                ρ = 1/(1 + (q/w_b)²) with q = max(|w|, q⁻·e^(−T/τ_h)), the model's speed
                remembered for τ_h = ``bias_hold_s``: the bias learns what holding
                costs (load, leakage, null) once the leg has had time to arrive, not the lag
                of the motion that just ended; the feedforward gains learn what moving costs,
                so the two do not trade errors; skipped while frozen (outside ENGAGED, in
                FAULT: :meth:`freeze`) and on a tick whose command saturated; Proj clips to
-               the rig file's bounds. The b_i of the six legs adapt together: the legs'
-               mean of ρ·μ_i·g at γ_bias, each leg's difference from it at κ·γ_bias
-               (κ = ``bias_differential_ratio``; :meth:`_adapt_bias`), because the coupled
-               platform's yaw and sway reach the legs as such differences, through the leak.
+               the rig file's bounds.
+               M_d (:func:`direction_mixing`) couples each pair k±, k_c± along its seeds'
+               ratio: what one direction learns the other learns in proportion, their ratio
+               at ``*_direction_ratio`` of the rate. M (:meth:`_adapt`): the six legs adapt
+               together, the legs' mean drive at the full rate, each leg's difference from it
+               at ``*_differential_ratio`` of it: a change that every leg shares (supply
+               pressure, oil temperature, a payload's weight) is learnt fast, while the
+               coupled platform's yaw and sway, which reach the legs as differences through
+               the leak, are not set oscillating.
 
 θ₀ are the seeds: ``controller.adaptation`` (an adaptation file) or the gains' own seeds;
 :meth:`reset` (on engage) puts θ back to them. Plain floats; ``update`` allocates nothing
@@ -53,6 +60,7 @@ import math
 from collections.abc import MutableSequence, Sequence
 
 from controller.config.records import (
+    N_BIAS_RULES,
     AdaptationSeed,
     FuzzyMracGains,
     RigConfig,
@@ -62,7 +70,7 @@ from controller.config.schema import N_CHANNELS
 from controller.law.filters import ADAPTIVE_NAMES, law_timing, lowpass_alpha
 from controller.law.refmodel import RefModel
 
-__all__ = ["FuzzyMracChannels", "bias_memberships"]
+__all__ = ["FuzzyMracChannels", "bias_memberships", "direction_mixing"]
 
 _CHANNELS = range(N_CHANNELS)
 FRAME_TICKS = 2
@@ -72,7 +80,44 @@ full at any feasible speed, one that holds for four (250 Hz) up to half the spee
 larger jump is a step, not a motion, and only that much of it leads the model (the model
 then stays within a millimetre of the leg through a 10 mm step)."""
 _PER_LEG = len(ADAPTIVE_NAMES)
+_NO_DRIVE = (0.0,) * _PER_LEG
 _SIXTH = 1.0 / N_CHANNELS
+
+
+def adaptation_rates(g: FuzzyMracGains, period_s: float) -> list[float]:
+    """Γ·T per parameter in :data:`ADAPTIVE_NAMES` order: γ_ff for k±, γ_bias for b_i,
+    γ_friction for k_c±."""
+    rates = (g.gamma_ff,) * 2 + (g.gamma_bias,) * N_BIAS_RULES + (g.gamma_friction,) * 2
+    return [r * period_s for r in rates]
+
+
+def differential_ratios(g: FuzzyMracGains) -> list[float]:
+    """κ per parameter in :data:`ADAPTIVE_NAMES` order: the share of its rate that the legs'
+    differences from their mean drive adapt at."""
+    ratios = (
+        (g.feedforward_differential_ratio,) * 2
+        + (g.bias_differential_ratio,) * N_BIAS_RULES
+        + (g.friction_differential_ratio,) * 2
+    )
+    return list(ratios)
+
+
+def direction_mixing(extend: float, retract: float, ratio: float) -> tuple[float, float, float]:
+    """M_d = κ·1 + (1 − κ)·v̂v̂ᵀ as (m₀₀, m₀₁, m₁₁), v̂ the unit vector of the seeds
+    (``extend``, ``retract``), κ = ``ratio``: a drive on one direction's parameter moves the
+    pair along the seeds' ratio (a valve gain or supply pressure changes both alike; the
+    areas that set the ratio do not change) and apart at κ of the rate. Positive definite for
+    κ > 0. Seeds both zero: no direction to keep, M_d = 1; one seed zero: that parameter
+    learns at κ of the rate (the seeds say it costs nothing)."""
+    norm2 = extend * extend + retract * retract
+    if norm2 == 0.0:
+        return 1.0, 0.0, 1.0
+    share = (1.0 - ratio) / norm2
+    return (
+        ratio + share * extend * extend,
+        share * extend * retract,
+        ratio + share * retract * retract,
+    )
 
 
 def bias_memberships(y_m: float, half_stroke_m: float) -> tuple[float, float, float]:
@@ -132,11 +177,18 @@ class FuzzyMracChannels:
         # back through r̈: r̃ = r + c1·(ṙ_c + τ_v·r̈_c) + c2·r̈_c
         tau_v = [period_s * (2.0 * (1.0 - a) / a + 0.5) for a in self.alpha_v]
         self.c_acc = [self.c1 * t + self.c2 for t in tau_v]
-        self.g_ff_t = [g.gamma_ff * period_s for g in gains]
-        self.g_b_t = [g.gamma_bias * period_s for g in gains]
-        self.ratio_b = [g.bias_differential_ratio for g in gains]
-        self._bias_drive = [[0.0] * 3 for _ in _CHANNELS]
-        """Per leg, g·ρ·μ_i (i = retracted, mid, extended) this tick; 0 for a leg not adapting."""
+        self.direction_ff = [
+            direction_mixing(g.kff_extend_v_s_per_m, g.kff_retract_v_s_per_m,
+                             g.feedforward_direction_ratio)
+            for g in gains
+        ]  # fmt: skip
+        self.direction_c = [
+            direction_mixing(g.friction_extend_v, g.friction_retract_v, g.friction_direction_ratio)
+            for g in gains
+        ]
+        self._drive = [[0.0] * _PER_LEG for _ in _CHANNELS]
+        """Per leg, this tick's adaptation drive of each parameter (the regressor times the error,
+        mixed across the two directions); 0 for a leg not adapting."""
         self._adapting = [False] * N_CHANNELS
         self.near = [g.adaptation_near_ratio for g in gains]
         self.inv_wb = [1.0 / g.bias_speed_m_s for g in gains]
@@ -147,8 +199,6 @@ class FuzzyMracChannels:
         self.c_filtered = [0.0] * N_CHANNELS
         # L_c's group delay, (1 − a)/a ticks, led back through ÿ_m
         self.tau_c = [period_s * (1.0 - a) / a for a in self.alpha_c]
-        self.g_c_t = [g.gamma_friction * period_s for g in gains]
-        self.sigma_t = [g.sigma_per_s * period_s for g in gains]
         self.lo: list[list[float]] = []
         self.hi: list[list[float]] = []
         for g in gains:
@@ -156,6 +206,15 @@ class FuzzyMracChannels:
             self.lo.append(lo)
             self.hi.append(hi)
         self.theta0 = [s.row(g) for s, g in zip(seeds, gains, strict=True)]
+        # θ ← θ·(1 − σT) + σT·θ₀ + Γ(1 − κ)T·mean(d) + ΓκT·d: the update's factors, once
+        self.keep, self.pull, self.gain_mean, self.gain_own = [], [], [], []
+        for g, t0 in zip(gains, self.theta0, strict=True):
+            sigma_t = g.sigma_per_s * period_s
+            self.keep.append(1.0 - sigma_t)
+            self.pull.append([sigma_t * x for x in t0])
+            rates, ratios = adaptation_rates(g, period_s), differential_ratios(g)
+            self.gain_mean.append([r * (1.0 - k) for r, k in zip(rates, ratios, strict=True)])
+            self.gain_own.append([r * k for r, k in zip(rates, ratios, strict=True)])
         self.theta = [list(t) for t in self.theta0]
         self.limit = [float(v) for v in limit_v]
         self.ym_m = [0.0] * N_CHANNELS
@@ -273,7 +332,8 @@ class FuzzyMracChannels:
         )
         kp, kp_far, inv_far, kd, alpha = self.kp, self.kp_far, self.inv_far, self.kd, self.alpha
         limit, frozen, ef, alpha_p = self.limit, self.frozen, self.e_filtered_m, self.alpha_p
-        bias_drive, adapting = self._bias_drive, self._adapting
+        drive_all, adapting = self._drive, self._adapting
+        dir_ff, dir_c = self.direction_ff, self.direction_c
         moved, decay, inv_wb, inv_wc = self.moved_m_s, self.hold_decay, self.inv_wb, self.inv_wc
         near, cf, alpha_c, tau_c, a_out = (
             self.near,
@@ -316,59 +376,66 @@ class FuzzyMracChannels:
             u += th[0] * wp + th[1] * wn + th[2] * m0 + th[3] * m1 + th[4] * m2
             u += th[5] * cp + th[6] * cn
             lim = limit[n]
-            drive = bias_drive[n]
+            d = drive_all[n]
             if u > lim or u < -lim or frozen:
                 out_u_v[n] = lim if u > lim else (-lim if u < -lim else u)
                 adapting[n] = False
-                drive[0] = drive[1] = drive[2] = 0.0
+                d[:] = _NO_DRIVE
             else:
                 out_u_v[n] = u
-                g = e * (near[n] + lam * (1.0 - near[n]))
                 adapting[n] = True
+                g = e * (near[n] + lam * (1.0 - near[n]))
+                x0 = g * wp
+                x1 = g * wn
+                m00, m01, m11 = dir_ff[n]
+                d[0] = m00 * x0 + m01 * x1
+                d[1] = m01 * x0 + m11 * x1
                 g_rho = g * rho
-                drive[0], drive[1], drive[2] = g_rho * m0, g_rho * m1, g_rho * m2
-                self._adapt(n, th, g, wp, wn, cp, cn)
+                d[2] = g_rho * m0
+                d[3] = g_rho * m1
+                d[4] = g_rho * m2
+                x0 = g * cp
+                x1 = g * cn
+                m00, m01, m11 = dir_c[n]
+                d[5] = m00 * x0 + m01 * x1
+                d[6] = m01 * x0 + m11 * x1
         if not frozen:
-            self._adapt_bias()
+            self._adapt()
 
-    def _adapt(
-        self, n: int, th: list[float], e: float, wp: float, wn: float, cp: float, cn: float
-    ) -> None:
-        """θ ← Proj(θ + T·(Γ·φ·g − σ·(θ − θ₀))) for leg ``n``'s k± and k_c±, ``g`` = s(e)·e
-        (φ: wp, wn, max(c, 0), min(c, 0)). RT safe."""
-        gf, sig = self.g_ff_t[n] * e, self.sigma_t[n]
-        t0, lo, hi = self.theta0[n], self.lo[n], self.hi[n]
-        v = th[0] + gf * wp - sig * (th[0] - t0[0])
-        th[0] = hi[0] if v > hi[0] else (lo[0] if v < lo[0] else v)
-        v = th[1] + gf * wn - sig * (th[1] - t0[1])
-        th[1] = hi[1] if v > hi[1] else (lo[1] if v < lo[1] else v)
-        gc = self.g_c_t[n] * e
-        v = th[5] + gc * cp - sig * (th[5] - t0[5])
-        th[5] = hi[5] if v > hi[5] else (lo[5] if v < lo[5] else v)
-        v = th[6] + gc * cn - sig * (th[6] - t0[6])
-        th[6] = hi[6] if v > hi[6] else (lo[6] if v < lo[6] else v)
-
-    def _adapt_bias(self) -> None:
-        """b ← Proj(b + T·(Γ_b·(M ⊗ 1)·Φᵀ·g − σ·(b − b₀))) for the legs adapting this tick,
-        M = κ·1 + (1 − κ)·(1/6)·11ᵀ (κ = ``bias_differential_ratio``): the legs' mean drive
-        at the full rate, each leg's difference from it at κ of it. M is symmetric positive
-        definite, so with one γ_bias for all legs the Lyapunov argument holds with γ_b·M for
-        γ_b (docs/control.md; channel overrides of γ_bias or κ make it approximate). RT safe."""
-        drive, adapting = self._bias_drive, self._adapting
+    def _adapt(self) -> None:
+        """θ ← Proj(θ + T·(Γ·(M ⊗ 1)·d − σ·(θ − θ₀))) for the legs adapting this tick, d the
+        legs' drives (regressor × error, mixed across directions), M = κ·1 + (1 − κ)·(1/6)·11ᵀ
+        per parameter (κ its ``*_differential_ratio``): the legs' mean drive at the full rate,
+        each leg's difference from it at κ of it. M is symmetric positive definite, so with
+        one Γ and κ for all legs the Lyapunov argument holds with Γ·M for Γ (docs/control.md;
+        channel overrides of them make it approximate). RT safe."""
+        drive, adapting = self._drive, self._adapting
         l0, l1, l2, l3, l4, l5 = drive
-        mean0 = (l0[0] + l1[0] + l2[0] + l3[0] + l4[0] + l5[0]) * _SIXTH
-        mean1 = (l0[1] + l1[1] + l2[1] + l3[1] + l4[1] + l5[1]) * _SIXTH
-        mean2 = (l0[2] + l1[2] + l2[2] + l3[2] + l4[2] + l5[2]) * _SIXTH
-        theta, theta0, lo_all, hi_all = self.theta, self.theta0, self.lo, self.hi
-        g_b, ratio, sigma = self.g_b_t, self.ratio_b, self.sigma_t
-        for n in _CHANNELS:
+        m0 = (l0[0] + l1[0] + l2[0] + l3[0] + l4[0] + l5[0]) * _SIXTH
+        m1 = (l0[1] + l1[1] + l2[1] + l3[1] + l4[1] + l5[1]) * _SIXTH
+        m2 = (l0[2] + l1[2] + l2[2] + l3[2] + l4[2] + l5[2]) * _SIXTH
+        m3 = (l0[3] + l1[3] + l2[3] + l3[3] + l4[3] + l5[3]) * _SIXTH
+        m4 = (l0[4] + l1[4] + l2[4] + l3[4] + l4[4] + l5[4]) * _SIXTH
+        m5 = (l0[5] + l1[5] + l2[5] + l3[5] + l4[5] + l5[5]) * _SIXTH
+        m6 = (l0[6] + l1[6] + l2[6] + l3[6] + l4[6] + l5[6]) * _SIXTH
+        theta, lo_all, hi_all, keep_all = self.theta, self.lo, self.hi, self.keep
+        pull_all, gain_mean, gain_own = self.pull, self.gain_mean, self.gain_own
+        for n in _CHANNELS:  # unrolled over the seven parameters: a loop's iterator allocates
             if not adapting[n]:
                 continue
-            th, t0, lo, hi, d = theta[n], theta0[n], lo_all[n], hi_all[n], drive[n]
-            gb, k, sig = g_b[n], ratio[n], sigma[n]
-            v = th[2] + gb * (mean0 + k * (d[0] - mean0)) - sig * (th[2] - t0[2])
+            th, lo, hi, d, pull = theta[n], lo_all[n], hi_all[n], drive[n], pull_all[n]
+            a, b, keep = gain_mean[n], gain_own[n], keep_all[n]
+            v = th[0] * keep + pull[0] + a[0] * m0 + b[0] * d[0]
+            th[0] = hi[0] if v > hi[0] else (lo[0] if v < lo[0] else v)
+            v = th[1] * keep + pull[1] + a[1] * m1 + b[1] * d[1]
+            th[1] = hi[1] if v > hi[1] else (lo[1] if v < lo[1] else v)
+            v = th[2] * keep + pull[2] + a[2] * m2 + b[2] * d[2]
             th[2] = hi[2] if v > hi[2] else (lo[2] if v < lo[2] else v)
-            v = th[3] + gb * (mean1 + k * (d[1] - mean1)) - sig * (th[3] - t0[3])
+            v = th[3] * keep + pull[3] + a[3] * m3 + b[3] * d[3]
             th[3] = hi[3] if v > hi[3] else (lo[3] if v < lo[3] else v)
-            v = th[4] + gb * (mean2 + k * (d[2] - mean2)) - sig * (th[4] - t0[4])
+            v = th[4] * keep + pull[4] + a[4] * m4 + b[4] * d[4]
             th[4] = hi[4] if v > hi[4] else (lo[4] if v < lo[4] else v)
+            v = th[5] * keep + pull[5] + a[5] * m5 + b[5] * d[5]
+            th[5] = hi[5] if v > hi[5] else (lo[5] if v < lo[5] else v)
+            v = th[6] * keep + pull[6] + a[6] * m6 + b[6] * d[6]
+            th[6] = hi[6] if v > hi[6] else (lo[6] if v < lo[6] else v)

@@ -3,8 +3,7 @@
 Lockstep, coupled platform, config/sim.yaml as shipped (spool 40 Hz, one tick of delay,
 0.5 mV noise, 16-bit A/D, friction), worst of six legs, every run through
 :mod:`controller.bench.robustness` (``stewartd bench robustness`` prints the whole matrix).
-Deterministic, so these are correctness tests. Floors the law does not meet today are
-marked ``xfail(strict=True)`` with the measured numbers, so they fail loudly once met.
+Deterministic, so these are correctness tests.
 """
 
 import os
@@ -47,12 +46,6 @@ def test_10mm_step_steady_error_of_the_reading_is_below_0_05_percent(step) -> No
     assert step["step steady error (measured y)"].ok, step["step steady error (measured y)"].line()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="0.16 % (floor 0.05 %): the offset is unknown at engage and the step comes 0.1 s "
-    "later, so the bias learns it only once the model has stopped and the near rule's slow "
-    "rate (adaptation_near_ratio, against the friction's slow mode) leaves ~16 µm after 1.5 s",
-)
 def test_with_a_0_2v_valve_null_offset_a_step_holds_within_0_05_percent() -> None:
     check = rb.null_offset_checks(CONFIG)[0]
     assert check.ok, check.line()
@@ -68,13 +61,6 @@ def test_robustness_rows_hold_within_0_1_percent_after_a_step(row: str) -> None:
     assert checks["valve ripple holding (u RMS)"].ok, checks["valve ripple holding (u RMS)"].line()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="settles in 0.70 s (floor 0.6 s) and holds 0.112 % off (floor 0.1 %): with Kc ×3 the "
-    "seal friction costs 1.8 V extending and 3.6 V retracting against the 0.92 / 1.79 V k_c± "
-    "start from, and they learn it over motions, not within one step; seeding k_c⁻ at 2.69 V "
-    "meets both but drifts k⁻ to its bound on the nominal rig's 12 s sine (1.4 mm off r)",
-)
 def test_with_three_times_the_leakage_a_step_settles_within_0_6s_and_holds_within_0_1_percent():
     config, setup, _ = rb.variants(CONFIG)["leakage Kc ×3"]
     checks = _by_name(rb.step_checks(config, setup, "leakage Kc ×3", False))
@@ -131,12 +117,6 @@ def test_a_2000n_step_while_holding_moves_a_leg_less_than_1_5mm(load_step) -> No
     assert peak.ok, peak.line()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="0.101 % after 1 s (floor 0.05 %): the legs' mean takes the load at the full rate, "
-    "but what differs from leg to leg adapts at a tenth of it, since at more the coupled "
-    "platform sways after the demo (test_after_the_demo_the_coupled_platform_holds_still)",
-)
 def test_a_2000n_step_while_holding_is_taken_within_0_05_percent_in_a_second(load_step) -> None:
     error = load_step[0]
     assert error.ok, error.line()
@@ -172,12 +152,6 @@ def test_after_the_demo_the_coupled_platform_holds_still(platform) -> None:
         assert platform[name].ok, platform[name].line()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="after Ku ×0.6 mid-motion |y − y_m| is 0.35 mm 2 s later (floor 0.2 mm), largest "
-    "at the reversals: k± adapt at γ_ff = 1.2e6, a rate the coupled platform's yaw and sway "
-    "bound (at 4e6: 0.31 mm, and the demo 3.6 mm off r; docs/control.md)",
-)
 def test_after_valve_gain_drops_mid_motion_the_model_is_followed_within_0_2mm_in_2s() -> None:
     assert rb.adaptation_recovery(CONFIG).ok
 

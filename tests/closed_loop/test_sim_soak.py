@@ -36,9 +36,11 @@ YAW_SHORT = pytest.param(
     "yaw_20deg_0.25hz",
     marks=pytest.mark.xfail(
         strict=not SOAK,
-        reason="fuzzy_mrac's model follows r (prefilter), so this is |y − r| too: 1.17 mm on "
-        "the realistic rig (paper law 8.1 mm, PID 3.8 mm from r); the yaw's inertial leg "
-        "forces cost flow through the leakage faster than the bias and gains adapt",
+        reason="fuzzy_mrac's model follows r (prefilter), so this is |y − r| too: 1.34 mm on "
+        "the realistic rig in the yaw's second second (paper law 8.1 mm, PID 3.8 mm from r); "
+        "the yaw's inertial leg forces cost flow through the leakage, which no regressor of "
+        "the law has the shape of: the friction gains, learning the legs' mean fast, take "
+        "part of it for friction (with γ_friction 292: 1.18 mm, and leakage ×3 misses its floors)",
     ),
 )
 WITHIN_THE_VALVES = ("demo", YAW_SHORT, "sine_50mm_0.25hz", "step_10mm")

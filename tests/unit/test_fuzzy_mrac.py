@@ -10,7 +10,7 @@ from controller.config.load import load
 from controller.config.records import AdaptationSeed, FuzzyMracGains, kff_bounds
 from controller.law.channels import make_channels
 from controller.law.filters import ADAPTIVE_NAMES, N_ADAPTIVE
-from controller.law.fuzzy_mrac import FuzzyMracChannels, bias_memberships
+from controller.law.fuzzy_mrac import FuzzyMracChannels, bias_memberships, direction_mixing
 from controller.law.refmodel import RefModel
 
 from simrig import allocations
@@ -19,10 +19,19 @@ CONFIG = Path(__file__).parents[2] / "config" / "sim.yaml"
 T = 1e-3
 
 
+ON_ITS_OWN = {
+    "adaptation_near_ratio": 1.0,
+    **{f"{family}_differential_ratio": 1.0 for family in ("feedforward", "bias", "friction")},
+    **{f"{family}_direction_ratio": 1.0 for family in ("feedforward", "friction")},
+}
+"""Every parameter at its full rate, each leg and each direction on its own."""
+
+
 def channels(seeds=None, **gains) -> FuzzyMracChannels:
     """Six channels of the defaults with ``gains`` changed; the formulas below are checked on
-    the raw e (no error filter) and at the full adaptation rate unless a test says otherwise."""
-    g = replace(FuzzyMracGains(), **{"error_filter_hz": 0.0, "adaptation_near_ratio": 1.0, **gains})
+    the raw e (no error filter) and with every parameter adapting on its own at the full rate
+    (:data:`ON_ITS_OWN`) unless a test says otherwise."""
+    g = replace(FuzzyMracGains(), **{"error_filter_hz": 0.0, **ON_ITS_OWN, **gains})
     return FuzzyMracChannels(
         [g] * 6, 15.0, 1.0, T, [10.0] * 6, half_stroke_m=0.13, speed_max_m_s=(0.1, 0.19),
         seeds=seeds,
@@ -169,6 +178,65 @@ def test_adaptation_runs_at_the_near_ratio_for_small_errors_and_in_full_for_larg
     assert rate(2e-6) == pytest.approx(1e3, rel=0.01)  # λ(1 % of e_far) ≈ 1e-4
     assert rate(2e-4) == pytest.approx(0.5 * (1e3 + 4e4), rel=0.01)  # λ(e_far) = ½
     assert rate(2e-3) == pytest.approx(1e3 + 100 / 101 * 3.9e4, rel=0.01)
+
+
+def behind_the_model(law: FuzzyMracChannels, lags_m: list[float]) -> list[float]:
+    """Leg outputs ``lags_m`` behind where the law's model will be after this tick's step
+    (the law steps its model before it takes e = y_m − y), the model moving steadily."""
+    return [law.ym_m[n] + law.model.v_m_s[n] * T - lags_m[n] for n in range(6)]
+
+
+def ramp_lagging(lags_m: list[float], **gains: float) -> FuzzyMracChannels:
+    """The law after 0.6 s of every leg's model extending at 20 mm/s, frozen, then
+    10 ticks adapting with leg n ``lags_m[n]`` behind its model; no feedback."""
+    law = channels(**{"gamma_ff": 1e5, "sigma_per_s": 0.0, "kp_v_per_m": 0.0,
+                      "kp_far_v_per_m": 0.0, "kd_v_s_per_m": 0.0, "prefilter": False,
+                      "feedforward_lead_s": 0.0, "far_error_m": 2e-4, **gains})  # fmt: skip
+    law.reset([0.0] * 6)
+    u = [0.0] * 6
+    for k in range(610):  # 0.6 s: the model (ωn = 15 rad/s) is within 0.2 % of the ramp's speed
+        law.freeze(k < 600)
+        law.update([0.02 * k * T] * 6, behind_the_model(law, lags_m), u)
+    return law
+
+
+def feedforward_learnt(error_m: float, **gains: float) -> tuple[float, float]:
+    """k⁺ and k⁻ of leg 1 less their seeds after :func:`ramp_lagging` with every leg
+    ``error_m`` behind."""
+    law = ramp_lagging([error_m] * 6, **gains)
+    g = FuzzyMracGains()
+    return law.theta[0][0] - g.kff_extend_v_s_per_m, law.theta[0][1] - g.kff_retract_v_s_per_m
+
+
+def test_what_one_direction_learns_moves_the_other_along_the_seeds_ratio() -> None:
+    alone = feedforward_learnt(1e-3)
+    coupled = feedforward_learnt(1e-3, feedforward_direction_ratio=0.1)
+    assert alone[1] == 0.0  # each direction on its own: retracting learns nothing extending
+    seeds = FuzzyMracGains().kff_extend_v_s_per_m, FuzzyMracGains().kff_retract_v_s_per_m
+    # M_d·(x, 0): along the seeds the full rate, across them κ = 0.1 of it
+    norm2 = seeds[0] ** 2 + seeds[1] ** 2
+    assert coupled[0] == pytest.approx(alone[0] * (0.1 + 0.9 * seeds[0] ** 2 / norm2), rel=1e-9)
+    assert coupled[1] == pytest.approx(alone[0] * 0.9 * seeds[0] * seeds[1] / norm2, rel=1e-9)
+
+
+def test_direction_mixing_keeps_the_seeds_ratio_at_the_full_rate_and_the_rest_at_kappa() -> None:
+    m00, m01, m11 = direction_mixing(3.0, 4.0, 0.2)
+    along, across = (0.6, 0.8), (-0.8, 0.6)
+    for (x, y), eigen in ((along, 1.0), (across, 0.2)):
+        assert m00 * x + m01 * y == pytest.approx(eigen * x, abs=1e-12)
+        assert m01 * x + m11 * y == pytest.approx(eigen * y, abs=1e-12)
+    assert direction_mixing(0.0, 0.0, 0.2) == (1.0, 0.0, 1.0)  # no seeds: no direction to keep
+
+
+def test_the_feedforward_learns_the_legs_mean_in_full_and_their_differences_at_the_ratio() -> None:
+    """Leg 1 alone lags its moving model (the others move on theirs): k⁺ of leg 1 adapts at
+    (1/6 + κ·5/6) of the full rate, every other leg's at (1 − κ)/6 of it."""
+    law = ramp_lagging([1e-3, 0.0, 0.0, 0.0, 0.0, 0.0], feedforward_differential_ratio=0.25)
+    learnt = [t[0] - FuzzyMracGains().kff_extend_v_s_per_m for t in law.theta]
+    assert learnt[0] > 0.0
+    for leg in range(1, 6):
+        assert learnt[leg] == pytest.approx(learnt[0] * (1 - 0.25) / 6 / (1 / 6 + 0.25 * 5 / 6),
+                                            rel=1e-3)  # fmt: skip
 
 
 def test_friction_feedforward_pushes_the_way_the_model_moves_and_is_zero_at_rest() -> None:
