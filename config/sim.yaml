@@ -55,7 +55,7 @@ motion:                    # feasibility of a trajectory (PAPER §2-3)
 
 safety:
   sensor_valid_v: [0.05, 9.95]   # outside: wire break or sensor fault
-  max_jump_m: 0.002              # per tick; more is implausible (2 m/s)
+  max_jump_m: 0.002              # per period since the last read; more is implausible (2 m/s)
   tracking_error_max_m: 0.010
   park_timeout_s: 30
 

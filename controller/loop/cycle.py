@@ -256,10 +256,12 @@ class Loop:
         if end_ns < next_ns:
             stats.record_on_time()
             sup.overrunning = False
+            sup.periods_since_read = 1
             self._next_ns = next_ns
             return
         skipped = (end_ns - next_ns) // self.period_ns + 1
         self._next_ns = next_ns + skipped * self.period_ns
+        sup.periods_since_read = skipped + 1
         consecutive = stats.record_overrun(skipped)
         if consecutive == 1:
             self._behind_since_ns = next_ns

@@ -53,6 +53,10 @@ class Supervisor:
         self.sensors_ok = True
         self.legs_inside = True
         self.overrunning = False
+        self.periods_since_read = 1
+        """Loop periods since the previous read (the loop sets it: more than 1 after an
+        overrun). The legs move on while the loop stalls, so the jump allowed between two
+        reads is ``max_jump_m`` for each of them."""
 
     # ---- latch ---------------------------------------------------------------------------
 
@@ -118,7 +122,8 @@ class Supervisor:
                 return self.trip(FaultCode.SENSOR_RANGE, n + 1, float(v))
         self.sensors_ok = True
         tripped = False
-        prev, have_prev, jump = self._prev_y, self._have_prev, self.max_jump_m
+        prev, have_prev = self._prev_y, self._have_prev
+        jump = self.max_jump_m * self.periods_since_read
         inside = True
         for n in range(N_CHANNELS):
             y = y_m[n]

@@ -315,6 +315,16 @@ def test_one_stall_shorter_than_overrun_fault_ms_does_not_fault(make_loop):
     assert loop.fault == FaultCode.NONE
 
 
+def test_the_tick_after_a_stall_knows_how_many_periods_passed_since_its_last_read(make_loop):
+    clock = SimClock()
+    loop = make_loop(backend=FlakySim(CONFIG, clock), clock=clock)
+    _engage(loop)
+    _behind_schedule(loop, 20 * loop.period_ns + loop.period_ns // 2, 1)  # 20.5 periods late
+    assert loop.supervisor.periods_since_read == 21  # 20 deadlines skipped: read 21 periods on
+    _behind_schedule(loop, 0, 1)
+    assert loop.supervisor.periods_since_read == 1
+
+
 def test_an_operator_estop_nulls_the_valves_in_the_same_tick(make_loop):
     loop = make_loop()
     _play(loop, SINE, 1.0)

@@ -64,6 +64,16 @@ def test_a_change_below_max_jump_is_plausible(sup):
     assert not sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 0.9 * CONFIG.safety.max_jump_m))
 
 
+def test_after_a_stall_the_jump_allowed_grows_with_the_periods_since_the_last_read(sup):
+    """The legs move on while the loop stalls: 2.5 max jumps after three periods is motion."""
+    jump = CONFIG.safety.max_jump_m
+    sup.periods_since_read = 3
+    assert not sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 2.5 * jump))
+    sup.periods_since_read = 1
+    assert sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 2.5 * jump + 1.5 * jump))
+    assert sup.fault == FaultCode.SENSOR_JUMP
+
+
 def test_a_leg_at_the_hard_limit_latches_hard_limit():
     s = Supervisor(CONFIG)
     hard = CONFIG.stroke.hard_limit_m
