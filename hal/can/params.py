@@ -102,6 +102,16 @@ class CanParams:
     port: int | None = field(default=None, metadata={"ge": 1, "le": 65535})
     tcp_tune: bool = True
     """socketcand only: TCP_NODELAY/QUICKACK on the client socket (no Nagle delay)."""
+    send_timeout_s: float = num(
+        0.0005, gt=0.0, le=0.1, unit="s",
+        doc="socketcand only: a frame the client socket cannot take within this is a failed "
+        "send (a fault), not a loop stalled on a server that stopped reading",
+    )  # fmt: skip
+    send_buffer_bytes: int = num(
+        16384, ge=4096, le=4_194_304, unit="B",
+        doc="socketcand only: the client socket's send buffer (SO_SNDBUF; Linux doubles it): "
+        "how many stale frames may queue for a slow server before a send fails",
+    )  # fmt: skip
     preset: Literal["cia401", "cia408_406", "none"] = "cia401"
     sync_cob_id: int = num(0x080, ge=0x001, le=0x7FF)
     nodes: tuple[CanNode, ...] | None = None

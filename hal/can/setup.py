@@ -8,6 +8,7 @@ interface, the node and the object. The SDO client is the expedited download of 
 from __future__ import annotations
 
 import logging
+import socket
 import time
 from collections.abc import Callable
 from typing import Any
@@ -44,7 +45,25 @@ def connect(p: CanParams) -> can.BusABC:
     if bus.state == can.BusState.ERROR:
         bus.shutdown()
         raise HalInitializationError(f"can backend: {where} is bus-off")
+    if p.interface == "socketcand":
+        _bound_sends(bus, p, where)
     return bus
+
+
+def _bound_sends(bus: can.BusABC, p: CanParams, where: str) -> None:
+    """python-can's socketcand client sends with a blocking ``sendall`` and ignores ``send``'s
+    timeout: against a server that stopped reading, the loop would block for good. Its socket
+    gets ``send_timeout_s`` (a send that cannot be queued then raises ``TimeoutError``, a
+    failed send) and a ``send_buffer_bytes`` send buffer (what may queue, stale, before)."""
+    sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
+    if not isinstance(sock, socket.socket):
+        bus.shutdown()
+        raise HalInitializationError(
+            f"can backend: {where}: python-can {can.__version__}'s socketcand client keeps no "
+            "socket where this backend bounds its sends; refusing a send that could block"
+        )
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, p.send_buffer_bytes)
+    sock.settimeout(p.send_timeout_s)
 
 
 def nmt_frames(p: CanParams) -> dict[tuple[int, int], can.Message]:

@@ -219,6 +219,17 @@ def test_what_one_direction_learns_moves_the_other_along_the_seeds_ratio() -> No
     assert coupled[1] == pytest.approx(alone[0] * 0.9 * seeds[0] * seeds[1] / norm2, rel=1e-9)
 
 
+def test_the_friction_pair_is_coupled_along_its_own_seeds() -> None:
+    law = ramp_lagging([1e-3] * 6, friction_direction_ratio=0.4, friction_extend_v=0.3,
+                       friction_retract_v=0.6)  # fmt: skip
+    extend, retract = law.theta[0][5] - 0.3, law.theta[0][6] - 0.6
+    assert extend > 0.0  # extending, the leg lagging: k_c⁺ learns, and k_c⁻ along with it
+    norm2 = 0.3**2 + 0.6**2
+    assert retract / extend == pytest.approx(
+        0.6 * 0.3 * 0.6 / norm2 / (0.4 + 0.6 * 0.3**2 / norm2), rel=1e-9
+    )
+
+
 def test_direction_mixing_keeps_the_seeds_ratio_at_the_full_rate_and_the_rest_at_kappa() -> None:
     m00, m01, m11 = direction_mixing(3.0, 4.0, 0.2)
     along, across = (0.6, 0.8), (-0.8, 0.6)

@@ -1,0 +1,90 @@
+"""A socketcand server that stops reading must fail the loop's send, not stall the loop.
+
+python-can's socketcand client writes with a blocking ``sendall`` and ignores ``send``'s
+timeout; against a gateway that hung, the TCP window closes and the next send would block the
+loop thread for good. ``hal.can.setup.connect`` bounds it (``send_timeout_s``,
+``send_buffer_bytes``).
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+from dataclasses import replace
+
+import can
+
+from hal.can.events import EXCEPTIONS, exception_code
+from hal.can.setup import connect
+
+from canrig import can_params
+
+WATCHDOG_S = 10.0
+
+
+class DeafServer:
+    """Greets, opens the bus in raw mode, then never reads again (a gateway that hung), with
+    a small receive buffer so its window closes soon."""
+
+    def __init__(self) -> None:
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        self.conn: socket.socket | None = None
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        conn, _ = self.listener.accept()
+        conn.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        self.conn = conn
+        conn.sendall(b"< hi >")
+        for reply in (b"< ok >", b"< ok >"):  # to "< open vcan0 >", then "< rawmode >"
+            request = b""
+            while not request.endswith(b">"):
+                request += conn.recv(1)
+            conn.sendall(reply)
+
+    def close(self) -> None:
+        if self.conn is not None:
+            self.conn.close()
+        self.listener.close()
+
+
+def _send_until_refused(bus: can.BusABC, outcome: dict) -> None:
+    msg = can.Message(arbitration_id=0x201, data=bytes(8), is_extended_id=False)
+    outcome["longest_s"] = 0.0
+    for count in range(1_000_000):
+        start = time.perf_counter()
+        try:
+            bus.send(msg, timeout=0.0)
+        except Exception as exc:  # what the backend's write catches
+            outcome["error"], outcome["sent"] = exc, count
+            return
+        finally:
+            outcome["longest_s"] = max(outcome["longest_s"], time.perf_counter() - start)
+
+
+def test_a_server_that_stops_reading_fails_a_send_within_its_timeout_and_a_bounded_queue():
+    server = DeafServer()
+    params = replace(can_params(), interface="socketcand", channel="vcan0", host="127.0.0.1",
+                     port=server.port)  # fmt: skip
+    bus = connect(params)
+    outcome: dict = {}
+    sender = threading.Thread(target=_send_until_refused, args=(bus, outcome), daemon=True)
+    try:
+        sender.start()
+        sender.join(WATCHDOG_S)
+        assert not sender.is_alive(), "a send blocked: the loop would have stalled"
+    finally:
+        server.close()  # a blocked sendall (the failure) returns once the peer is gone
+        sender.join(WATCHDOG_S)
+        bus.shutdown()
+    assert isinstance(outcome["error"], TimeoutError)
+    assert outcome["longest_s"] < 0.1  # 0.5 ms asked; a VM stall may add tens of ms
+    frame_bytes = len("< send 201 8 0 0 0 0 0 0 0 0 >")
+    assert outcome["sent"] * frame_bytes < 64 * params.send_buffer_bytes  # stale frames bounded
+
+
+def test_a_send_that_timed_out_is_named_as_such():
+    index, number = exception_code(TimeoutError("timed out"), errno_codes=False)
+    assert EXCEPTIONS[index] is TimeoutError and number == 0
