@@ -108,9 +108,11 @@ class CanParams:
         "send (a fault), not a loop stalled on a server that stopped reading",
     )  # fmt: skip
     send_buffer_bytes: int = num(
-        16384, ge=4096, le=4_194_304, unit="B",
-        doc="socketcand only: the client socket's send buffer (SO_SNDBUF; Linux doubles it): "
-        "how many stale frames may queue for a slow server before a send fails",
+        262144, ge=65536, le=4_194_304, unit="B",
+        doc="socketcand only: the client socket's send buffer (SO_SNDBUF; Linux doubles it and "
+        "counts each small segment in flight at ~1-2 kB): how much may queue, stale, for a "
+        "server that stopped reading before a send fails (a stalled but live one is caught "
+        "by stale_ticks first)",
     )  # fmt: skip
     preset: Literal["cia401", "cia408_406", "none"] = "cia401"
     sync_cob_id: int = num(0x080, ge=0x001, le=0x7FF)

@@ -82,7 +82,7 @@ def test_a_server_that_stops_reading_fails_a_send_within_its_timeout_and_a_bound
     assert isinstance(outcome["error"], TimeoutError)
     assert outcome["longest_s"] < 0.1  # 0.5 ms asked; a VM stall may add tens of ms
     frame_bytes = len("< send 201 8 0 0 0 0 0 0 0 0 >")
-    assert outcome["sent"] * frame_bytes < 64 * params.send_buffer_bytes  # stale frames bounded
+    assert outcome["sent"] * frame_bytes < 4 * params.send_buffer_bytes  # stale frames bounded
 
 
 def test_a_send_that_timed_out_is_named_as_such():
