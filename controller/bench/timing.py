@@ -46,7 +46,7 @@ from controller.config.backend import make_backend
 from controller.config.fuzzy_tables import FuzzyTables
 from controller.config.load import load
 from controller.config.records import ConfigError, RigConfig
-from controller.ipc.protocol import FAULT_MESSAGES, Command, FaultCode
+from controller.ipc.protocol import Command, FaultCode, LoopState
 from controller.ipc.region import Shared
 from controller.ipc.stats import _COMPUTE, _STAGE_HIST, _WAKE, WAKE_BINS, percentile_us
 from controller.law.fuzzy import CompiledFis
@@ -131,7 +131,10 @@ def _child(
     finally:
         rt.thaw_gc()
         fault = int(loop.fault)
-        info["fault"] = None if fault == FaultCode.NONE else FAULT_MESSAGES[fault]
+        info["fault"] = None if fault == FaultCode.NONE else (
+            f"{loop.supervisor.describe()}; the loop in {LoopState(loop.seq.state).name} at "
+            f"{loop.t_s:.3f} s"
+        )  # fmt: skip
         loop.close()
         shared.close()
         conn.send(info)
