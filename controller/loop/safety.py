@@ -56,7 +56,10 @@ class Supervisor:
         self.periods_since_read = 1
         """Loop periods since the previous read (the loop sets it: more than 1 after an
         overrun). The legs move on while the loop stalls, so the jump allowed between two
-        reads is ``max_jump_m`` for each of them."""
+        reads is ``max_jump_m`` for each of them, in that read and the next: a fieldbus
+        reading can be a period old (CAN's TPDOs are sampled at the previous SYNC), so a
+        stall's motion shows a tick late."""
+        self._periods_before = 1
 
     # ---- latch ---------------------------------------------------------------------------
 
@@ -123,7 +126,9 @@ class Supervisor:
         self.sensors_ok = True
         tripped = False
         prev, have_prev = self._prev_y, self._have_prev
-        jump = self.max_jump_m * self.periods_since_read
+        periods, before = self.periods_since_read, self._periods_before
+        self._periods_before = periods
+        jump = self.max_jump_m * (periods if periods > before else before)
         inside = True
         for n in range(N_CHANNELS):
             y = y_m[n]

@@ -65,12 +65,14 @@ def test_a_change_below_max_jump_is_plausible(sup):
 
 
 def test_after_a_stall_the_jump_allowed_grows_with_the_periods_since_the_last_read(sup):
-    """The legs move on while the loop stalls: 2.5 max jumps after three periods is motion."""
+    """The legs move on while the loop stalls: 2.5 max jumps after three periods is motion, in
+    that read and the next; one period later only one max jump again."""
     jump = CONFIG.safety.max_jump_m
     sup.periods_since_read = 3
     assert not sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 2.5 * jump))
-    sup.periods_since_read = 1
-    assert sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 2.5 * jump + 1.5 * jump))
+    sup.periods_since_read = 1  # a reading a period old (CAN) shows the stall a tick late
+    assert not sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 5.0 * jump))
+    assert sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 6.5 * jump))
     assert sup.fault == FaultCode.SENSOR_JUMP
 
 
