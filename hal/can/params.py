@@ -102,17 +102,12 @@ class CanParams:
     port: int | None = field(default=None, metadata={"ge": 1, "le": 65535})
     tcp_tune: bool = True
     """socketcand only: TCP_NODELAY/QUICKACK on the client socket (no Nagle delay)."""
-    send_timeout_s: float = num(
-        0.0005, gt=0.0, le=0.1, unit="s",
-        doc="socketcand only: a frame the client socket cannot take within this is a failed "
-        "send (a fault), not a loop stalled on a server that stopped reading",
-    )  # fmt: skip
     send_buffer_bytes: int = num(
         262144, ge=65536, le=4_194_304, unit="B",
         doc="socketcand only: the client socket's send buffer (SO_SNDBUF; Linux doubles it and "
         "counts each small segment in flight at ~1-2 kB): how much may queue, stale, for a "
-        "server that stopped reading before a send fails (a stalled but live one is caught "
-        "by stale_ticks first)",
+        "server that stopped reading before a send fails, at once (the socket does not block; "
+        "a stalled but live server is caught by stale_ticks first)",
     )  # fmt: skip
     preset: Literal["cia401", "cia408_406", "none"] = "cia401"
     sync_cob_id: int = num(0x080, ge=0x001, le=0x7FF)

@@ -53,8 +53,10 @@ def connect(p: CanParams) -> can.BusABC:
 def _bound_sends(bus: can.BusABC, p: CanParams, where: str) -> None:
     """python-can's socketcand client sends with a blocking ``sendall`` and ignores ``send``'s
     timeout: against a server that stopped reading, the loop would block for good. Its socket
-    gets ``send_timeout_s`` (a send that cannot be queued then raises ``TimeoutError``, a
-    failed send) and a ``send_buffer_bytes`` send buffer (what may queue, stale, before)."""
+    is made non-blocking (a send that cannot be queued raises ``BlockingIOError``, a failed
+    send; receives are unchanged, the client selects before it reads) with a
+    ``send_buffer_bytes`` send buffer (what may queue, stale, before that). Non-blocking, not
+    a timeout: CPython polls before every call on a socket with a timeout."""
     sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
     if not isinstance(sock, socket.socket):
         bus.shutdown()
@@ -63,7 +65,7 @@ def _bound_sends(bus: can.BusABC, p: CanParams, where: str) -> None:
             "socket where this backend bounds its sends; refusing a send that could block"
         )
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, p.send_buffer_bytes)
-    sock.settimeout(p.send_timeout_s)
+    sock.setblocking(False)
 
 
 def nmt_frames(p: CanParams) -> dict[tuple[int, int], can.Message]:

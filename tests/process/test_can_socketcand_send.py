@@ -2,12 +2,14 @@
 
 python-can's socketcand client writes with a blocking ``sendall`` and ignores ``send``'s
 timeout; against a gateway that hung, the TCP window closes and the next send would block the
-loop thread for good. ``hal.can.setup.connect`` bounds it (``send_timeout_s``,
-``send_buffer_bytes``).
+loop thread for good. ``hal.can.setup.connect`` makes its socket non-blocking, with a
+``send_buffer_bytes`` send buffer.
 """
 
 from __future__ import annotations
 
+import errno
+import os
 import socket
 import threading
 import time
@@ -15,7 +17,7 @@ from dataclasses import replace
 
 import can
 
-from hal.can.events import EXCEPTIONS, exception_code
+from hal.can.events import K_SEND, describe, exception_code
 from hal.can.setup import connect
 
 from canrig import can_params
@@ -64,7 +66,7 @@ def _send_until_refused(bus: can.BusABC, outcome: dict) -> None:
             outcome["longest_s"] = max(outcome["longest_s"], time.perf_counter() - start)
 
 
-def test_a_server_that_stops_reading_fails_a_send_within_its_timeout_and_a_bounded_queue():
+def test_a_server_that_stops_reading_fails_a_send_at_once_after_a_bounded_queue():
     server = DeafServer()
     params = replace(can_params(), interface="socketcand", channel="vcan0", host="127.0.0.1",
                      port=server.port)  # fmt: skip
@@ -79,12 +81,13 @@ def test_a_server_that_stops_reading_fails_a_send_within_its_timeout_and_a_bound
         server.close()  # a blocked sendall (the failure) returns once the peer is gone
         sender.join(WATCHDOG_S)
         bus.shutdown()
-    assert isinstance(outcome["error"], TimeoutError)
-    assert outcome["longest_s"] < 0.1  # 0.5 ms asked; a VM stall may add tens of ms
+    assert isinstance(outcome["error"], BlockingIOError)
+    assert outcome["longest_s"] < 0.1  # none waits; a VM stall may add tens of ms
     frame_bytes = len("< send 201 8 0 0 0 0 0 0 0 0 >")
     assert outcome["sent"] * frame_bytes < 4 * params.send_buffer_bytes  # stale frames bounded
 
 
-def test_a_send_that_timed_out_is_named_as_such():
-    index, number = exception_code(TimeoutError("timed out"), errno_codes=False)
-    assert EXCEPTIONS[index] is TimeoutError and number == 0
+def test_a_send_the_socket_could_not_take_is_named_as_such():
+    code, number = exception_code(BlockingIOError(errno.EAGAIN, "full"), errno_codes=False)
+    text = describe(can_params(), K_SEND, 0x201, code, number).text
+    assert text.endswith(f"failed: {os.strerror(errno.EAGAIN)} (BlockingIOError, errno 11)")
