@@ -53,6 +53,18 @@ _WHY_DIFFERENTIAL = (
 _WHY_DIRECTION = "above 0 so the two directions can still differ (the Lyapunov argument needs it)"
 
 
+def _differential(default: float, family: str, gain: str) -> Any:
+    """A ``*_differential_ratio`` field: the legs' differences' share of ``gain``."""
+    doc = f"{family}'s rate on the legs' differences from their mean, as a share of {gain}"
+    return num(default, gt=0.0, le=1.0, doc=doc, why=_WHY_DIFFERENTIAL)
+
+
+def _direction(default: float, pair: str, gain: str) -> Any:
+    """A ``*_direction_ratio`` field: the share of ``gain`` the pair's ratio adapts at."""
+    doc = f"{pair}'s rate on their ratio (away from the seeds'), as a share of {gain}"
+    return num(default, gt=0.0, le=1.0, doc=doc, why=_WHY_DIRECTION)
+
+
 @dataclass(frozen=True)
 class Pose:
     """Platform pose in the base frame: position r (m) and angles (θx, θy, θz) (rad).
@@ -354,25 +366,13 @@ class FuzzyMracGains:
         5.0e6, ge=0.0, le=1e10, unit="V·s/m per m²", doc="adaptation gain of k± (the legs' mean)",
         why="at 1e10 one tick's update at 1 mm of error and 0.1 m/s is already 1 V·s/m",
     )  # fmt: skip
-    feedforward_differential_ratio: float = num(
-        0.24, gt=0.0, le=1.0,
-        doc="k±'s rate on the legs' differences from their mean, as a share of gamma_ff",
-        why=_WHY_DIFFERENTIAL,
-    )  # fmt: skip
-    feedforward_direction_ratio: float = num(
-        0.1, gt=0.0, le=1.0,
-        doc="k±'s rate on their ratio (away from the seeds' k⁺:k⁻), as a share of gamma_ff",
-        why=_WHY_DIRECTION,
-    )  # fmt: skip
+    feedforward_differential_ratio: float = _differential(0.24, "k±", "gamma_ff")
+    feedforward_direction_ratio: float = _direction(0.1, "k±", "gamma_ff")
     gamma_bias: float = num(
         21750.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of b_i (the legs' mean)",
         why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
     )  # fmt: skip
-    bias_differential_ratio: float = num(
-        0.1, gt=0.0, le=1.0,
-        doc="the bias's rate on the legs' differences from their mean, as a share of gamma_bias",
-        why=_WHY_DIFFERENTIAL,
-    )  # fmt: skip
+    bias_differential_ratio: float = _differential(0.1, "b_i", "gamma_bias")
     adaptation_near_ratio: float = num(
         1.0, gt=0.0, le=1.0,
         doc="s at e = 0: Γ is scaled by s(e) = s0 + λ(e)·(1 − s0), the near rule's share (1: none)",
@@ -405,17 +405,8 @@ class FuzzyMracGains:
         30000.0, ge=0.0, le=1e8, unit="V/(m·s)", doc="adaptation gain of k_c± (the legs' mean)",
         why="at 1e8 one tick's update at 1 mm of error is already 0.1 V",
     )  # fmt: skip
-    friction_differential_ratio: float = num(
-        0.0097, gt=0.0, le=1.0,
-        doc="k_c±'s rate on the legs' differences from their mean, as a share of gamma_friction",
-        why=_WHY_DIFFERENTIAL,
-    )  # fmt: skip
-    friction_direction_ratio: float = num(
-        0.4, gt=0.0, le=1.0,
-        doc="k_c±'s rate on their ratio (away from the seeds' k_c⁺:k_c⁻), as a share of "
-        "gamma_friction",
-        why=_WHY_DIRECTION,
-    )  # fmt: skip
+    friction_differential_ratio: float = _differential(0.0097, "k_c±", "gamma_friction")
+    friction_direction_ratio: float = _direction(0.4, "k_c±", "gamma_friction")
 
     def __post_init__(self) -> None:
         for key in ("friction_extend_v", "friction_retract_v"):
