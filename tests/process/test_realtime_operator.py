@@ -53,11 +53,12 @@ def realtime_rig(tmp_path: Path):
 @pytest.mark.slow
 def test_a_recording_at_1_khz_loses_no_row_and_adds_no_overruns(realtime_rig: Rig, tmp_path):
     rig = realtime_rig
-    # Two tries of (quiet, recording), as the socket-abuse test: one VM stall in one window is
-    # not the recording; a recording that disturbs the loop does it in both. Every try's
+    # Up to three tries of (quiet, recording): one VM stall in one window is not the recording
+    # (two tries failed 1 full run in 4: 16 vs 4 then 7 vs 0, with quiet windows of 0-12
+    # overruns alone); a recording that disturbs the loop does it in every try. Every try's
     # recording must be whole.
     results = []
-    for attempt in range(2):
+    for attempt in range(3):
         quiet, loaded = _recording_trial(rig, tmp_path / f"soak{attempt}.csv.gz")
         results.append((loaded, quiet))
         if within_noise(loaded, quiet):
