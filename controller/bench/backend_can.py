@@ -9,8 +9,10 @@ stock ``socketcand`` client on 127.0.0.1, ticks paced at the loop rate so the no
 arrive between them (what the loop sees). Baselines in the same run, on the same client: one
 bare ``bus.send`` of an 8-byte frame and one empty ``bus.recv(0)``, the interface's own
 per-frame cost; and the bare client doing a tick's traffic with no backend around it (the
-same RPDO and SYNC frames sent, every frame received until none is queued), paced the same
-way: the floor the interface itself sets, and the backend's ratio to it. Also, for
+same RPDO and SYNC frames sent as one TCP segment, as the backend sends them, every frame
+received until none is queued), paced the same way: the floor the interface itself sets, and
+the backend's ratio to it; in alternate ticks of that, the same client tuned as python-can
+tunes it (``tcp_tune``: a segment per frame), what one segment a tick saves. Also, for
 reference, the same backend on python-can's ``virtual`` bus in one process (the lockstep
 tests' transport). On a real adapter (SocketCAN) a frame costs a
 ``send``/``recv`` syscall instead of a formatted line over TCP.
@@ -50,6 +52,7 @@ from controller.loop.clock import RealClock
 from hal.base import Status
 from hal.can import CanBackend, CanParams
 from hal.can.pdo import input_cobs, output_cobs, pdo_length
+from hal.can.setup import Cork, cork
 
 CAN_CONFIG = "config/can-emulated.yaml"
 FLOOR_CAN_MEDIAN_US = 120.0
@@ -116,27 +119,52 @@ def _paced(backend: CanBackend, ticks: int, loop: LoopConfig) -> tuple[np.ndarra
     return reads * 1e-9, writes * 1e-9, status
 
 
-def _bare_ticks(bus: can.BusABC, params: CanParams, ticks: int, loop: LoopConfig) -> np.ndarray:
-    """Seconds per tick of the client alone: receive until empty, send the RPDOs and SYNC."""
+def _bare_ticks(
+    bus: can.BusABC, params: CanParams, ticks: int, loop: LoopConfig, cork: Cork | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Seconds per tick of the client alone (receive until empty, send the RPDOs and SYNC),
+    in alternate ticks: as the backend sends them (one segment through ``cork``, where
+    given), and as python-can's own ``tcp_tune`` would (TCP_QUICKACK after every send and
+    receive, a segment per frame; the client's private flag, switched on for those ticks
+    only). The second is all NaN where the client has no such flag."""
     frames = [can.Message(arbitration_id=cob, is_extended_id=False, data=bytes(n))
               for cob, n in _rpdo_lengths(params)]  # fmt: skip
     frames.append(can.Message(arbitration_id=params.sync_cob_id, is_extended_id=False))
+    flag = "_SocketCanDaemonBus__tcp_tune"
+    stock = hasattr(bus, flag)
     costs, clock, period = np.empty(ticks), time.perf_counter_ns, round(loop.period_s * 1e9)
     real = RealClock(loop.spin_s)
     deadline = real.now_ns() + period
-    for k in range(ticks):
-        real.wait_until(deadline)
-        t0 = clock()
-        while bus.recv(0.0) is not None:
-            pass
-        for frame in frames:
-            bus.send(frame, timeout=0.0)
-        costs[k] = clock() - t0
-        deadline += period
-        now = real.now_ns()
-        if now >= deadline:
-            deadline += ((now - deadline) // period + 1) * period
-    return costs * 1e-9
+    try:
+        for k in range(ticks):
+            ours = k % 2 == 0 or not stock
+            if stock:
+                setattr(bus, flag, not ours)
+            real.wait_until(deadline)
+            t0 = clock()
+            while bus.recv(0.0) is not None:
+                pass
+            if ours and cork is not None:
+                cork.hold()
+            for frame in frames:
+                bus.send(frame, timeout=0.0)
+            if ours and cork is not None:
+                cork.release()
+            costs[k] = clock() - t0
+            deadline += period
+            now = real.now_ns()
+            if now >= deadline:
+                deadline += ((now - deadline) // period + 1) * period
+    finally:
+        if stock:
+            setattr(bus, flag, False)
+    costs *= 1e-9
+    return (costs[0::2], costs[1::2]) if stock else (costs, np.full(1, np.nan))
+
+
+def _ratios(a: np.ndarray, b: np.ndarray) -> str:
+    return (f"{np.median(a) / np.median(b):.2f} median, "
+            f"{np.percentile(a, 99) / np.percentile(b, 99):.2f} p99")  # fmt: skip
 
 
 def _rpdo_lengths(params: CanParams) -> list[tuple[int, int]]:
@@ -167,8 +195,9 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
             _paced(backend, 500, config.loop)
             reads, writes, status = _paced(backend, ticks, config.loop)
             events = _event_counts(backend.errors())
-            bare = _bare_ticks(backend.bus, config.hal.params, ticks // 2, config.loop)
-            lines = _baseline(backend.bus)
+            bus, params = backend.bus, config.hal.params
+            bare, stock = _bare_ticks(bus, params, ticks, config.loop, cork(bus, params))
+            lines = _baseline(bus)
         finally:
             rt.thaw_gc()
             with contextlib.suppress(OSError):
@@ -186,8 +215,9 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
         timing_line("can write (socketcand, 3 RPDOs + SYNC)", writes),
         timing_line("can read + write per tick (socketcand)", reads + writes),
         timing_line("baseline: bare client, a tick's frames", bare),
-        f"  backend / bare client per tick: {np.median(reads + writes) / np.median(bare):.2f} "
-        f"median, {np.percentile(reads + writes, 99) / np.percentile(bare, 99):.2f} p99",
+        f"  backend / bare client per tick: {_ratios(reads + writes, bare)}",
+        timing_line("reference: bare client, python-can's tcp_tune", stock),
+        f"  bare client (alternate ticks), python-can's tcp_tune / ours: {_ratios(stock, bare)}",
     ]
     lines += [f"  last events: {count} × {text}" for text, count in events]
     return lines, reads + writes, faulty

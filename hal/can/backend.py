@@ -112,6 +112,7 @@ class CanBackend(Backend):
         self.bus = setup.connect(p)
         try:
             self._build()
+            self._cycle.cork = setup.cork(self.bus, p)
             for slot in range(len(p.nodes)):
                 self._nmt(co.NMT_PRE_OPERATIONAL, slot)
             writes = self.sdo_plan() if p.configure_pdos else [

@@ -101,7 +101,9 @@ class CanParams:
     """socketcand only: the server's address (``interface: socketcand``)."""
     port: int | None = field(default=None, metadata={"ge": 1, "le": 65535})
     tcp_tune: bool = True
-    """socketcand only: TCP_NODELAY/QUICKACK on the client socket (no Nagle delay)."""
+    """socketcand only: low-latency TCP: TCP_NODELAY (no Nagle delay), and a tick's RPDOs and
+    SYNC sent as one segment (TCP_CORK), one wake-up of the server a tick. False: python-can's
+    default socket (Nagle's algorithm on, nothing batched)."""
     send_buffer_bytes: int = num(
         262144, ge=65536, le=4_194_304, unit="B",
         doc="socketcand only: the client socket's send buffer (SO_SNDBUF; Linux doubles it and "

@@ -16,6 +16,7 @@ Scaling: inputs ``volts = raw · scale_v + offset_v``; outputs
 
 from __future__ import annotations
 
+import contextlib
 import struct
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -26,6 +27,7 @@ from hal.can.events import K_SHORT, EventRing
 from hal.can.params import EMCY_BASE, HEARTBEAT_BASE, CanParams, PdoChannel
 
 if TYPE_CHECKING:
+    from hal.can.setup import Cork
     from hal.can.watch import Watch
 
 N_LEGS = 6
@@ -133,13 +135,17 @@ class Cycle:
         self.sync = can.Message(arbitration_id=p.sync_cob_id, is_extended_id=False, data=b"")
         self.failed_cob = 0
         """The COB-ID of the frame whose send raised last."""
+        self.cork: Cork | None = None
+        """Set by the backend where the interface can send a tick's frames at once."""
 
     # ---- real time -----------------------------------------------------------------------
 
     def send(self, bus: can.BusABC, valve_v: Any, safety_on: bool) -> None:
-        """Pack ``valve_v`` (six volts, NaN → null) and the safety bit, send RPDOs then SYNC.
+        """Pack ``valve_v`` (six volts, NaN → null) and the safety bit, send RPDOs then SYNC
+        (through ``cork`` where set: one write to the interface).
 
-        A send that raises leaves ``failed_cob`` naming the frame and raises on.
+        A send that raises leaves ``failed_cob`` naming the frame (SYNC when the corked
+        frames could not leave) and raises on.
         """
         null = self.null_v
         for leg, pack, data, offset, per_v, offset_v, lo, hi in self._encode:
@@ -152,15 +158,22 @@ class Cycle:
         if safety is not None:
             data, offset, mask = safety
             data[offset] = (data[offset] | mask) if safety_on else (data[offset] & ~mask & 0xFF)
-        send = bus.send
+        send, cork = bus.send, self.cork
         msg = self.sync
         try:
+            if cork is not None:
+                cork.hold()
             for msg in self.out_msgs:
                 send(msg, timeout=0.0)
             msg = self.sync
             send(msg, timeout=0.0)
+            if cork is not None:
+                cork.release()
         except BaseException:
             self.failed_cob = msg.arbitration_id
+            if cork is not None:
+                with contextlib.suppress(OSError):
+                    cork.release()
             raise
         self.syncs += 1
 

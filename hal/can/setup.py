@@ -34,7 +34,9 @@ def connect(p: CanParams) -> can.BusABC:
     if p.port is not None:
         kwargs["port"] = p.port
     if p.interface == "socketcand":
-        kwargs["tcp_tune"] = p.tcp_tune
+        # its own tuning sets TCP_QUICKACK after every send and receive (5 system calls a
+        # tick); _tune_socketcand sets TCP_NODELAY instead and Cork batches a tick's frames
+        kwargs["tcp_tune"] = False
         # its client warns on every TCP read that ends mid-frame: no console I/O per tick
         logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
     where = f"interface {p.interface!r}, channel {p.channel!r}"
@@ -46,26 +48,61 @@ def connect(p: CanParams) -> can.BusABC:
         bus.shutdown()
         raise HalInitializationError(f"can backend: {where} is bus-off")
     if p.interface == "socketcand":
-        _bound_sends(bus, p, where)
+        _tune_socketcand(bus, p, where)
     return bus
 
 
-def _bound_sends(bus: can.BusABC, p: CanParams, where: str) -> None:
+def _socketcand_socket(bus: can.BusABC) -> socket.socket | None:
+    """The TCP socket of python-can's socketcand client (a private attribute in 4.6)."""
+    sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def _tune_socketcand(bus: can.BusABC, p: CanParams, where: str) -> None:
     """python-can's socketcand client sends with a blocking ``sendall`` and ignores ``send``'s
     timeout: against a server that stopped reading, the loop would block for good. Its socket
     is made non-blocking (a send that cannot be queued raises ``BlockingIOError``, a failed
     send; receives are unchanged, the client selects before it reads) with a
     ``send_buffer_bytes`` send buffer (what may queue, stale, before that). Non-blocking, not
-    a timeout: CPython polls before every call on a socket with a timeout."""
-    sock = getattr(bus, "_SocketCanDaemonBus__socket", None)
-    if not isinstance(sock, socket.socket):
+    a timeout: CPython polls before every call on a socket with a timeout. ``tcp_tune``:
+    TCP_NODELAY, so a frame sent outside a tick (NMT, SDO) leaves at once."""
+    sock = _socketcand_socket(bus)
+    if sock is None:
         bus.shutdown()
         raise HalInitializationError(
             f"can backend: {where}: python-can {can.__version__}'s socketcand client keeps no "
             "socket where this backend bounds its sends; refusing a send that could block"
         )
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, p.send_buffer_bytes)
+    if p.tcp_tune:
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     sock.setblocking(False)
+
+
+class Cork:
+    """A tick's RPDOs and SYNC as one TCP segment on socketcand (TCP_CORK set before the
+    first, cleared after SYNC): one wake-up of the server a tick instead of one a frame.
+    The frames still go in order, each as its own line of the protocol."""
+
+    __slots__ = ("_setsockopt",)
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._setsockopt = sock.setsockopt
+
+    def hold(self) -> None:
+        """Queue what is sent from now on."""
+        self._setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 1)
+
+    def release(self) -> None:
+        """Send everything queued since :meth:`hold`, now."""
+        self._setsockopt(socket.IPPROTO_TCP, socket.TCP_CORK, 0)
+
+
+def cork(bus: can.BusABC, p: CanParams) -> Cork | None:
+    """The :class:`Cork` of a socketcand bus with ``tcp_tune``; None for every other
+    interface (a SocketCAN, PCAN or Kvaser frame is one call to the driver either way)."""
+    sock = _socketcand_socket(bus) if p.interface == "socketcand" and p.tcp_tune else None
+    return None if sock is None else Cork(sock)
 
 
 def nmt_frames(p: CanParams) -> dict[tuple[int, int], can.Message]:
@@ -149,4 +186,4 @@ def sdo_write(
     )
 
 
-__all__ = ["NMT_STATE", "connect", "nmt_frames", "sdo_plan", "sdo_write"]
+__all__ = ["NMT_STATE", "Cork", "connect", "cork", "nmt_frames", "sdo_plan", "sdo_write"]

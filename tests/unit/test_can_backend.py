@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import array
+import errno
 import tracemalloc
 from collections.abc import Iterator
 
@@ -12,7 +13,7 @@ import pytest
 
 from controller.emulate.can import VirtualPeer, plant_for
 from hal.base import EVENT_WORDS, HalInitializationError, Status
-from hal.can import CanBackend
+from hal.can import CanBackend, setup
 from hal.can import protocol as co
 from hal.can.events import K_EMCY, K_OUTPUTS_STOPPED, K_SEND, frame_name
 
@@ -329,6 +330,65 @@ def test_a_tick_s_receives_and_sends_never_wait(rig):
         rig.backend.bus = spy.bus
     assert {kind for kind, _ in spy.timeouts} == {"recv", "send"}
     assert {timeout for _, timeout in spy.timeouts} == {0.0}
+
+
+class _CorkSpy:
+    """Stands in for :class:`hal.can.setup.Cork`: notes hold, release and the frames sent
+    between them; ``release`` raises where asked (a socket that broke)."""
+
+    def __init__(self, bus: can.BusABC, release_fails: bool = False) -> None:
+        self.bus, self.calls, self.release_fails = bus, [], release_fails
+
+    def hold(self) -> None:
+        self.calls.append("hold")
+
+    def release(self) -> None:
+        self.calls.append("release")
+        if self.release_fails:
+            raise BrokenPipeError(errno.EPIPE, "Broken pipe")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.calls.append(msg.arbitration_id)
+        self.bus.send(msg, timeout)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.bus.recv(timeout)
+
+
+def test_a_cork_holds_a_tick_s_rpdos_then_sync_and_releases_after_sync(rig):
+    spy = _CorkSpy(rig.backend.bus)
+    rig.backend._cycle.cork, rig.backend.bus = spy, spy
+    try:
+        assert rig.tick() == (Status.OK, Status.OK)
+    finally:
+        rig.backend.bus = spy.bus
+    assert spy.calls == ["hold", 0x202, 0x302, 0x402, 0x080, "release"]
+
+
+def test_a_cork_that_cannot_release_is_a_failed_send_of_sync(rig):
+    rig.backend._cycle.cork = _CorkSpy(rig.backend.bus, release_fails=True)
+    _, write = rig.tick()
+    assert write & Status.WRITE_FAILED
+    assert "send of SYNC 0x080 failed: Broken pipe" in rig.backend.last_error()
+
+
+def test_a_send_that_fails_still_releases_the_cork():
+    r = open_can_rig()
+    spy = _CorkSpy(r.backend.bus)
+    r.backend._cycle.cork = spy
+    try:
+        r.emulator.stall()
+        writes = [write for _, write in (r.tick() for _ in range(400))]
+        assert writes[-1] & Status.WRITE_FAILED
+        assert spy.calls.count("hold") == spy.calls.count("release") == 400
+    finally:
+        r.emulator.stall(False)
+        r.close()
+
+
+def test_only_a_socketcand_bus_with_tcp_tune_gets_a_cork(rig):
+    assert setup.cork(rig.backend.bus, rig.backend.params) is None  # python-can's virtual bus
+    assert rig.backend._cycle.cork is None
 
 
 def test_a_failed_send_is_a_write_fault_with_the_interface_s_reason():
