@@ -6,10 +6,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test lint bench clean comedilib daq-emulator run-daq-emulated
 
-$(STAMP): pyproject.toml
+# The plot and bench extras too: their tests (the PNGs, pyfuzzylite against the compiled FIS)
+# run rather than skip.
+$(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e '.[test,plot,bench]'
 	touch $(STAMP)
 
 run: $(STAMP)
