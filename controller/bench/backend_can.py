@@ -18,11 +18,12 @@ tests' transport). On a real adapter (SocketCAN) a frame costs a
 ``send``/``recv`` syscall instead of a formatted line over TCP.
 
 ``--realtime S`` (can): the real-time comparison of the issue (:mod:`.backend_realtime`, the
-same for every backend) with ``stewartd emulate can`` (SCHED_FIFO 70, the other CPU) running
-in another process throughout: the loop on the CAN backend and the machine alone, S s each in
-alternating ``--chunk`` pieces (a burner on the emulator's CPU adds in the machine-alone
-pieces what the loop added to the emulator's work); met when the loop misses no more
-deadlines than the machine alone in total.
+same for every backend) with ``stewartd emulate can --poll`` (spinning on the other CPU, as
+hardware is always there: no wake-up per SYNC; ``STEWARTD_CAN_REALTIME_EMULATOR`` overrides)
+running in another process throughout: the loop on the CAN backend and the machine alone, S s
+each in alternating ``--chunk`` pieces (a burner on the emulator's CPU adds in the
+machine-alone pieces what the loop added to the emulator's work); met when the loop misses
+no more deadlines than the machine alone in total.
 """
 
 from __future__ import annotations
@@ -59,6 +60,12 @@ FLOOR_CAN_MEDIAN_US = 120.0
 FLOOR_CAN_P99_US = 250.0
 TICKS = 10_000
 EMULATOR_OPTIONS = tuple(os.environ.get("STEWARTD_CAN_EMULATOR", "--rt-priority 70").split())
+REALTIME_EMULATOR_OPTIONS = tuple(
+    os.environ.get("STEWARTD_CAN_REALTIME_EMULATOR", "--poll").split()
+)
+"""The real-time comparison's emulator spins (``--poll``, SCHED_OTHER: a spinning SCHED_FIFO
+task is throttled 50 ms a second): a sleeping one is woken by every SYNC, an IPI from the
+loop's CPU that only the loop pieces pay and no hardware costs. Override to compare."""
 
 
 def _free_port() -> int:
@@ -328,10 +335,10 @@ def measure_can(args: argparse.Namespace) -> bool:
 
 def realtime_can(config_path: str, seconds: float, chunk_s: float) -> bool:
     """The loop on CAN against the machine alone (:mod:`.backend_realtime`), ``stewartd
-    emulate can`` (SCHED_FIFO 70, the other CPU) running throughout; True when met."""
+    emulate can --poll`` (the other CPU) running throughout; True when met."""
     rig_file = _rig_file_on_port(config_path, _free_port())
     try:
-        emulator = start_emulator(rig_file, extra=EMULATOR_OPTIONS)
+        emulator = start_emulator(rig_file, extra=REALTIME_EMULATOR_OPTIONS)
         try:
             ok = backend_realtime.compare("can", rig_file, seconds, chunk_s, emulator.pid)
         finally:

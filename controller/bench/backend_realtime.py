@@ -57,6 +57,12 @@ def loop_first(pair: int) -> bool:
     return pair % 2 == 0
 
 
+def _longest(run: dict) -> str:
+    """The longest tick and its slowest stage's longest call: where an overrun went."""
+    stage, worst = max(run["stages"].items(), key=lambda item: item[1]["max_us"])
+    return f"{run['compute_us']['max']:.0f} µs; {stage} up to {worst['max_us']:.0f} µs"
+
+
 def _steal(run: dict) -> str:
     steal = run.get("steal_s")
     return "steal unknown" if steal is None else f"steal {1000 * steal:.0f} ms"
@@ -203,8 +209,8 @@ def compare(name: str, rig_file: Path, seconds: float, chunk_s: float, emulator_
         alone_overruns += bare["overruns"]
         print(f"  {k + 1}: loop {stats['misses']:4d} missed, {stats['overruns']} overruns, wake "
               f"p99 {stats['wake_us']['p99']:.0f} µs, tick p50 {stats['compute_us']['p50']:.0f} "
-              f"/ p99 {stats['compute_us']['p99']:.0f} µs, {_steal(stats)}; "
-              f"{stats['cpu_text']}")  # fmt: skip
+              f"/ p99 {stats['compute_us']['p99']:.0f} µs (longest {_longest(stats)}), "
+              f"{_steal(stats)}; {stats['cpu_text']}")  # fmt: skip
         print(f"     machine alone ({bare['busy_us']:.0f} µs busy) {bare['misses']:4d} missed, "
               f"{bare['overruns']} overruns, worst wake {bare['worst_us']:.0f} µs, {_steal(bare)}; "
               f"{bare['cpu_text']}")  # fmt: skip

@@ -84,3 +84,9 @@ def test_the_backend_real_time_comparison_splits_into_equal_pieces_of_about_the_
 
 def test_the_backend_real_time_pairs_alternate_which_piece_runs_first() -> None:
     assert [backend_realtime.loop_first(k) for k in range(4)] == [True, False, True, False]
+
+
+def test_a_real_time_piece_names_its_longest_tick_and_the_stage_with_the_longest_call() -> None:
+    stages = {"read": {"max_us": 1049.0}, "law": {"max_us": 40.0}, "write": {"max_us": 757.0}}
+    run = {"compute_us": {"max": 1502.0}, "stages": stages}
+    assert backend_realtime._longest(run) == "1502 µs; read up to 1049 µs"
