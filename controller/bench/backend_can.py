@@ -59,6 +59,7 @@ CAN_CONFIG = "config/can-emulated.yaml"
 FLOOR_CAN_MEDIAN_US = 120.0
 FLOOR_CAN_P99_US = 250.0
 TICKS = 10_000
+LONG_CALL_US, LONG_BUSY_US = 200.0, 20.0
 EMULATOR_OPTIONS = tuple(os.environ.get("STEWARTD_CAN_EMULATOR", "--rt-priority 70").split())
 REALTIME_EMULATOR_OPTIONS = tuple(
     os.environ.get("STEWARTD_CAN_REALTIME_EMULATOR", "--poll").split()
@@ -124,6 +125,37 @@ def _paced(backend: CanBackend, ticks: int, loop: LoopConfig) -> tuple[np.ndarra
         if now >= deadline:
             deadline += ((now - deadline) // period + 1) * period
     return reads * 1e-9, writes * 1e-9, status
+
+
+def _long_calls(backend: CanBackend, ticks: int, loop: LoopConfig) -> str:
+    """How often a read or a write takes over :data:`LONG_CALL_US`, in ``ticks`` paced ticks
+    that also busy-wait :data:`LONG_BUSY_US` before the read: the machine's own stalls land
+    in that wait as often as its share of the tick's time says; a call that is long more
+    often than that is long of itself (its system calls), not by a stall of the VM."""
+    volts, valves = np.zeros(6), np.array(backend.rig.valve_null_v)
+    cost = np.empty((ticks, 3))
+    clock, period, busy = time.perf_counter_ns, round(loop.period_s * 1e9), LONG_BUSY_US * 1e3
+    real = RealClock(loop.spin_s)
+    deadline = real.now_ns() + period
+    for k in range(ticks):
+        real.wait_until(deadline)
+        t0 = clock()
+        while clock() - t0 < busy:
+            pass
+        t1 = clock()
+        backend.read(volts)
+        t2 = clock()
+        backend.write(valves)
+        cost[k] = (t1 - t0, t2 - t1, clock() - t2)
+        deadline += period
+        now = real.now_ns()
+        if now >= deadline:
+            deadline += ((now - deadline) // period + 1) * period
+    long = np.count_nonzero(cost > LONG_CALL_US * 1e3, axis=0)
+    share = np.median(cost, axis=0) / np.median(cost, axis=0).sum()
+    return (f"  calls over {LONG_CALL_US:g} µs in {ticks} paced ticks: read {long[1]}, write "
+            f"{long[2]}, a {LONG_BUSY_US:g} µs busy wait before them {long[0]} (medians' "
+            f"shares of the time {share[1]:.0%}, {share[2]:.0%}, {share[0]:.0%})")  # fmt: skip
 
 
 def _bare_ticks(
@@ -204,6 +236,7 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
             events = _event_counts(backend.errors())
             bus, params = backend.bus, config.hal.params
             bare, stock = _bare_ticks(bus, params, ticks, config.loop, cork(bus, params))
+            long_calls = _long_calls(backend, ticks, config.loop)
             lines = _baseline(bus)
         finally:
             rt.thaw_gc()
@@ -225,6 +258,7 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
         f"  backend / bare client per tick: {_ratios(reads + writes, bare)}",
         timing_line("reference: bare client, python-can's tcp_tune", stock),
         f"  bare client (alternate ticks), python-can's tcp_tune / ours: {_ratios(stock, bare)}",
+        long_calls,
     ]
     lines += [f"  last events: {count} × {text}" for text, count in events]
     return lines, reads + writes, faulty
