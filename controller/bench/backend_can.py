@@ -12,7 +12,9 @@ per-frame cost; and the bare client doing a tick's traffic with no backend aroun
 same RPDO and SYNC frames sent as one TCP segment, as the backend sends them, every frame
 received until none is queued), paced the same way: the floor the interface itself sets, and
 the backend's ratio to it; in alternate ticks of that, the same client tuned as python-can
-tunes it (``tcp_tune``: a segment per frame), what one segment a tick saves. Also, for
+tunes it (``tcp_tune``: a segment per frame), what one segment a tick saves; and how often
+a read or a write takes over 200 µs, beside a 20 µs busy wait in the same ticks (a stall of
+the VM falls in the wait as often as its share of the time). Also, for
 reference, the same backend on python-can's ``virtual`` bus in one process (the lockstep
 tests' transport). On a real adapter (SocketCAN) a frame costs a
 ``send``/``recv`` syscall instead of a formatted line over TCP.

@@ -99,9 +99,11 @@ class Cork:
 
 
 def cork(bus: can.BusABC, p: CanParams) -> Cork | None:
-    """The :class:`Cork` of a socketcand bus with ``tcp_tune``; None for every other
-    interface (a SocketCAN, PCAN or Kvaser frame is one call to the driver either way)."""
-    sock = _socketcand_socket(bus) if p.interface == "socketcand" and p.tcp_tune else None
+    """The :class:`Cork` of a socketcand bus with ``tcp_tune`` on Linux (TCP_CORK); None for
+    every other interface (a SocketCAN, PCAN or Kvaser frame is one call to the driver
+    either way) and elsewhere (a segment a frame, as before)."""
+    tuned = p.interface == "socketcand" and p.tcp_tune and hasattr(socket, "TCP_CORK")
+    sock = _socketcand_socket(bus) if tuned else None
     return None if sock is None else Cork(sock)
 
 
