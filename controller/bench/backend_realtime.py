@@ -30,6 +30,7 @@ however many deadlines it skipped) beside their misses.
 from __future__ import annotations
 
 import contextlib
+import math
 import resource
 import time
 from collections.abc import Callable
@@ -222,9 +223,20 @@ def compare(name: str, rig_file: Path, seconds: float, chunk_s: float, emulator_
         p99 = max(r["stages"][stage]["p99_us"] for r in runs)
         print(f"  loop stage {stage} ({name} I/O): mean {mean:.1f} µs, p99 up to {p99:.0f} µs")
     loop_misses = sum(r["misses"] for r in runs)
-    stalls = f"{sum(r['overruns'] for r in runs)} vs {alone_overruns}"
+    loop_overruns = sum(r["overruns"] for r in runs)
     ok = loop_misses <= alone_misses
     print(f"  floor {name} misses ≤ machine alone ({loop_misses} vs {alone_misses} in "
-          f"{seconds:g} s each; overruns, one a stall however long: {stalls}): "
-          f"{'met' if ok else 'NOT met'}")  # fmt: skip
+          f"{seconds:g} s each; overruns, one a stall however long: {loop_overruns} vs "
+          f"{alone_overruns}): {'met' if ok else 'NOT met'}")  # fmt: skip
+    chance = split_chance(loop_overruns, alone_overruns)
+    print(f"  if both sides stalled alike, the loop would overrun {loop_overruns} or more of "
+          f"{loop_overruns + alone_overruns} in {100 * chance:.0f} % of runs")  # fmt: skip
     return ok
+
+
+def split_chance(loop: int, alone: int) -> float:
+    """P(X ≥ ``loop``) for X ~ Binomial(``loop`` + ``alone``, ½): how often the loop would take
+    this many of the stalls or more if both sides met them at the same rate (equal time).
+    Small: the loop meets more stalls than the machine alone; near or over ½: noise."""
+    n = loop + alone
+    return sum(math.comb(n, k) for k in range(loop, n + 1)) / 2**n

@@ -86,6 +86,13 @@ def test_the_backend_real_time_pairs_alternate_which_piece_runs_first() -> None:
     assert [backend_realtime.loop_first(k) for k in range(4)] == [True, False, True, False]
 
 
+def test_the_chance_of_an_overrun_split_is_the_binomial_tail_at_one_half() -> None:
+    assert backend_realtime.split_chance(0, 0) == 1.0
+    assert backend_realtime.split_chance(1, 1) == 0.75
+    assert backend_realtime.split_chance(3, 0) == 0.125
+    assert backend_realtime.split_chance(0, 5) == 1.0
+
+
 def test_a_real_time_piece_names_its_longest_tick_and_the_stage_with_the_longest_call() -> None:
     stages = {"read": {"max_us": 1049.0}, "law": {"max_us": 40.0}, "write": {"max_us": 757.0}}
     run = {"compute_us": {"max": 1502.0}, "stages": stages}
