@@ -24,7 +24,9 @@ the emulator's CPU set and priority that burns that share at 1 kHz (corrected by
 burner actually used last time). Every piece prints the emulator's share (and the burner's)
 and the rest of the machine's (every other process: this one, other work on the VM), so a
 reader sees that both sides carried the same; and both sides' overruns (one per stall,
-however many deadlines it skipped) beside their misses.
+however many deadlines it skipped) beside their misses, with how often a split of the
+overruns that uneven would come if both sides stalled alike (:func:`split_chance`): a single
+60 s run's counts are small, and a reader should see how much they decide.
 """
 
 from __future__ import annotations
