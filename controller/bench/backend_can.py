@@ -39,6 +39,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -103,29 +104,34 @@ def start_emulator(
     return proc
 
 
-def _paced(backend: CanBackend, ticks: int, loop: LoopConfig) -> tuple[np.ndarray, ...]:
-    """(read s, write s, statuses) of ``ticks`` ticks on the loop's own clock.
-
-    As the loop: absolute deadlines, ``RealClock``'s sleep then spin, missed deadlines
-    skipped (a catch-up burst would leave the nodes no time to answer).
-    """
-    volts, valves = np.zeros(6), np.array(backend.rig.valve_null_v)
-    reads, writes, status = np.empty(ticks), np.empty(ticks), np.empty(ticks, dtype=np.int64)
-    clock, period = time.perf_counter_ns, round(loop.period_s * 1e9)
+def _paced_ticks(ticks: int, loop: LoopConfig) -> Iterator[int]:
+    """0 … ``ticks`` − 1, each yielded at its deadline on the loop's own clock, as the loop
+    paces: absolute deadlines, ``RealClock``'s sleep then spin, missed deadlines skipped (a
+    catch-up burst would leave the nodes no time to answer)."""
+    period = round(loop.period_s * 1e9)
     real = RealClock(loop.spin_s)
     deadline = real.now_ns() + period
     for k in range(ticks):
         real.wait_until(deadline)
+        yield k
+        deadline += period
+        now = real.now_ns()
+        if now >= deadline:
+            deadline += ((now - deadline) // period + 1) * period
+
+
+def _paced(backend: CanBackend, ticks: int, loop: LoopConfig) -> tuple[np.ndarray, ...]:
+    """(read s, write s, statuses) of ``ticks`` ticks paced as the loop (:func:`_paced_ticks`)."""
+    volts, valves = np.zeros(6), np.array(backend.rig.valve_null_v)
+    reads, writes, status = np.empty(ticks), np.empty(ticks), np.empty(ticks, dtype=np.int64)
+    clock = time.perf_counter_ns
+    for k in _paced_ticks(ticks, loop):
         t0 = clock()
         r = backend.read(volts)
         t1 = clock()
         w = backend.write(valves)
         t2 = clock()
         reads[k], writes[k], status[k] = t1 - t0, t2 - t1, int(r | w)
-        deadline += period
-        now = real.now_ns()
-        if now >= deadline:
-            deadline += ((now - deadline) // period + 1) * period
     return reads * 1e-9, writes * 1e-9, status
 
 
@@ -136,11 +142,8 @@ def _long_calls(backend: CanBackend, ticks: int, loop: LoopConfig) -> str:
     often than that is long of itself (its system calls), not by a stall of the VM."""
     volts, valves = np.zeros(6), np.array(backend.rig.valve_null_v)
     cost = np.empty((ticks, 3))
-    clock, period, busy = time.perf_counter_ns, round(loop.period_s * 1e9), LONG_BUSY_US * 1e3
-    real = RealClock(loop.spin_s)
-    deadline = real.now_ns() + period
-    for k in range(ticks):
-        real.wait_until(deadline)
+    clock, busy = time.perf_counter_ns, LONG_BUSY_US * 1e3
+    for k in _paced_ticks(ticks, loop):
         t0 = clock()
         while clock() - t0 < busy:
             pass
@@ -149,12 +152,9 @@ def _long_calls(backend: CanBackend, ticks: int, loop: LoopConfig) -> str:
         t2 = clock()
         backend.write(valves)
         cost[k] = (t1 - t0, t2 - t1, clock() - t2)
-        deadline += period
-        now = real.now_ns()
-        if now >= deadline:
-            deadline += ((now - deadline) // period + 1) * period
     long = np.count_nonzero(cost > LONG_CALL_US * 1e3, axis=0)
-    share = np.median(cost, axis=0) / np.median(cost, axis=0).sum()
+    medians = np.median(cost, axis=0)
+    share = medians / medians.sum()
     return (f"  calls over {LONG_CALL_US:g} µs in {ticks} paced ticks: read {long[1]}, write "
             f"{long[2]}, a {LONG_BUSY_US:g} µs busy wait before them {long[0]} (medians' "
             f"shares of the time {share[1]:.0%}, {share[2]:.0%}, {share[0]:.0%})")  # fmt: skip
@@ -173,15 +173,12 @@ def _bare_ticks(
     frames.append(can.Message(arbitration_id=params.sync_cob_id, is_extended_id=False))
     flag = "_SocketCanDaemonBus__tcp_tune"
     stock = hasattr(bus, flag)
-    costs, clock, period = np.empty(ticks), time.perf_counter_ns, round(loop.period_s * 1e9)
-    real = RealClock(loop.spin_s)
-    deadline = real.now_ns() + period
+    costs, clock = np.empty(ticks), time.perf_counter_ns
     try:
-        for k in range(ticks):
+        for k in _paced_ticks(ticks, loop):
             ours = k % 2 == 0 or not stock
             if stock:
                 setattr(bus, flag, not ours)
-            real.wait_until(deadline)
             t0 = clock()
             while bus.recv(0.0) is not None:
                 pass
@@ -192,10 +189,6 @@ def _bare_ticks(
             if ours and cork is not None:
                 cork.release()
             costs[k] = clock() - t0
-            deadline += period
-            now = real.now_ns()
-            if now >= deadline:
-                deadline += ((now - deadline) // period + 1) * period
     finally:
         if stock:
             setattr(bus, flag, False)
