@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+TEST_WORKERS ?= 2
 
 .PHONY: run test lint bench clean comedilib daq-emulator run-daq-emulated
 
@@ -24,7 +25,10 @@ test: $(STAMP) comedilib daq-emulator
 	@# Bytecode for our modules once: every daemon, loop process and CLI the tests start would
 	@# compile them again where PYTHONDONTWRITEBYTECODE is set (this machine's environment).
 	$(BIN)/python -m compileall -q controller hal
-	$(BIN)/python -m pytest
+	@# The suite is CPU-bound: two workers (CI has two cores), then the tests judged on timing
+	@# (marked serial) alone, so that the other worker's load is not in their counts.
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m 'not serial'
+	$(BIN)/python -m pytest -m serial
 
 # comedilib for the DAQ backend's tests (apt-get as root, when missing; quiet otherwise).
 comedilib:

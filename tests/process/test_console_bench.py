@@ -24,7 +24,11 @@ SIM_YAML = Path(__file__).resolve().parents[2] / "config" / "sim.yaml"
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 WINDOWS, SECONDS = (10, 60.0) if SOAK else (2, 5.0)
 
-pytestmark = pytest.mark.skipif(missing_browser() is not None, reason=str(missing_browser()))
+# Judged on the page's drawing rate: `make test` runs it alone, after the parallel part.
+pytestmark = [
+    pytest.mark.serial,
+    pytest.mark.skipif(missing_browser() is not None, reason=str(missing_browser())),
+]
 
 
 @pytest.mark.slow

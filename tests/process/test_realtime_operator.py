@@ -30,6 +30,9 @@ SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 RECORD_S = 600.0 if SOAK else 6.0
 ABUSE_S = 60.0 if SOAK else 5.0
 
+# Judged on overrun counts: `make test` runs these alone, after the parallel part.
+pytestmark = pytest.mark.serial
+
 
 def overruns(rig: Rig) -> int:
     return rig.status()["loop"]["overruns"]

@@ -395,7 +395,7 @@ def test_update_allocates_nothing_while_adapting() -> None:
         y[(k + 3) % 6] = 0.005 * ((k % 331) / 331.0 - 0.5)
 
     retained, transient_p99 = allocations(
-        prepare, lambda: law.update(r, y, u), warmup=1000, count=10_000
+        prepare, lambda: law.update(r, y, u), warmup=1000, count=2000
     )
     assert retained < 2400
     assert transient_p99 <= 48

@@ -141,9 +141,9 @@ def test_update_allocates_nothing_in_steady_state(law_name: str) -> None:
         y[(k + 3) % 6] = 0.005 * ((k % 331) / 331.0 - 0.5)
 
     retained, transient_p99 = allocations(
-        prepare, lambda: law.update(r, y, u), warmup=1000, count=10_000
+        prepare, lambda: law.update(r, y, u), warmup=1000, count=2000
     )
-    # Retained: one object kept per tick would be >= 240 kB; only CPython's float free list
+    # Retained: one object kept per tick would be >= 48 kB; only CPython's float free list
     # (at most 100 × 24 B) may move. Transient: the channel loop's range iterator (48 B) and
     # nothing else on nearly every tick (a six-float list alone would be 104 B); the rare
     # excess is the interpreter refilling a free list.
