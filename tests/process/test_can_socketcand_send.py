@@ -20,8 +20,9 @@ from dataclasses import replace
 import can
 
 from hal.can.events import K_SEND, EventRing, describe, exception_code
+from hal.can.params import CanParams
 from hal.can.pdo import Cycle
-from hal.can.setup import connect, cork
+from hal.can.setup import _socketcand_socket, connect, cork
 
 from canrig import NULL_V, can_params
 
@@ -60,6 +61,12 @@ class DeafServer:
         self.listener.close()
 
 
+def _params_for(server: DeafServer, **changes: object) -> CanParams:
+    """The test rig's CAN parameters on python-can's socketcand client, served by ``server``."""
+    return replace(can_params(), interface="socketcand", channel="vcan0", host="127.0.0.1",
+                   port=server.port, **changes)  # fmt: skip
+
+
 def _send_until_refused(bus: can.BusABC, outcome: dict) -> None:
     msg = can.Message(arbitration_id=0x201, data=bytes(8), is_extended_id=False)
     outcome["longest_s"] = 0.0
@@ -76,8 +83,7 @@ def _send_until_refused(bus: can.BusABC, outcome: dict) -> None:
 
 def test_a_server_that_stops_reading_fails_a_send_at_once_after_a_bounded_queue():
     server = DeafServer()
-    params = replace(can_params(), interface="socketcand", channel="vcan0", host="127.0.0.1",
-                     port=server.port)  # fmt: skip
+    params = _params_for(server)
     bus = connect(params)
     outcome: dict = {}
     sender = threading.Thread(target=_send_until_refused, args=(bus, outcome), daemon=True)
@@ -105,8 +111,7 @@ TCPI_SEGS_OUT = 136  # offset of tcpi_segs_out in Linux's struct tcp_info (since
 
 
 def _segments_out(bus: can.BusABC) -> int:
-    sock = bus._SocketCanDaemonBus__socket
-    info = sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, 256)
+    info = _socketcand_socket(bus).getsockopt(socket.IPPROTO_TCP, socket.TCP_INFO, 256)
     return int.from_bytes(info[TCPI_SEGS_OUT : TCPI_SEGS_OUT + 4], "little")
 
 
@@ -119,8 +124,7 @@ def _segments_of_one_tick(bus: can.BusABC, cycle: Cycle) -> int:
 
 def test_a_tick_s_rpdos_and_sync_leave_in_one_tcp_segment():
     server = DeafServer(listening=True)
-    params = replace(can_params(), interface="socketcand", channel="vcan0", host="127.0.0.1",
-                     port=server.port)  # fmt: skip
+    params = _params_for(server)
     bus = connect(params)
     try:
         cycle = Cycle(params, NULL_V, EventRing())
@@ -136,11 +140,10 @@ def test_a_tick_s_rpdos_and_sync_leave_in_one_tcp_segment():
 
 def test_without_tcp_tune_the_backend_leaves_python_can_s_defaults():
     server = DeafServer(listening=True)
-    params = replace(can_params(), interface="socketcand", channel="vcan0", host="127.0.0.1",
-                     port=server.port, tcp_tune=False)  # fmt: skip
+    params = _params_for(server, tcp_tune=False)
     bus = connect(params)
     try:
-        sock = bus._SocketCanDaemonBus__socket
+        sock = _socketcand_socket(bus)
         assert cork(bus, params) is None
         assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) == 0
     finally:
