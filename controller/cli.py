@@ -296,8 +296,8 @@ def summary(config: RigConfig) -> str:
         f"valves     polarity {list(config.valves.polarity)}, null "
         f"{_vec(config.valves.null_offset_v, 1)} V, limit {_vec(config.valves.limit_v, 1)} V",
         f"safety     tracking ≤ {config.safety.tracking_error_max_m * 1e3:g} mm, jump ≤ "
-        f"{config.safety.max_jump_m * 1e3:g} mm a period since the last read, OVERRUN after "
-        f"{config.loop.overrun_fault_ms:g} ms behind schedule",
+        f"{config.safety.max_jump_m * 1e3:g} mm a period since the channel's last sample, "
+        f"OVERRUN after {config.loop.overrun_fault_ms:g} ms behind schedule",
         f"controller {g.law}: {gains}; per-channel overrides: {overrides}",
     ]
     return "\n".join(lines)

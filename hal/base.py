@@ -20,7 +20,7 @@ nothing above it. Everything the cyclic calls touch is built in ``open()``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import MutableSequence
+from collections.abc import MutableSequence, Sequence
 from dataclasses import dataclass
 from enum import IntFlag
 from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
@@ -30,6 +30,8 @@ if TYPE_CHECKING:
 
 EVENT_WORDS = 4
 """Ints of one raw backend event: kind, a, b, c (their meaning is the backend's own)."""
+NEVER_HELD = (0,) * 6
+"""``held_reads`` of a backend that samples every channel at every read."""
 
 
 class Status(IntFlag):
@@ -100,6 +102,13 @@ class Backend(ABC):
     """
 
     Params: ClassVar[type]
+
+    held_reads: Sequence[int] = NEVER_HELD
+    """Per channel, how many reads in a row, the last one included, gave that channel's
+    previous value again because no new sample came (0: sampled for the last read). A
+    fieldbus backend holds the channels of a lost or late frame; a backend that samples at
+    every read (sim, DAQ) keeps this default. Valid after :meth:`read`, real-time safe: the
+    loop's jump check allows every period's motion since a channel's last new sample."""
 
     def __init__(self, params: Any, rig: RigIO) -> None:
         self.params = params if params is not None else self.Params()

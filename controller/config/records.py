@@ -254,8 +254,8 @@ class SafetyConfig:
     )
     max_jump_m: float = num(
         0.002, gt=0.0, le=0.02, unit="m",
-        doc="largest plausible change per loop period (after a stall, per period since the "
-        "last read)",
+        doc="largest plausible change per loop period (after a stall or a lost CAN frame, "
+        "per period since the channel's last sample)",
         why="20 mm in one tick is 2 m/s even at 100 Hz, ten times what a valve delivers; a "
         "larger bound would let a sensor glitch pass",
     )  # fmt: skip

@@ -283,7 +283,8 @@ class Loop:
         st[1] = now()
         self.sensors.to_metres_into(self.volts_f, y)
         st[2] = now()
-        if sup.check_inputs(status, self.volts_f, y) or (sup.faulted and seq.state != S_FAULT):
+        tripped = sup.check_inputs(status, self.volts_f, y, self.backend.held_reads)
+        if tripped or (sup.faulted and seq.state != S_FAULT):
             self._on_fault()
         elif seq.state == S_OFF:
             seq.start()

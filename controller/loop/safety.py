@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from controller.config.records import RigConfig
 
 NO_FAULT = 0  # FaultCode.NONE as a plain int (IntEnum member lookup costs ~100 ns)
+SAMPLED = (0,) * N_CHANNELS  # held_reads of a read that sampled every channel
 
 
 class Supervisor:
@@ -45,6 +46,10 @@ class Supervisor:
         self._zone = tuple(zip(self.zone_gain_v_per_m, self.limit_v, strict=True))
         self._prev_y = [0.0] * N_CHANNELS
         self._have_prev = False
+        self._span = [0] * N_CHANNELS
+        """Per channel, the periods since its last new sample, up to the previous read."""
+        self._sample_periods = [1] * N_CHANNELS
+        """Per channel, ``periods_since_read`` of the read that brought its last sample."""
         self.fault = FaultCode.NONE
         self.channel = 0
         self.value = 0.0
@@ -55,11 +60,11 @@ class Supervisor:
         self.overrunning = False
         self.periods_since_read = 1
         """Loop periods since the previous read (the loop sets it: more than 1 after an
-        overrun). The legs move on while the loop stalls, so the jump allowed between two
-        reads is ``max_jump_m`` for each of them, in that read and the next: a fieldbus
-        reading can be a period old (CAN's TPDOs are sampled at the previous SYNC), so a
-        stall's motion shows a tick late."""
-        self._periods_before = 1
+        overrun). The legs move on while the loop stalls, and while a fieldbus holds a
+        channel whose frame was lost, so the jump allowed at a channel's new sample is
+        ``max_jump_m`` for every period since its last one (:meth:`check_inputs`), in that
+        read and the next: a fieldbus reading can be a period old (CAN's TPDOs are sampled
+        at the previous SYNC), so a stall's motion shows a tick late."""
 
     # ---- latch ---------------------------------------------------------------------------
 
@@ -106,35 +111,51 @@ class Supervisor:
 
     # ---- checks --------------------------------------------------------------------------
 
-    def check_inputs(self, status: int, volts: Sequence[float], y_m: Sequence[float]) -> bool:
+    def check_inputs(
+        self,
+        status: int,
+        volts: Sequence[float],
+        y_m: Sequence[float],
+        held: Sequence[int] = SAMPLED,
+    ) -> bool:
         """HAL read status, sensor range / wire break, jump, hard limit. True if a new latch.
 
+        ``held``: the backend's ``held_reads`` (per channel, reads in a row that repeated
+        its value for want of a new sample; 0: sampled). A channel's new sample may differ
+        from its last by ``max_jump_m`` for every period between them: the periods of the
+        reads since, or, where a sample is a period old (CAN), of the reads since the one
+        before, whichever is more (a stall's motion shows a read late).
         Runs every tick, latched or not, so :meth:`cause_present` stays current.
         """
         self.read_ok = status == 0
         if not self.read_ok:
             self.sensors_ok = False
-            self._have_prev = False
+            self._forget()
             return self.trip(FaultCode.HAL_READ, 0, float(status))
         lo, hi = self.volts_lo, self.volts_hi
         for n in range(N_CHANNELS):
             v = volts[n]
             if not lo <= v <= hi:  # NaN fails too
                 self.sensors_ok = False
-                self._have_prev = False
+                self._forget()
                 return self.trip(FaultCode.SENSOR_RANGE, n + 1, float(v))
         self.sensors_ok = True
         tripped = False
         prev, have_prev = self._prev_y, self._have_prev
-        periods, before = self.periods_since_read, self._periods_before
-        self._periods_before = periods
-        jump = self.max_jump_m * (periods if periods > before else before)
+        periods, max_jump = self.periods_since_read, self.max_jump_m
+        spans, sample_periods = self._span, self._sample_periods
         inside = True
         for n in range(N_CHANNELS):
             y = y_m[n]
-            if have_prev and abs(y - prev[n]) > jump and not tripped:
+            span, late = spans[n] + periods, sample_periods[n] - periods
+            allowed = max_jump * (span + late if late > 0 else span)
+            if have_prev and abs(y - prev[n]) > allowed and not tripped:
                 self.sensors_ok = False
                 tripped = self.trip(FaultCode.SENSOR_JUMP, n + 1, y - prev[n])
+            if held[n]:
+                spans[n] = span
+            else:
+                spans[n], sample_periods[n] = 0, periods
             if abs(y) > self.hard_m:
                 inside = False
                 if not tripped:
@@ -143,6 +164,12 @@ class Supervisor:
         self.legs_inside = inside
         self._have_prev = True
         return tripped
+
+    def _forget(self) -> None:
+        """No trusted previous reading: the next one starts the jump check afresh."""
+        self._have_prev = False
+        for n in range(N_CHANNELS):
+            self._span[n], self._sample_periods[n] = 0, 1
 
     def check_tracking(self, ym_m: Sequence[float], y_m: Sequence[float]) -> bool:
         """|y_m − y| over ``safety.tracking_error_max_m`` on any leg; True if a new latch.

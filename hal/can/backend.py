@@ -84,6 +84,9 @@ class CanBackend(Backend):
         self._trouble = self._stopped = self._safety_on = False
         self._last_exc: BaseException | None = None
         self._valves = [0.0] * N_LEGS
+        self.held_reads = [0] * N_LEGS
+        self._leg_slots = tuple(enumerate(input_cobs(p).index(ch.cob_id) for ch in p.inputs))
+        """(channel, its TPDO's slot in ``Cycle.fresh``) for ``held_reads``."""
         self._in_array: Any = None
         self._in_view: Any = None
         self._out_array: Any = None
@@ -179,12 +182,16 @@ class CanBackend(Backend):
     # ---- real time -----------------------------------------------------------------------
 
     def read(self, out_v: np.ndarray) -> Status:
-        """The six sensor volts of the TPDOs sampled at the last SYNC. Real-time safe."""
+        """The six sensor volts of the TPDOs sampled at the last SYNC (a lost or late
+        TPDO's channels keep their values, counted in ``held_reads``). Real-time safe."""
         if not self._opened:
             return Status.READ_FAILED
         cycle = self._cycle
         try:
             cycle.receive(self.bus, self._watch, self.params.max_frames_per_read)
+            held, fresh = self.held_reads, cycle.fresh
+            for n, slot in self._leg_slots:
+                held[n] = 0 if fresh[slot] else held[n] + 1
             status = self._watch.check(cycle.syncs)
         except Exception as exc:
             self._failed(K_RECV, 0, exc)
@@ -310,6 +317,7 @@ class CanBackend(Backend):
         self._stop_outputs = tuple(self._nmt_msgs[(co.NMT_STOP, s)] for s in self._outputs)
         self._start_outputs = tuple(self._nmt_msgs[(co.NMT_START, s)] for s in self._outputs)
         self._in_array = self._in_view = self._out_array = self._out_view = None
+        self.held_reads[:] = [0] * N_LEGS
         self._trouble = self._stopped = self._safety_on = self._enabled = False
 
     def _nmt(self, cs: int, slot: int) -> None:

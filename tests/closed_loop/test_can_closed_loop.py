@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 
 import numpy as np
@@ -18,15 +19,23 @@ from canrig import CONFIG, NULL_V, RIG, PumpClock, can_params
 SINE = MOTION_NAMES.index("sine_50mm_0.25hz")
 
 
-@pytest.fixture
-def can_loop() -> Iterator[tuple[Loop, VirtualPeer]]:
-    params = can_params()
+@contextlib.contextmanager
+def _can_loop(**changes: object) -> Iterator[tuple[Loop, VirtualPeer]]:
+    params = can_params(**changes)
     peer = VirtualPeer(params, plant_for(CONFIG))
     with peer.serving():
         loop = Loop(CONFIG, CanBackend(params, RIG), PumpClock(peer), telemetry_rows=16384)
-    yield loop, peer
-    loop.close()
-    peer.close()
+    try:
+        yield loop, peer
+    finally:
+        loop.close()
+        peer.close()
+
+
+@pytest.fixture
+def can_loop() -> Iterator[tuple[Loop, VirtualPeer]]:
+    with _can_loop() as pair:
+        yield pair
 
 
 def _engage(loop: Loop) -> None:
@@ -73,3 +82,20 @@ def test_after_the_error_reset_the_fault_is_acknowledged_and_the_rig_engages_aga
     loop.run_for(0.05)
     assert loop.fault == FaultCode.NONE
     _engage(loop)
+
+
+def test_tpdos_lost_for_fewer_than_stale_ticks_in_motion_are_no_sensor_jump():
+    """The lost TPDO's channels hold their values, and the next one brings all the motion
+    since, more than one tick's max jump: motion, not a jump (the emulated rig file allows
+    50 ticks, as a loaded VM delays the emulator)."""
+    with _can_loop(stale_ticks=50) as (loop, peer):
+        _engage(loop)
+        loop.request(Command.PLAY, SINE)
+        loop.run_for(2.0)  # the sine's fastest point
+        loop.telemetry()
+        peer.emulator.drop(0x281, 40)
+        loop.run_for(0.2)
+        rows = loop.telemetry()
+        assert loop.fault == FaultCode.NONE
+        step = np.abs(np.diff(rows[:, COL_Y : COL_Y + 4], axis=0)).max()
+        assert step > 1.5 * CONFIG.safety.max_jump_m

@@ -203,6 +203,17 @@ def test_a_lost_tpdo_holds_the_last_value_and_is_no_fault(rig):
     assert all(r == (Status.OK, Status.OK) for r in results)
 
 
+def test_a_lost_tpdo_s_channels_count_as_held_until_its_next_frame(rig):
+    rig.ticks(2)
+    rig.emulator.drop(0x281, 2)
+    held = []
+    for _ in range(4):
+        rig.tick()
+        held.append(list(rig.backend.held_reads))
+    legs_of_tpdo2 = [1, 1, 1, 1, 0, 0]
+    assert held == [[0] * 6, legs_of_tpdo2, [2 * n for n in legs_of_tpdo2], [0] * 6]
+
+
 def test_a_tpdo_missing_for_stale_ticks_is_a_timeout_naming_it(rig):
     rig.emulator.drop(0x281, 3)
     reads = [read for read, _ in rig.ticks(5)]

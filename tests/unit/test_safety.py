@@ -76,6 +76,40 @@ def test_after_a_stall_the_jump_allowed_grows_with_the_periods_since_the_last_re
     assert sup.fault == FaultCode.SENSOR_JUMP
 
 
+def _held_for(sup: Supervisor, channel: int, reads: int) -> None:
+    """``reads`` reads that repeat ``channel``'s last value (a lost frame's channel)."""
+    for k in range(1, reads + 1):
+        assert not sup.check_inputs(Status.OK, MID_V, AT_REST, _with([0] * 6, channel, k))
+
+
+def test_a_channel_held_for_lost_frames_may_move_a_max_jump_for_each_period_since_its_sample(sup):
+    jump = CONFIG.safety.max_jump_m
+    _held_for(sup, 5, 9)
+    assert not sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 9.5 * jump))
+
+
+def test_a_held_channel_s_new_sample_beyond_that_motion_latches_sensor_jump(sup):
+    jump = CONFIG.safety.max_jump_m
+    _held_for(sup, 5, 9)
+    assert sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 10.5 * jump))
+    assert (sup.fault, sup.channel) == (FaultCode.SENSOR_JUMP, 5)
+
+
+def test_the_read_after_a_held_channel_s_new_sample_allows_one_max_jump_again(sup):
+    jump = CONFIG.safety.max_jump_m
+    _held_for(sup, 5, 9)
+    assert not sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 9.5 * jump))
+    assert sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 5, 11.0 * jump))
+    assert sup.fault == FaultCode.SENSOR_JUMP
+
+
+def test_a_channel_sampled_at_every_read_keeps_one_max_jump_while_another_is_held(sup):
+    jump = CONFIG.safety.max_jump_m
+    _held_for(sup, 5, 9)
+    assert sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 2, 1.5 * jump))
+    assert (sup.fault, sup.channel) == (FaultCode.SENSOR_JUMP, 2)
+
+
 def test_a_leg_at_the_hard_limit_latches_hard_limit():
     s = Supervisor(CONFIG)
     hard = CONFIG.stroke.hard_limit_m
