@@ -178,7 +178,7 @@ def test_real_time_calls_keep_no_memory(rig):
 
     tracemalloc.start()
     try:
-        ticks(300)
+        ticks(1500)  # the virtual bus and the emulator settle within ~1000 ticks
         before, _ = tracemalloc.get_traced_memory()
         ticks(3000)
         after, _ = tracemalloc.get_traced_memory()
