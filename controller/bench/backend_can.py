@@ -11,13 +11,15 @@ bare ``bus.send`` of an 8-byte frame and one empty ``bus.recv(0)``, the interfac
 per-frame cost; and the bare client doing a tick's traffic with no backend around it (the
 same RPDO and SYNC frames sent as one TCP segment, as the backend sends them, every frame
 received until none is queued), paced the same way: the floor the interface itself sets, and
-the backend's ratio to it; in alternate ticks of that, the same client tuned as python-can
-tunes it (``tcp_tune``: a segment per frame), what one segment a tick saves; and how often
-a read or a write takes over 200 µs, beside a 20 µs busy wait in the same ticks (a stall of
-the VM falls in the wait as often as its share of the time). Also, for
+the backend's ratio to it, the two in alternating rounds so that both see the same drift of
+the VM's speed (a bare client over the floor means no backend on it can meet the floor in
+that run; the bench says so); in alternate ticks of the bare client's, the same client tuned
+as python-can tunes it (``tcp_tune``: a segment per frame), what one segment a tick saves;
+and how often a read or a write takes over 200 µs, beside a 20 µs busy wait in the same
+ticks (a stall of the VM falls in the wait as often as its share of the time). Also, for
 reference, the same backend on python-can's ``virtual`` bus in one process (the lockstep
-tests' transport). On a real adapter (SocketCAN) a frame costs a
-``send``/``recv`` syscall instead of a formatted line over TCP.
+tests' transport). On a real adapter (SocketCAN) a frame costs a ``send``/``recv`` syscall
+instead of a formatted line over TCP.
 
 ``--realtime S`` (can): the real-time comparison of the issue (:mod:`.backend_realtime`, the
 same for every backend) with ``stewartd emulate can --poll`` (spinning on the other CPU, as
@@ -62,6 +64,7 @@ CAN_CONFIG = "config/can-emulated.yaml"
 FLOOR_CAN_MEDIAN_US = 120.0
 FLOOR_CAN_P99_US = 250.0
 TICKS = 10_000
+ROUNDS, ROUND_WARM_TICKS = 5, 20
 LONG_CALL_US, LONG_BUSY_US = 200.0, 20.0
 EMULATOR_OPTIONS = tuple(os.environ.get("STEWARTD_CAN_EMULATOR", "--rt-priority 70").split())
 REALTIME_EMULATOR_OPTIONS = tuple(
@@ -160,6 +163,23 @@ def _long_calls(backend: CanBackend, ticks: int, loop: LoopConfig) -> str:
             f"shares of the time {share[1]:.0%}, {share[2]:.0%}, {share[0]:.0%})")  # fmt: skip
 
 
+def _rounds(backend: CanBackend, ticks: int, config: RigConfig) -> list[tuple[np.ndarray, ...]]:
+    """(reads, writes, statuses, bare, stock) of :data:`ROUNDS` rounds, each the backend's
+    ticks (:func:`_paced`) then the bare client's (:func:`_bare_ticks`), ``ticks`` of each
+    in all: the VM's speed drifts by half within minutes, and both sides see the same drift.
+    A few unmeasured ticks of the backend start each round, after the bare client took the
+    frames."""
+    bus, params, loop = backend.bus, config.hal.params, config.loop
+    corked = cork(bus, params)
+    out = []
+    for _ in range(ROUNDS):
+        _paced(backend, ROUND_WARM_TICKS, loop)
+        reads, writes, status = _paced(backend, ticks // ROUNDS, loop)
+        bare, stock = _bare_ticks(bus, params, ticks // ROUNDS, loop, corked)
+        out.append((reads, writes, status, bare, stock))
+    return out
+
+
 def _bare_ticks(
     bus: can.BusABC, params: CanParams, ticks: int, loop: LoopConfig, cork: Cork | None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -227,12 +247,10 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
         report = rt.enter_realtime(config.loop)
         try:
             _paced(backend, 500, config.loop)
-            reads, writes, status = _paced(backend, ticks, config.loop)
+            rounds = _rounds(backend, ticks, config)
             events = _event_counts(backend.errors())
-            bus, params = backend.bus, config.hal.params
-            bare, stock = _bare_ticks(bus, params, ticks, config.loop, cork(bus, params))
             long_calls = _long_calls(backend, ticks, config.loop)
-            lines = _baseline(bus)
+            lines = _baseline(backend.bus)
         finally:
             rt.thaw_gc()
             with contextlib.suppress(OSError):
@@ -242,8 +260,12 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
         emulator.terminate()
         emulator.wait(10)
         rig_file.unlink()
+    reads, writes, status, bare, stock = (np.concatenate(r) for r in zip(*rounds, strict=True))
     faulty = int(np.count_nonzero(status & ~int(Status.NOT_ENABLED)))
     setup = "; ".join(report.warnings) or "SCHED_FIFO, mlockall, affinity, gc frozen"
+    per_round = ", ".join(
+        f"{np.median(r + w) * 1e6:.0f} / {np.median(b) * 1e6:.0f}" for r, w, _, b, _ in rounds
+    )
     lines += [
         f"  the ticks run as the loop does ({setup})",
         timing_line("can read (socketcand, 2 TPDOs + heartbeats)", reads),
@@ -251,11 +273,18 @@ def _socketcand_case(config_path: str, ticks: int) -> tuple[list[str], np.ndarra
         timing_line("can read + write per tick (socketcand)", reads + writes),
         timing_line("baseline: bare client, a tick's frames", bare),
         f"  backend / bare client per tick: {_ratios(reads + writes, bare)}",
+        f"  medians per round, backend / bare client (µs): {per_round}",
         timing_line("reference: bare client, python-can's tcp_tune", stock),
         f"  bare client (alternate ticks), python-can's tcp_tune / ours: {_ratios(stock, bare)}",
         long_calls,
     ]
     lines += [f"  last events: {count} × {text}" for text, count in events]
+    if np.median(bare) * 1e6 > FLOOR_CAN_MEDIAN_US:
+        lines.append(
+            f"  the bare client alone, a tick's frames and nothing else, took over "
+            f"{FLOOR_CAN_MEDIAN_US:g} µs median in this run: no backend on python-can's "
+            "socketcand client meets the floor while the machine runs this slowly"
+        )
     return lines, reads + writes, faulty
 
 
