@@ -8,11 +8,11 @@ output nodes apply the RPDO data received before that SYNC (a node that is not o
 holds its valve at the calibrated null, the devices' configured error value) and the plant
 advances: one period per SYNC in lockstep, the elapsed periods in real time.
 
-Fault injection (tests and ``--inject``): :meth:`drop` (lost TPDOs), :meth:`delay` (late
-TPDOs), :meth:`silence` (a node that stops sending), :meth:`emcy`, :meth:`bus_off` /
-:meth:`restart` (the error frames SocketCAN delivers; nothing reaches the backend while
-bus-off), :meth:`stall` (the emulator stops reading, so the backend's sends fail when the
-virtual bus's receive queue is full).
+Fault injection (the tests; ``--inject`` in real time, :mod:`.can_faults`): :meth:`drop`
+(lost TPDOs), :meth:`delay` (late TPDOs), :meth:`silence` (a node that stops sending),
+:meth:`emcy`, :meth:`bus_off` / :meth:`restart` (the error frames SocketCAN delivers; nothing
+reaches the backend while bus-off), :meth:`stall` (the emulator stops reading, so the
+backend's sends fail when the virtual bus's receive queue is full; lockstep only).
 
 Two transports, the same nodes:
 
@@ -45,6 +45,7 @@ import numpy as np
 from controller.config.backend import rig_io
 from controller.config.load import load
 from controller.config.records import ConfigError, RigConfig
+from controller.emulate import can_faults
 from hal.base import RigIO
 from hal.can import protocol as co
 from hal.can.backend import CanBackend
@@ -488,18 +489,28 @@ class SocketcandServer:
             self.emulator.handle(msg, self._now())
 
     def serve(
-        self, stop: threading.Event, seconds: float | None = None, poll: bool = False
+        self,
+        stop: threading.Event,
+        seconds: float | None = None,
+        poll: bool = False,
+        faults: can_faults.Schedule | None = None,
     ) -> None:
-        """Serve until ``stop`` is set (or ``seconds`` pass); ``poll``: never sleep (spin)."""
+        """Serve until ``stop`` is set (or ``seconds`` pass); ``poll``: never sleep (spin);
+        ``faults``: injected when due, timed from the first SYNC, each said on stderr."""
         self.emulator.boot(self._now())
         end = None if seconds is None else time.monotonic() + seconds
         wait = 0.0 if poll else 0.005
+        first_sync_s = None
         while not stop.is_set() and (end is None or time.monotonic() < end):
             for key, _ in self.selector.select(timeout=wait):
                 if key.fileobj is self.listener:
                     self._accept()
                 else:
                     self._read(key.fileobj)  # type: ignore[arg-type]
+            if faults is not None and faults.pending and self.emulator.syncs:
+                first_sync_s = self._now() if first_sync_s is None else first_sync_s
+                for injection in faults.due(self.emulator, self._now() - first_sync_s):
+                    print(f"emulate can: injected {injection.text()}", file=sys.stderr, flush=True)
             self.emulator.heartbeats(self._now())
             self._flush_all()
             now = time.monotonic()
@@ -546,6 +557,13 @@ def run(config_path: str, argv: list[str]) -> int:
         action="store_true",
         help="spin instead of sleeping between frames (no wake-up per SYNC)",
     )
+    parser.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help=f"a fault, repeatable: {can_faults.USAGE}; SECONDS after the first SYNC",
+    )
     args = parser.parse_args(argv)
     args.config = config_path
     try:
@@ -568,6 +586,11 @@ def run(config_path: str, argv: list[str]) -> int:
             file=sys.stderr,
         )
         return 2
+    try:
+        faults = can_faults.Schedule([can_faults.parse(spec, params) for spec in args.inject])
+    except ValueError as exc:
+        print(f"emulate can: {args.config}: {exc}", file=sys.stderr)
+        return 2
     port = params.port if args.port is None else args.port
     for warning in _realtime(args.rt_priority, args.cpu):
         print(f"emulate can: {warning}", file=sys.stderr)
@@ -585,7 +608,7 @@ def run(config_path: str, argv: list[str]) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
-        server.serve(stop, args.seconds, poll=args.poll)
+        server.serve(stop, args.seconds, poll=args.poll, faults=faults)
     except KeyboardInterrupt:
         pass
     finally:

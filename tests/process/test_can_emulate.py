@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import socket
@@ -32,26 +33,34 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def emulated(tmp_path: Path) -> Iterator[Path]:
-    """A copy of config/can-emulated.yaml on a free port, its emulator running. The engage
-    and park ramps at 0.05 m/s (2.4 s from park to home, not 6 s; half the valves' no-load
-    speed, so the law still tracks them): the daemon test checks the CAN path and how the
-    run ends, not the ramp's speed."""
+@contextlib.contextmanager
+def _emulator(tmp_path: Path, *options: str) -> Iterator[tuple[Path, subprocess.Popen]]:
+    """A copy of config/can-emulated.yaml on a free port, its emulator running with
+    ``options``. The engage and park ramps at 0.05 m/s (2.4 s from park to home, not 6 s;
+    half the valves' no-load speed, so the law still tracks them): the daemon test checks the
+    CAN path and how the run ends, not the ramp's speed."""
     port = _free_port()
     rig = tmp_path / "can-emulated.yaml"
     text = EMULATED.read_text().replace("port: 29536", f"port: {port}")
     rig.write_text(text.replace("ramp_speed_m_s: 0.020", f"ramp_speed_m_s: {FAST_RAMP_M_S}"))
-    cmd = [*CLI, "emulate", "can", "--config", str(rig)]
+    cmd = [*CLI, "emulate", "can", "--config", str(rig), *options]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     banner = proc.stdout.readline()
     assert f"socketcand on 127.0.0.1:{port}" in banner, banner
     assert "48 % nominal" in banner
-    yield rig
-    proc.terminate()
-    proc.wait(10)
+    try:
+        yield rig, proc
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+@pytest.fixture
+def emulated(tmp_path: Path) -> Iterator[Path]:
+    with _emulator(tmp_path) as (rig, _):
+        yield rig
 
 
 def _ticks(backend: CanBackend, count: int, valve_v: np.ndarray) -> list[Status]:
@@ -101,6 +110,17 @@ def test_emulate_can_refuses_a_rig_file_that_is_not_on_socketcand():
     assert "hal.backend must be can with interface: socketcand" in result.stderr
 
 
+def test_emulate_can_refuses_a_bad_fault_spec_naming_the_rig_file_and_what_is_wrong():
+    result = subprocess.run([*CLI, "emulate", "can", "--config", "config/can-emulated.yaml",
+                             "--inject", "1:drop:0x202:3"], cwd=ROOT, capture_output=True,
+                            text=True, timeout=60)  # fmt: skip
+    assert result.returncode == 2
+    assert result.stderr.strip() == (
+        "emulate can: config/can-emulated.yaml: --inject '1:drop:0x202:3': 0x202 is not a "
+        "TPDO of the map (0x281, 0x381)"
+    )
+
+
 def test_the_daemon_runs_on_the_can_path_against_the_emulator_and_ends_with_valves_null(
     emulated,
 ):
@@ -123,3 +143,41 @@ def test_the_daemon_runs_on_the_can_path_against_the_emulator_and_ends_with_valv
     else:
         assert result.returncode == 1 and last.startswith("result: FAULT"), out
         assert last.endswith("valves null, exit 1")
+
+
+def _open_backend(rig: Path) -> CanBackend:
+    config = load(rig)
+    backend = CanBackend(config.hal.params, rig_io(config))
+    backend.open()
+    backend.enable()
+    return backend
+
+
+def test_an_injected_emcy_reaches_the_backend_as_a_read_fault_naming_it(tmp_path):
+    with _emulator(tmp_path, "--inject", "0.2:emcy:2:0x3210") as (rig, proc):
+        backend = _open_backend(rig)
+        try:
+            statuses = _ticks(backend, 600, np.array(backend.rig.valve_null_v))
+        finally:
+            backend.close()
+    assert statuses[0] & Status.READ_FAILED == 0
+    assert statuses[-1] & Status.READ_FAILED
+    assert "EMCY from node 2" in backend.last_error()
+    assert "emulate can: injected 0.2 s: emcy:2:0x3210" in proc.stdout.read()
+
+
+def test_injected_lost_tpdos_hold_their_channels_short_of_a_timeout(tmp_path):
+    with _emulator(tmp_path, "--inject", "0.1:drop:0x381:20") as (rig, _):
+        backend = _open_backend(rig)
+        volts, held, statuses = np.zeros(6), [], []
+        try:
+            for _ in range(500):
+                statuses.append(backend.read(volts))
+                held.append(list(backend.held_reads))
+                backend.write(np.array(backend.rig.valve_null_v))
+                time.sleep(0.001)
+        finally:
+            backend.close()
+    longest = np.max(held, axis=0)
+    assert np.all(longest[4:] >= 20) and np.all(longest[:4] < 20)  # TPDO3: channels 5 and 6
+    assert not any(status & Status.TIMEOUT for status in statuses)
