@@ -10,7 +10,9 @@ Each tick :meth:`Watch.check` turns what the frames said (fed by
   that left Operational when it should be (or rebooted), an error frame since the last
   check, error-passive or bus-off (until error-active or the controller restarted).
 
-Ages count SYNCs sent (ticks), so a stalled loop does not age the nodes.
+Ages count SYNCs sent (ticks), so a stalled loop does not age the nodes. The nodes' part is
+worked out again only when a frame or an NMT command changed what they say, or when a
+heartbeat could be lost or a state's grace end: in between it is the same, kept.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ from hal.can.events import (
 )
 from hal.can.params import CanParams
 
+_NEVER = 1 << 62  # a tick or SYNC count never reached
+
 
 class Watch:
     """Per node and per input PDO: what was heard and when; the bus's error state."""
@@ -53,7 +57,10 @@ class Watch:
         self._hb_limit = math.ceil(params.heartbeat_timeout_s / period_s - 1e-9)
         self._stale = params.stale_ticks
         n = len(self._ids)
-        self._hb_age = [0] * n
+        self._ticks = 0
+        """Checks that saw a new SYNC: the nodes' clock."""
+        self._heard = [0] * n
+        """``_ticks`` at each node's last heartbeat."""
         self._state = [-1] * n
         self._expect = [co.PRE_OPERATIONAL] * n
         self._expect_at = [0] * n
@@ -64,6 +71,11 @@ class Watch:
         self._bus_off = self._passive = False
         self._frame_errors = 0
         self._checked_at = 0
+        self._nodes_status = Status.OK
+        self._rescan = True
+        """A frame or an NMT command changed what the nodes say since the last scan."""
+        self._rescan_tick = self._rescan_sync = 0
+        """The tick and the SYNC by which the nodes must be scanned again, changed or not."""
 
     def restart_stale(self, syncs: int) -> None:
         """Forget the TPDOs seen so far: the next check counts from SYNC ``syncs``."""
@@ -75,17 +87,20 @@ class Watch:
         """Node ``slot`` was sent an NMT command: it should report ``state`` from now."""
         self._expect[slot] = state
         self._expect_at[slot] = syncs
+        self._rescan = True
 
     # ---- fed by the receive loop (real time) ---------------------------------------------
 
     def heartbeat(self, slot: int, data: Any) -> None:
-        self._hb_age[slot] = 0
+        self._heard[slot] = self._ticks
         self._hb_lost[slot] = False
         self._state[slot] = data[0] & 0x7F if len(data) else -1
+        self._rescan = True
 
     def emcy(self, slot: int, data: Any, syncs: int) -> None:
         if len(data) < 3:
             return
+        self._rescan = True
         err = data[0] | data[1] << 8
         self._emcy[slot] = err
         self.events.record(K_EMCY if err else K_EMCY_RESET, self._ids[slot], err, data[2], syncs)
@@ -94,6 +109,7 @@ class Watch:
         """A SocketCAN error frame: bus-off, restarted, error-passive / -active, or other."""
         ctrl = data[1] if len(data) > 1 else 0
         record = self.events.record
+        self._rescan = True
         if can_id & co.CAN_ERR_BUSOFF:
             if not self._bus_off:
                 record(K_BUS_OFF, can_id, ctrl, 0, syncs)
@@ -121,25 +137,34 @@ class Watch:
         """The TPDOs' and heartbeats' ages, the node states, EMCY and the bus: Status bits."""
         new_tick = syncs != self._checked_at
         self._checked_at = syncs
+        if new_tick:
+            self._ticks += 1
         status = self._check_pdos(syncs, new_tick)
-        record, limit = self.events.record, self._hb_limit
-        ages, states, expect, since = self._hb_age, self._state, self._expect, self._expect_at
+        if self._rescan or self._ticks >= self._rescan_tick or syncs >= self._rescan_sync:
+            self._nodes_status = self._scan_nodes(syncs)
+        nodes = self._nodes_status
+        return nodes if not status else (status | nodes if nodes else status)
+
+    def _scan_nodes(self, syncs: int) -> Status:
+        """The nodes' and the bus's bits; sets when they must be worked out again."""
+        status, record, limit, ticks = Status.OK, self.events.record, self._hb_limit, self._ticks
+        heard, states, expect, since = self._heard, self._state, self._expect, self._expect_at
         ids, emcy, bad, lost = self._ids, self._emcy, self._state_bad, self._hb_lost
-        for slot in range(len(ages)):
-            if new_tick:
-                ages[slot] += 1
-            if ages[slot] > limit:
+        next_tick = next_sync = _NEVER
+        for slot in range(len(heard)):
+            age = ticks - heard[slot]
+            if age > limit:
                 status |= Status.TIMEOUT
                 if not lost[slot]:
                     lost[slot] = True
-                    record(K_HEARTBEAT, ids[slot], ages[slot], 0, syncs)
+                    record(K_HEARTBEAT, ids[slot], age, 0, syncs)
+            else:
+                next_tick = min(next_tick, heard[slot] + limit + 1)
             state = states[slot]
-            wrong = state == co.BOOTUP or (
-                expect[slot] == co.OPERATIONAL
-                and state > 0
-                and state != co.OPERATIONAL
-                and syncs - since[slot] > limit
-            )
+            late = expect[slot] == co.OPERATIONAL and state > 0 and state != co.OPERATIONAL
+            wrong = state == co.BOOTUP or (late and syncs - since[slot] > limit)
+            if late and not wrong:
+                next_sync = min(next_sync, since[slot] + limit + 1)
             if wrong:
                 status |= Status.READ_FAILED
                 if not bad[slot]:
@@ -147,8 +172,10 @@ class Watch:
             bad[slot] = wrong
             if emcy[slot]:
                 status |= Status.READ_FAILED
+        self._rescan, self._rescan_tick, self._rescan_sync = False, next_tick, next_sync
         if self._bus_off or self._passive or self._frame_errors:
             status |= Status.READ_FAILED
+            self._rescan = self._frame_errors > 0  # an error frame is one tick's fault
             self._frame_errors = 0
         return status
 
