@@ -120,7 +120,6 @@ class Schedule:
 
     def __init__(self, injections: list[Injection]) -> None:
         self.pending = sorted(injections, key=lambda i: i.at_s)
-        self.applied: list[Injection] = []
 
     def due(self, emulator: CanEmulator, since_first_sync_s: float) -> list[Injection]:
         """Apply every pending injection at or before ``since_first_sync_s``; those."""
@@ -129,7 +128,6 @@ class Schedule:
             injection = self.pending.pop(0)
             injection.apply(emulator)
             done.append(injection)
-        self.applied += done
         return done
 
 

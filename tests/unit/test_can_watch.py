@@ -25,7 +25,7 @@ ERROR_FRAMES = (  # (CAN id flags, controller byte): protocol errors, passive, a
 class ScanningWatch(Watch):
     """The same supervision, its nodes scanned at every check."""
 
-    def check(self, syncs: int):
+    def check(self, syncs: int) -> Status:
         self._rescan = True
         return super().check(syncs)
 
@@ -37,7 +37,7 @@ def _pair(fresh: list[bool]) -> tuple[Watch, Watch, EventRing, EventRing]:
     return kept, scanned, *rings
 
 
-def _random_event(rng: random.Random, syncs: int):
+def _random_event(rng: random.Random, syncs: int) -> tuple[str, tuple] | None:
     """One tick's frame or command as (method name, args), or None."""
     slot, roll = rng.randrange(2), rng.random()
     if roll < 0.04:  # sparse, so that verdicts are kept for long stretches
