@@ -85,8 +85,8 @@ class CanBackend(Backend):
         self._last_exc: BaseException | None = None
         self._valves = [0.0] * N_LEGS
         self.held_reads = [0] * N_LEGS
-        self._leg_slots = tuple(enumerate(input_cobs(p).index(ch.cob_id) for ch in p.inputs))
-        """(channel, its TPDO's slot in ``Cycle.fresh``) for ``held_reads``."""
+        self._leg_slots: tuple[tuple[int, int], ...] = ()
+        """(channel, its TPDO's slot) for ``held_reads``."""
         self._in_array: Any = None
         self._in_view: Any = None
         self._out_array: Any = None
@@ -189,10 +189,10 @@ class CanBackend(Backend):
         cycle = self._cycle
         try:
             cycle.receive(self.bus, self._watch, self.params.max_frames_per_read)
-            held, fresh = self.held_reads, cycle.fresh
-            for n, slot in self._leg_slots:
-                held[n] = 0 if fresh[slot] else held[n] + 1
             status = self._watch.check(cycle.syncs)
+            held, misses = self.held_reads, self._watch.misses
+            for n, slot in self._leg_slots:
+                held[n] = misses[slot]
         except Exception as exc:
             self._failed(K_RECV, 0, exc)
             status = Status.READ_FAILED
@@ -313,6 +313,7 @@ class CanBackend(Backend):
         self._events.clear()
         self._cycle = cycle = Cycle(p, self._null_v, self._events)
         self._watch = Watch(p, self.rig.period_s, cycle.in_cobs, cycle.fresh, self._events)
+        self._leg_slots = tuple(enumerate(cycle.in_cobs.index(ch.cob_id) for ch in p.inputs))
         self._nmt_msgs = setup.nmt_frames(p)
         self._stop_outputs = tuple(self._nmt_msgs[(co.NMT_STOP, s)] for s in self._outputs)
         self._start_outputs = tuple(self._nmt_msgs[(co.NMT_START, s)] for s in self._outputs)

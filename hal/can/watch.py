@@ -67,7 +67,8 @@ class Watch:
         self._emcy = [0] * n
         self._state_bad = [False] * n
         self._hb_lost = [False] * n
-        self._misses = [0] * len(in_cobs)
+        self.misses = [0] * len(in_cobs)
+        """Per TPDO slot, the ticks in a row it has been missing (0: fresh this tick)."""
         self._bus_off = self._passive = False
         self._frame_errors = 0
         self._checked_at = 0
@@ -79,7 +80,7 @@ class Watch:
 
     def restart_stale(self, syncs: int) -> None:
         """Forget the TPDOs seen so far: the next check counts from SYNC ``syncs``."""
-        self._misses[:] = [0] * len(self._misses)
+        self.misses[:] = [0] * len(self.misses)
         self._fresh[:] = [False] * len(self._fresh)
         self._checked_at = syncs
 
@@ -143,7 +144,9 @@ class Watch:
         if self._rescan or self._ticks >= self._rescan_tick or syncs >= self._rescan_sync:
             self._nodes_status = self._scan_nodes(syncs)
         nodes = self._nodes_status
-        return nodes if not status else (status | nodes if nodes else status)
+        if not nodes:
+            return status
+        return status | nodes if status else nodes
 
     def _scan_nodes(self, syncs: int) -> Status:
         """The nodes' and the bus's bits; sets when they must be worked out again."""
@@ -181,7 +184,7 @@ class Watch:
 
     def _check_pdos(self, syncs: int, new_tick: bool) -> Status:
         status = Status.OK
-        stale, misses, fresh = self._stale, self._misses, self._fresh
+        stale, misses, fresh = self._stale, self.misses, self._fresh
         for slot in range(len(fresh)):
             if fresh[slot]:
                 fresh[slot] = False
