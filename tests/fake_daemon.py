@@ -40,6 +40,7 @@ class FakeDaemon:
         self._loop = asyncio.new_event_loop()
         self._server: asyncio.AbstractServer | None = None
         self._writers: set[asyncio.StreamWriter] = set()
+        self._tasks: set[asyncio.Task] = set()
         self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
         self._t0 = time.monotonic()
         self.reset()
@@ -82,11 +83,17 @@ class FakeDaemon:
         for writer in list(self._writers):
             writer.close()
         self._writers.clear()
+        # each connection's task and its streamer end here, not destroyed pending with the loop
+        tasks = list(self._tasks)
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
         with contextlib.suppress(FileNotFoundError):
             self.socket_path.unlink()
 
     async def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         self._writers.add(writer)
+        self._track(asyncio.current_task())
         streamer = None
         try:
             while line := await reader.readline():
@@ -95,7 +102,9 @@ class FakeDaemon:
                 reply = self.handle(request)
                 writer.write(json.dumps(reply).encode() + b"\n")
                 if request.get("cmd") == "subscribe" and streamer is None:
-                    streamer = asyncio.create_task(self._stream(writer, request["rate_hz"]))
+                    streamer = self._track(
+                        asyncio.create_task(self._stream(writer, request["rate_hz"]))
+                    )
         except (ConnectionError, ValueError):
             pass
         finally:
@@ -103,6 +112,12 @@ class FakeDaemon:
                 streamer.cancel()
             self._writers.discard(writer)
             writer.close()
+
+    def _track(self, task: asyncio.Task) -> asyncio.Task:
+        """Kept until done, so that ``_close`` can end it."""
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+        return task
 
     async def _stream(self, writer: asyncio.StreamWriter, rate_hz: float) -> None:
         while not writer.is_closing():
