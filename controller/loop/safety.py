@@ -24,12 +24,12 @@ from typing import TYPE_CHECKING
 
 from controller.config.schema import N_CHANNELS
 from controller.ipc.protocol import FaultCode, fault_message
+from hal.base import NEVER_HELD
 
 if TYPE_CHECKING:
     from controller.config.records import RigConfig
 
 NO_FAULT = 0  # FaultCode.NONE as a plain int (IntEnum member lookup costs ~100 ns)
-SAMPLED = (0,) * N_CHANNELS  # held_reads of a read that sampled every channel
 
 
 class Supervisor:
@@ -116,7 +116,7 @@ class Supervisor:
         status: int,
         volts: Sequence[float],
         y_m: Sequence[float],
-        held: Sequence[int] = SAMPLED,
+        held: Sequence[int] = NEVER_HELD,
     ) -> bool:
         """HAL read status, sensor range / wire break, jump, hard limit. True if a new latch.
 
