@@ -71,12 +71,17 @@ def _ticks(backend: CanBackend, count: int, valve_v: np.ndarray) -> list[Status]
     return statuses
 
 
-def test_the_backend_drives_the_emulated_rig_over_python_can_s_socketcand_client(emulated):
-    config = load(emulated)
+def _open_backend(rig: Path) -> CanBackend:
+    config = load(rig)
     backend = CanBackend(config.hal.params, rig_io(config))
     backend.open()
+    backend.enable()
+    return backend
+
+
+def test_the_backend_drives_the_emulated_rig_over_python_can_s_socketcand_client(emulated):
+    backend = _open_backend(emulated)
     try:
-        backend.enable()
         volts = np.zeros(6)
         assert backend.read(volts) == Status.OK
         start = volts.copy()
@@ -143,14 +148,6 @@ def test_the_daemon_runs_on_the_can_path_against_the_emulator_and_ends_with_valv
     else:
         assert result.returncode == 1 and last.startswith("result: FAULT"), out
         assert last.endswith("valves null, exit 1")
-
-
-def _open_backend(rig: Path) -> CanBackend:
-    config = load(rig)
-    backend = CanBackend(config.hal.params, rig_io(config))
-    backend.open()
-    backend.enable()
-    return backend
 
 
 def test_an_injected_emcy_reaches_the_backend_as_a_read_fault_naming_it(tmp_path):

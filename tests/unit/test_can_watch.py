@@ -71,11 +71,16 @@ def test_the_kept_verdict_equals_a_scan_at_every_check_through_random_traffic():
     assert len({kind for _, kind, *_ in kept_events.recent()}) >= 4  # verdicts did change
 
 
-def test_a_silent_node_is_lost_on_the_check_its_heartbeat_timeout_passes():
-    kept, scanned, _, _ = _pair([True, True])
-    for watch in (kept, scanned):
+def _heard_operational(*watches: Watch) -> None:
+    for watch in watches:
         watch.heartbeat(0, bytes((co.OPERATIONAL,)))
         watch.heartbeat(1, bytes((co.OPERATIONAL,)))
+        watch._fresh[:] = [True, True]
+
+
+def test_a_silent_node_is_lost_on_the_check_its_heartbeat_timeout_passes():
+    kept, scanned, _, _ = _pair([True, True])
+    _heard_operational(kept, scanned)
     first_timeout = None
     for tick in range(1, 60):
         kept._fresh[:] = scanned._fresh[:] = [True, True]
@@ -84,13 +89,6 @@ def test_a_silent_node_is_lost_on_the_check_its_heartbeat_timeout_passes():
         if status and first_timeout is None:
             first_timeout = tick
     assert first_timeout == 51  # 50 ms allowed at 1 kHz: the 51st tick without one
-
-
-def _heard_operational(*watches: Watch) -> None:
-    for watch in watches:
-        watch.heartbeat(0, bytes((co.OPERATIONAL,)))
-        watch.heartbeat(1, bytes((co.OPERATIONAL,)))
-        watch._fresh[:] = [True, True]
 
 
 def test_an_error_frame_is_a_read_fault_at_the_next_check_only():
