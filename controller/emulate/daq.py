@@ -30,7 +30,7 @@ import os
 import signal
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -132,7 +132,12 @@ def prepare_library(params: DaqParams) -> Path:
 
 
 def run_realtime(
-    rig: EmulatedRig, period_s: float, seconds: float | None = None, catch_up: int = 0
+    rig: EmulatedRig,
+    period_s: float,
+    seconds: float | None = None,
+    catch_up: int = 0,
+    clock: Callable[[], int] = time.monotonic_ns,
+    sleep: Callable[[float], None] = time.sleep,
 ) -> tuple[int, int]:
     """Step ``rig`` once per ``period_s`` of wall-clock time; (steps, periods skipped).
 
@@ -141,9 +146,10 @@ def run_realtime(
     worth at once, which the loop's jump check rightly calls implausible); the sensors then
     look frozen for the stall instead. With substeps, making up a loop period's worth
     (``PLANT_SUBSTEPS - 1``) keeps a late wake-up of the emulator from losing plant time.
+    ``clock`` (ns) and ``sleep`` (s) are the wall clock's, or a test's.
     """
     period_ns = round(period_s * 1e9)
-    now = time.monotonic_ns
+    now = clock
     end = None if seconds is None else now() + round(seconds * 1e9)
     steps = skipped = 0
     deadline = now() + period_ns
@@ -153,7 +159,7 @@ def run_realtime(
         while not stop and (end is None or deadline < end):
             wait = deadline - now()
             if wait > 0:
-                time.sleep(wait * 1e-9)
+                sleep(wait * 1e-9)
             rig.step()
             steps += 1
             deadline += period_ns

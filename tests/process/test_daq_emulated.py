@@ -193,13 +193,8 @@ class StallingRig:
 
     def __init__(self) -> None:
         self.steps = 0
-        self.burst = 0
-        self._last = 0.0
 
     def step(self) -> None:
-        now = time.monotonic()
-        self.burst = self.burst + 1 if now - self._last < 5e-4 else 1
-        self._last = now
         self.steps += 1
         if self.steps == 10:
             time.sleep(0.025)
@@ -211,16 +206,49 @@ def test_after_a_stall_the_real_time_emulator_skips_the_missed_periods_instead_o
     assert steps + skipped <= 101
 
 
+class ManualClock:
+    """A wall clock that moves only when slept on or advanced: exact timing for the pacer."""
+
+    def __init__(self) -> None:
+        self.ns = 0
+        self.sleeps = 0
+
+    def now(self) -> int:
+        return self.ns
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps += 1
+        self.ns += round(seconds * 1e9)
+
+
+class StallOnTenth:
+    """Steps in no time, except the 10th, which takes 25 ms; records the steps between sleeps."""
+
+    def __init__(self, clock: ManualClock) -> None:
+        self.clock = clock
+        self.steps = 0
+        self.runs: dict[int, int] = {}
+
+    def step(self) -> None:
+        self.steps += 1
+        self.runs[self.clock.sleeps] = self.runs.get(self.clock.sleeps, 0) + 1
+        if self.steps == 10:
+            self.clock.ns += 25_000_000
+
+
 def test_after_a_stall_the_emulator_makes_up_only_catch_up_periods_at_once():
-    rig = StallingRig()
-    bursts = []
-    original = rig.step
+    clock = ManualClock()
+    rig = StallOnTenth(clock)
+    steps, skipped = run_realtime(rig, 0.001, 0.1, catch_up=3, clock=clock.now, sleep=clock.sleep)
+    assert max(rig.runs.values()) == 4  # the stalled step, then the three periods made up
+    assert skipped == 22  # the rest of the 25 ms
+    assert steps + skipped == 99  # every period before the end, stepped or skipped
 
-    def step() -> None:
-        original()
-        bursts.append(rig.burst)
 
-    rig.step = step  # type: ignore[method-assign]
-    _, skipped = run_realtime(rig, 0.001, seconds=0.1, catch_up=3)
-    assert 3 <= max(bursts) <= 4  # the step after the stall, then three made up
-    assert skipped >= 21  # the rest of the 25 ms
+def test_without_catch_up_the_emulator_steps_once_after_a_stall():
+    clock = ManualClock()
+    rig = StallOnTenth(clock)
+    steps, skipped = run_realtime(rig, 0.001, 0.1, clock=clock.now, sleep=clock.sleep)
+    assert max(rig.runs.values()) == 1
+    assert skipped == 25
+    assert steps + skipped == 99
