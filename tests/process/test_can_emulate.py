@@ -38,16 +38,20 @@ def _emulator(tmp_path: Path, *options: str) -> Iterator[tuple[Path, subprocess.
     """A copy of config/can-emulated.yaml on a free port, its emulator running with
     ``options``. The engage and park ramps at 0.05 m/s (2.4 s from park to home, not 6 s;
     half the valves' no-load speed, so the law still tracks them): the daemon test checks the
-    CAN path and how the run ends, not the ramp's speed."""
+    CAN path and how the run ends, not the ramp's speed. The emulator runs at SCHED_FIFO
+    where allowed, so its answers to SYNC do not wait behind the other test workers (the
+    backend, in this process, ages the TPDOs in SYNCs it sent, so its own waits never count)."""
     port = _free_port()
     rig = tmp_path / "can-emulated.yaml"
     text = EMULATED.read_text().replace("port: 29536", f"port: {port}")
     rig.write_text(text.replace("ramp_speed_m_s: 0.020", f"ramp_speed_m_s: {FAST_RAMP_M_S}"))
-    cmd = [*CLI, "emulate", "can", "--config", str(rig), *options]
+    cmd = [*CLI, "emulate", "can", "--config", str(rig), "--rt-priority", "40", *options]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
     banner = proc.stdout.readline()
+    while banner.startswith("emulate can: cannot set SCHED_FIFO"):
+        banner = proc.stdout.readline()
     assert f"socketcand on 127.0.0.1:{port}" in banner, banner
     assert "48 % nominal" in banner
     try:
@@ -177,4 +181,4 @@ def test_injected_lost_tpdos_hold_their_channels_short_of_a_timeout(tmp_path):
             backend.close()
     longest = np.max(held, axis=0)
     assert np.all(longest[4:] >= 20) and np.all(longest[:4] < 20)  # TPDO3: channels 5 and 6
-    assert not any(status & Status.TIMEOUT for status in statuses)
+    assert not any(status & Status.TIMEOUT for status in statuses), backend.errors()
