@@ -29,8 +29,7 @@ import argparse
 import os
 import signal
 import sys
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 
@@ -39,6 +38,7 @@ import numpy as np
 from controller.config.backend import rig_io
 from controller.config.load import load
 from controller.config.records import RigConfig
+from controller.loop.clock import Clock, RealClock
 from hal.base import HalError
 from hal.daq import DaqParams
 from hal.daq.emulator import BOARD_MULTI, BOARD_PCI1710, BOARD_PCI1723, CardFile, build_library
@@ -136,8 +136,7 @@ def run_realtime(
     period_s: float,
     seconds: float | None = None,
     catch_up: int = 0,
-    clock: Callable[[], int] = time.monotonic_ns,
-    sleep: Callable[[float], None] = time.sleep,
+    clock: Clock | None = None,
 ) -> tuple[int, int]:
     """Step ``rig`` once per ``period_s`` of wall-clock time; (steps, periods skipped).
 
@@ -146,10 +145,12 @@ def run_realtime(
     worth at once, which the loop's jump check rightly calls implausible); the sensors then
     look frozen for the stall instead. With substeps, making up a loop period's worth
     (``PLANT_SUBSTEPS - 1``) keeps a late wake-up of the emulator from losing plant time.
-    ``clock`` (ns) and ``sleep`` (s) are the wall clock's, or a test's.
+    ``clock``: the wall clock by default (an absolute sleep to each deadline, no spin), or a
+    test's :class:`~controller.loop.clock.SimClock`.
     """
+    clock = RealClock(spin_s=0.0) if clock is None else clock
     period_ns = round(period_s * 1e9)
-    now = clock
+    now = clock.now_ns
     end = None if seconds is None else now() + round(seconds * 1e9)
     steps = skipped = 0
     deadline = now() + period_ns
@@ -157,9 +158,7 @@ def run_realtime(
     previous = {sig: signal.signal(sig, lambda *_: stop.append(True)) for sig in STOP_SIGNALS}
     try:
         while not stop and (end is None or deadline < end):
-            wait = deadline - now()
-            if wait > 0:
-                sleep(wait * 1e-9)
+            clock.wait_until(deadline)
             rig.step()
             steps += 1
             deadline += period_ns

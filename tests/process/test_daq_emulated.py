@@ -7,6 +7,7 @@ import re
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterator
 
 import numpy as np
@@ -206,49 +207,33 @@ def test_after_a_stall_the_real_time_emulator_skips_the_missed_periods_instead_o
     assert steps + skipped <= 101
 
 
-class ManualClock:
-    """A wall clock that moves only when slept on or advanced: exact timing for the pacer."""
-
-    def __init__(self) -> None:
-        self.ns = 0
-        self.sleeps = 0
-
-    def now(self) -> int:
-        return self.ns
-
-    def sleep(self, seconds: float) -> None:
-        self.sleeps += 1
-        self.ns += round(seconds * 1e9)
-
-
 class StallOnTenth:
-    """Steps in no time, except the 10th, which takes 25 ms; records the steps between sleeps."""
+    """Steps in no time on a lockstep clock, except the 10th, which takes 25 ms; counts the
+    steps taken at each instant."""
 
-    def __init__(self, clock: ManualClock) -> None:
+    def __init__(self, clock: SimClock) -> None:
         self.clock = clock
         self.steps = 0
-        self.runs: dict[int, int] = {}
+        self.at: Counter[int] = Counter()
 
     def step(self) -> None:
         self.steps += 1
-        self.runs[self.clock.sleeps] = self.runs.get(self.clock.sleeps, 0) + 1
+        self.at[self.clock.t_ns] += 1
         if self.steps == 10:
-            self.clock.ns += 25_000_000
+            self.clock.advance(25_000_000)
 
 
 def test_after_a_stall_the_emulator_makes_up_only_catch_up_periods_at_once():
-    clock = ManualClock()
-    rig = StallOnTenth(clock)
-    steps, skipped = run_realtime(rig, 0.001, 0.1, catch_up=3, clock=clock.now, sleep=clock.sleep)
-    assert max(rig.runs.values()) == 4  # the stalled step, then the three periods made up
+    rig = StallOnTenth(SimClock())
+    steps, skipped = run_realtime(rig, 0.001, 0.1, catch_up=3, clock=rig.clock)
+    assert max(rig.at.values()) == 3  # at the instant the stall ends
     assert skipped == 22  # the rest of the 25 ms
     assert steps + skipped == 99  # every period before the end, stepped or skipped
 
 
 def test_without_catch_up_the_emulator_steps_once_after_a_stall():
-    clock = ManualClock()
-    rig = StallOnTenth(clock)
-    steps, skipped = run_realtime(rig, 0.001, 0.1, clock=clock.now, sleep=clock.sleep)
-    assert max(rig.runs.values()) == 1
+    rig = StallOnTenth(SimClock())
+    steps, skipped = run_realtime(rig, 0.001, 0.1, clock=rig.clock)
+    assert max(rig.at.values()) == 1
     assert skipped == 25
     assert steps + skipped == 99
