@@ -70,9 +70,9 @@ class Supervisor:
         self._span = [0] * N_CHANNELS
         """Per channel, the periods since its last new sample, up to the previous read."""
         self._sample_periods = [1] * N_CHANNELS
+        """Per channel, ``periods_since_read`` of the read that brought its last sample."""
         self._grace = [0] * N_CHANNELS
         """Per leg, ticks its tracking stays unjudged after a held reading (check_tracking)."""
-        """Per channel, ``periods_since_read`` of the read that brought its last sample."""
         s = config.safety
         period = config.loop.period_s
         self._hp = math.exp(-2.0 * math.pi * s.oscillation_band_hz * period)
