@@ -6,7 +6,10 @@ a_n = R·a'_n + r, l_n = a_n − b_n, leg output p_n = |l_n| − l_n0 (m, positi
 The per-tick functions work on plain floats and write into caller-owned sequences: for six
 legs that is about three times faster than numpy, whose per-call overhead outweighs the maths
 (measured by ``stewartd bench kinematics``). :func:`leg_outputs_batch` is the numpy form for
-whole sampled trajectories.
+whole sampled trajectories. :meth:`Kinematics.leg_outputs_into`, the loop's inverse
+kinematics every tick, runs kinematics.c when gcc can build it (:mod:`hal.native`), the same
+statements in C with bit-identical results (tests/unit/test_kinematics_kernel.py); the
+Python form stays the reference and the fallback.
 
 Here in ``hal``, below the controller, because the simulated rig moves its platform with the
 same maths the controller's inverse kinematics uses (:mod:`hal.sim.platform`).
@@ -19,14 +22,27 @@ k-th elementary rotation expressed in the base frame.
 
 from __future__ import annotations
 
+import functools
 import math
+import struct
 from collections.abc import MutableSequence, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 from typing import Protocol
 
 import numpy as np
 
+from hal import native
 from hal.schema import N_CHANNELS
+
+SOURCE = Path(__file__).with_name("kinematics.c")
+
+
+@functools.cache
+def load_kernel(cc: str = "gcc") -> ModuleType | None:
+    """kinematics.c built on first use (:func:`hal.native.build_module`); None without gcc."""
+    return native.build_module(SOURCE, "kinematics_kernel", cc)
 
 
 class HomePose(Protocol):
@@ -78,7 +94,7 @@ class ForwardResult:
 class Kinematics:
     """Inverse and forward kinematics of one rig geometry; all set-up done here, once."""
 
-    def __init__(self, geometry: Geometry) -> None:
+    def __init__(self, geometry: Geometry, *, compiled: bool = True) -> None:
         self.base = tuple(tuple(map(float, b)) for b in geometry.base_joints_m)
         self.platform = tuple(tuple(map(float, a)) for a in geometry.platform_joints_m)
         self.mid_length = tuple(map(float, geometry.mid_stroke_length_m))
@@ -94,6 +110,15 @@ class Kinematics:
         self._rot_np = np.empty((3, 3))
         self._legs_np = np.empty((N_CHANNELS, 3))
         self._len_np = np.empty(N_CHANNELS)
+        kernel = load_kernel() if compiled else None
+        self.compiled = kernel is not None
+        """leg_outputs_into runs kinematics.c (False: the Python statements below)."""
+        if kernel is not None:
+            rows = (a + b + (m,) for a, b, m in zip(self.platform, self.base, self.mid_length,
+                                                   strict=True))  # fmt: skip
+            self._geometry = struct.pack("42d", *(v for row in rows for v in row))
+            self._leg_outputs = kernel.leg_outputs
+            self.leg_outputs_into = self._compiled_leg_outputs  # type: ignore[method-assign]
 
     # ---- inverse kinematics -------------------------------------------------------------
 
@@ -108,6 +133,10 @@ class Kinematics:
             ly = r10 * ax + r11 * ay + r12 * az + y - by
             lz = r20 * ax + r21 * ay + r22 * az + z - bz
             out[n] = math.sqrt(lx * lx + ly * ly + lz * lz) - mid[n]
+
+    def _compiled_leg_outputs(self, pose: Sequence[float], out: MutableSequence[float]) -> None:
+        """:meth:`leg_outputs_into` by kinematics.c (bit-identical). Real-time safe."""
+        self._leg_outputs(self._geometry, pose, out)
 
     def leg_outputs_np_into(self, pose: Sequence[float], out: np.ndarray) -> None:
         """The same as :meth:`leg_outputs_into`, vectorised over the legs with numpy.
