@@ -299,6 +299,7 @@ class Companion:
         finally:
             self.supervisor.reap()
         self._drain()
+        self.view.flush_overruns()
         if code == EXIT_OK and self.view.latched:  # e.g. a second signal's ESTOP while parking
             code = EXIT_FAULT
         self.log.info("exit", code=code, **self._stats_fields())

@@ -22,7 +22,16 @@ from controller.ipc.protocol import (
 )
 from controller.rig.motions import MOTION_NAMES
 
-__all__ = ["COMMAND_SOURCES", "enum_name", "event_record", "log_command", "motion_name"]
+__all__ = [
+    "COMMAND_SOURCES",
+    "OVERRUN_WINDOW_S",
+    "OverrunTally",
+    "Record",
+    "enum_name",
+    "event_record",
+    "log_command",
+    "motion_name",
+]
 
 # The run plan, a stop signal, the operator socket, a restart of the loop for new gains.
 COMMAND_SOURCES = ("run", "signal", "socket", "set_gains")
@@ -90,6 +99,73 @@ def event_record(code: int, a: int, b: int, value: float) -> Record:
     if make is None:
         return "warning", "event", {"code": code, "a": a, "b": b, "value": value}
     return make(a, b, value)
+
+
+OVERRUN_WINDOW_S = 1.0
+"""A burst of overruns is logged as one record per this much loop time (seconds)."""
+
+
+class OverrunTally:
+    """The loop's OVERRUN events (one per late tick) as at most one log record a second.
+
+    The first overrun after a quiet second is logged at once (``count`` 1), so a stall shows
+    when it happens; the ones after it in the next ``window_s`` of loop time are one record
+    at the window's end: ``count`` overruns, ``misses`` deadlines skipped in all, the worst
+    ``skipped`` and ``late_s``, the longest run of ``consecutive`` late ticks, ``from_tick``.
+    A starved loop overran every tick, and one record each flooded the journal and the
+    console (hundreds a second). Windows are counted in ticks, so lockstep runs tally alike.
+    """
+
+    def __init__(self, period_s: float, window_s: float = OVERRUN_WINDOW_S) -> None:
+        self.window_ticks = max(1, round(window_s / period_s))
+        self.window_s = window_s
+        self._until: int | None = None  # the open window ends at this tick
+        self._last_tick: int | None = None
+        self._clear()
+
+    def _clear(self) -> None:
+        self.count = self.misses = self.skipped = self.consecutive = 0
+        self.late_s, self.from_tick, self.to_tick = 0.0, 0, 0
+
+    def add(self, tick: int, consecutive: int, skipped: int, late_s: float) -> list[Record]:
+        """The records to log for one OVERRUN event at ``tick``, oldest first (often none)."""
+        out = self.due(tick)
+        last, self._last_tick = self._last_tick, tick
+        if self._until is None:
+            self._until = tick + self.window_ticks
+            quiet = last is None or not 0 <= tick - last < self.window_ticks
+            if quiet:
+                fields = {"tick": tick, "count": 1, "consecutive": consecutive,
+                          "skipped": skipped, "misses": skipped, "late_s": late_s}  # fmt: skip
+                return [*out, ("warning", "overrun", fields)]
+        if not self.count:
+            self.from_tick = tick
+        self.count += 1
+        self.misses += skipped
+        self.skipped = max(self.skipped, skipped)
+        self.consecutive = max(self.consecutive, consecutive)
+        self.late_s = max(self.late_s, late_s)
+        self.to_tick = tick
+        return out
+
+    def due(self, tick: int) -> list[Record]:
+        """The window's record if the loop is at ``tick`` past its end, or a window back (a
+        new loop process counts from 0). The published tick may be one behind the events'."""
+        if self._until is None or self._until - 2 * self.window_ticks <= tick < self._until:
+            return []
+        return self.flush()
+
+    def flush(self) -> list[Record]:
+        """Close the window now (before another event, at exit): its record, if it counted."""
+        self._until = None
+        if not self.count:
+            return []
+        fields = {"count": self.count, "consecutive": self.consecutive, "skipped": self.skipped,
+                  "misses": self.misses, "late_s": self.late_s, "from_tick": self.from_tick,
+                  "window_s": self.window_s}  # fmt: skip
+        record = ("warning", "overrun", {"tick": self.to_tick, **fields})
+        self._clear()
+        return [record]
 
 
 def log_command(log: Any, command: int, arg: float = 0.0, *, source: str, **fields: Any) -> None:

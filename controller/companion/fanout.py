@@ -169,6 +169,7 @@ class Fanout:
         bias = False
         for event in events:
             bias = view.on_event(*event) or bias
+        view.flush_overruns(shared.tick())  # a burst's record once its second has passed
         if bias:
             self.publish_status()
         rows = shared.drain_telemetry()

@@ -13,7 +13,7 @@ import math
 import time
 from typing import TYPE_CHECKING, Any
 
-from controller.companion.events import enum_name, event_record, motion_name
+from controller.companion.events import OverrunTally, Record, enum_name, event_record, motion_name
 from controller.ipc.protocol import (
     BUFFER_MOTION,
     COL_TICK,
@@ -57,6 +57,7 @@ class LoopView:
         self.engaged_at: float | None = None
         self.diagnostics: dict[int, float] = {}  # leg → mean valve command while holding (V)
         self.warnings: list[str] = []
+        self.overruns = OverrunTally(period_s)
 
     def on_state(self, state: int, fault: int) -> None:
         if state == LoopState.ENGAGED and self.state != LoopState.ENGAGED:
@@ -81,7 +82,14 @@ class LoopView:
         return (float(row[COL_TICK]) - self.motion[1]) * self.period_s
 
     def on_event(self, tick: int, code: int, a: int, b: int, value: float) -> bool:
-        """One event from the loop: logged, and the view updated; True if a VALVE_BIAS."""
+        """One event from the loop: logged, and the view updated; True if a VALVE_BIAS.
+
+        Overruns are tallied (:class:`OverrunTally`); any other event logs the tally first,
+        so the records stay in the loop's order."""
+        if code == EventCode.OVERRUN:
+            self._log(self.overruns.add(tick, a, b, value))
+            return False
+        self.flush_overruns()
         detail, motion = None, self.motion
         if code == EventCode.VALVE_BIAS:
             if b:
@@ -115,6 +123,16 @@ class LoopView:
             fields["motion"] = motion[0]  # a file motion by its file name, not BUFFER_MOTION
         getattr(self.log, level)(name, tick=tick, **fields)
         return code == EventCode.VALVE_BIAS
+
+    def flush_overruns(self, heartbeat: int | None = None) -> None:
+        """Log the overruns tallied so far: at once, or (``heartbeat``: the loop's tick) only
+        once their window has passed."""
+        tally = self.overruns
+        self._log(tally.flush() if heartbeat is None else tally.due(heartbeat))
+
+    def _log(self, records: list[Record]) -> None:
+        for level, name, fields in records:
+            getattr(self.log, level)(name, **fields)
 
     def _on_fault(self, tick: int, code: int, leg: int, value: float) -> str | None:
         self.latched = True
