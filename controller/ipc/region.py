@@ -98,6 +98,11 @@ MESSAGE_BYTES = 16384
     H_ESTOP,
 ) = range(28)
 HEADER_WORDS = 32
+# The e-stop socket's words (controller.companion.estop_listener): the last two header words,
+# each with one writer: the listener bumps H_ESTOP_SOCKET, the loop copies it to
+# H_ESTOP_TAKEN when it latches. They outlive a loop (a set_gains restart): a request made
+# while no loop ran differs from the last one taken, so the next loop latches it at once.
+H_ESTOP_SOCKET, H_ESTOP_TAKEN = HEADER_WORDS - 2, HEADER_WORDS - 1
 SETPOINT_WORDS = 8
 FLAG_STARTED, FLAG_REALTIME, FLAG_LOCKSTEP, FLAG_EXITED = 1, 2, 4, 8
 NO_EXIT = -(2**31)
@@ -453,13 +458,16 @@ class Shared:
     def take_estop(self) -> bool:
         """True once for each e-stop request word change since the last call. RT safe.
 
-        The e-stop's own word (:mod:`controller.companion.estop`), read every tick before
-        the command ring: no queue that can be full, nothing else shares it.
+        The e-stop's own words, read every tick before the command ring: the companion's
+        (:mod:`controller.companion.estop`) and the e-stop socket's (``H_ESTOP_SOCKET``,
+        :mod:`controller.companion.estop_listener`); no queue that can be full.
         """
-        word = self._hdr[H_ESTOP]
-        if word == self._estop_seen:
+        hdr = self._hdr
+        word, asked = hdr[H_ESTOP], hdr[H_ESTOP_SOCKET]
+        if word == self._estop_seen and asked == hdr[H_ESTOP_TAKEN]:
             return False
         self._estop_seen = word
+        hdr[H_ESTOP_TAKEN] = asked
         return True
 
     def trajectory_begin(self, start: int, out: MutableSequence[float]) -> int:

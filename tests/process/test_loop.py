@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import mmap
 import multiprocessing
 import time
 import tracemalloc
@@ -37,7 +38,7 @@ from controller.ipc.protocol import (
     Reject,
     SetpointMode,
 )
-from controller.ipc.region import Shared
+from controller.ipc.region import H_ESTOP_SOCKET, Shared
 from controller.loop.clock import RealClock, SimClock
 from controller.loop.cycle import ADAPT_EVERY, Loop
 from controller.loop.process import loop_process_main
@@ -335,6 +336,18 @@ def test_an_operator_estop_nulls_the_valves_in_the_same_tick(make_loop):
     loop = make_loop()
     _play(loop, SINE, 1.0)
     loop.request(Command.ESTOP)
+    loop.run(max_ticks=1)
+    _assert_null_and_latched(loop, FaultCode.ESTOP)
+
+
+def test_an_estop_socket_request_nulls_the_valves_in_the_same_tick(make_loop):
+    """The e-stop socket's listener writes its own header word, not the command ring."""
+    loop = make_loop()
+    _play(loop, SINE, 1.0)
+    with open(loop.shared.name, "r+b") as f, mmap.mmap(f.fileno(), mmap.PAGESIZE) as m:
+        hdr = memoryview(m).cast("q")
+        hdr[H_ESTOP_SOCKET] += 1
+        hdr.release()
     loop.run(max_ticks=1)
     _assert_null_and_latched(loop, FaultCode.ESTOP)
 

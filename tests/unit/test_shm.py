@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import array
+import mmap
 import multiprocessing
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
 
+from controller.ipc import region
 from controller.ipc.protocol import (
     COL_ADAPT,
     COL_TICK,
@@ -21,7 +23,7 @@ from controller.ipc.protocol import (
     LoopState,
     fault_message,
 )
-from controller.ipc.region import CMD_SLOTS, H_SP_SEQ, HAL_SLOTS, Shared
+from controller.ipc.region import CMD_SLOTS, H_ESTOP_SOCKET, H_SP_SEQ, HAL_SLOTS, Shared
 
 
 @pytest.fixture
@@ -271,3 +273,45 @@ def test_the_region_size_in_docs_operating_is_the_size_the_daemon_allocates():
     assert int(said[1]) == round(layout["end"] / 2**20) and int(said[2]) == N_COLUMNS
     ring = re.search(r"telemetry ring is ([\d.]+) MiB", text)
     assert float(ring[1]) == round((layout["stats"] - layout["tel"]) / 2**20, 1)
+
+
+def _bump_estop_socket_word(name: str) -> None:
+    """What the e-stop socket's listener does: its own mapping of the header, one word +1."""
+    with open(name, "r+b") as f, mmap.mmap(f.fileno(), mmap.PAGESIZE) as m:
+        hdr = memoryview(m).cast("q")
+        hdr[H_ESTOP_SOCKET] += 1
+        hdr.release()
+
+
+def test_an_estop_socket_request_is_taken_once_by_the_loop(pair):
+    loop, _ = pair
+    assert not loop.take_estop()
+    _bump_estop_socket_word(loop.name)
+    assert loop.take_estop()
+    assert not loop.take_estop()
+
+
+def test_an_estop_socket_request_made_while_no_loop_ran_is_taken_by_the_next_loop(pair):
+    """A set_gains restart: the request lands between two loops; the new one latches it at
+    its first tick, and a request the old loop took is not taken again."""
+    old, companion = pair
+    _bump_estop_socket_word(old.name)
+    assert old.take_estop()
+    _bump_estop_socket_word(old.name)  # no loop ticks now
+    new = Shared.attach(companion.name)
+    try:
+        assert new.take_estop()
+        assert not new.take_estop()
+        again = Shared.attach(companion.name)
+        assert not again.take_estop()
+        again.close()
+    finally:
+        new.close()
+
+
+def test_the_header_words_are_distinct_and_inside_the_header():
+    """Two changes that each add a header word must not silently share one."""
+    words = {name: value for name, value in vars(region).items()
+             if name.startswith("H_") and isinstance(value, int)}  # fmt: skip
+    assert len(set(words.values())) == len(words), words
+    assert max(words.values()) < region.HEADER_WORDS
