@@ -45,6 +45,7 @@ BENCHES = {
     "plant": "controller.bench.plant",
     "paper": "controller.bench.paper",
     "robustness": "controller.bench.robustness",
+    "soak": "controller.bench.soak",
     "timing": "controller.bench.timing",
     "stream": "controller.bench.stream",
     "backends": "controller.bench.backends",

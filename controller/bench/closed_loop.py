@@ -16,7 +16,8 @@ from __future__ import annotations
 import gc
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,6 +52,7 @@ __all__ = [
     "motion_reference",
     "run",
     "step_metrics",
+    "stream",
     "with_gains",
 ]
 
@@ -154,9 +156,69 @@ def run(
     before the first traced tick, to schedule faults of ``sim.faults``, a fault at trace time
     t going at ``at_s = t0_s + t``. Raises :class:`HarnessError` if the loop does not engage.
     """
+    with _playing(
+        config,
+        reference,
+        seconds,
+        start_m=start_m,
+        force_n=force_n,
+        force_from_s=force_from_s,
+        backend=backend,
+        schedule=schedule,
+    ) as (loop, sim):
+        return _traced(loop, sim, round(seconds / config.loop.period_s))
+
+
+def stream(
+    config: RigConfig,
+    reference: Reference | Motion,
+    seconds: float,
+    on_rows: Callable[[np.ndarray], None],
+    *,
+    backend: SimBackend | None = None,
+    schedule: Schedule | None = None,
+) -> tuple[str, float]:
+    """:func:`run` for runs too long to keep every tick (a soak of minutes): ``on_rows(rows)``
+    gets each chunk of the loop's telemetry rows (``TELEMETRY_COLUMNS``, time from the trace's
+    start) as it comes and nothing is kept. The run ends with the chunk in which the supervisor
+    latched a fault. Returns that fault (description, "" if none) and its trace time (s, nan
+    if none)."""
+    ticks = round(seconds / config.loop.period_s)
+    with _playing(config, reference, seconds, backend=backend, schedule=schedule) as (loop, _):
+        done, t0, fault, fault_at = 0, 0.0, "", math.nan
+        while done < ticks:
+            loop.run(max_ticks=min(CHUNK_TICKS, ticks - done))
+            rows = loop.telemetry()
+            if len(rows) == 0:
+                raise HarnessError(f"the loop stopped after {done} of {ticks} ticks")
+            if done == 0:
+                t0 = float(rows[0, COL_T])
+            rows[:, COL_T] -= t0
+            latched = np.nonzero(rows[:, COL_FAULT])[0]
+            if not fault and len(latched):
+                fault, fault_at = loop.supervisor.describe(), float(rows[latched[0], COL_T])
+            on_rows(rows)
+            done += len(rows)
+            if fault:
+                break
+        return fault, fault_at
+
+
+@contextmanager
+def _playing(
+    config: RigConfig,
+    reference: Reference | Motion,
+    seconds: float,
+    *,
+    start_m: float = 0.0,
+    force_n: float = 0.0,
+    force_from_s: float = 0.0,
+    backend: SimBackend | None = None,
+    schedule: Schedule | None = None,
+) -> Iterator[tuple[Loop, SimBackend]]:
+    """The loop engaged at home with ``reference``'s PLAY queued (:func:`run`'s arguments)."""
     period = config.loop.period_s
-    ticks = round(seconds / period)
-    if ticks < 1:
+    if round(seconds / period) < 1:
         raise ValueError(f"a run is at least one tick ({period:g} s), not {seconds:g} s")
     sim = backend or SimBackend(config.hal.params, rig_io(config))
     motion = _as_motion(reference, seconds + 2.0 * period)
@@ -172,7 +234,7 @@ def run(
             schedule(sim, t0_s)
         loop.telemetry()
         loop.request(Command.PLAY, 0)
-        return _traced(loop, sim, ticks)
+        yield loop, sim
     finally:
         loop.close()
 

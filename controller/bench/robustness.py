@@ -22,12 +22,21 @@ Deterministic, so the floors are correctness checks, not timings. Rows:
 - adaptation: valve gain ×0.6 from mid-motion (30 mm / 0.25 Hz sine), |y − y_m| 2 s later;
   random feasible pose motion with noise (``--minutes``), every adaptive parameter in its
   bounds;
+- grid (issue 28, ``--no-grid`` skips it): valve bandwidth 16, 20, 25, 40 Hz × 1–3 ticks of
+  delay, each cell steps, the 50 mm sine and the demo: nothing may latch (a sustained
+  oscillation latches ``OSCILLATION``); its max |y − r| is printed beside it;
 - platform (our floor, not the issue's): the demo motion (heave, roll and yaw through the
   IK) and then 3 s at home. Yaw and sway barely change the nearly upright legs' strokes, so
   the legs hold them only through large forces on their leaky oil columns: seen from a leg,
   a slow extra pole (Kc/Ap² times the platform's inertia in that mode, 3–11 rad/s) that a
   fast adaptation can drive into a growing oscillation after the motion. Max |y − r| during
   the demo; holding, the valve ripple and max |y − y_m| over the last second.
+
+A sine the load-aware motion check (:func:`controller.rig.feasibility.check_motion`, with the
+row's payload and its weakest valve) refuses on a row's rig is reported "n/a" with the refusal:
+infeasible, neither passed nor failed, and not counted among the floors met.
+
+The demo soaks of every row are ``stewartd bench soak`` (:mod:`controller.bench.soak`).
 
 Every run goes through the daemon's own loop (:func:`controller.bench.closed_loop.run`): a
 run in which the supervisor latched a fault adds a failing "latched ..." check to its row.
@@ -50,6 +59,7 @@ from controller.config.load import load
 from controller.config.records import ConfigError, RigConfig
 from controller.law.fuzzy_mrac.params import adaptive_bounds
 from controller.law.registry import law_names
+from controller.rig.feasibility import check_motion
 from controller.rig.motions import Motion, make_motion
 from hal.schema import N_CHANNELS
 from hal.sim import SimBackend
@@ -83,14 +93,18 @@ class Check:
     value: float
     limit: float
     unit: str
+    infeasible: str = ""
+    """Why the rig cannot do what this check asks (the load-aware motion check's first
+    refusal), or "": an infeasible check is reported, neither passed nor failed."""
 
     @property
     def ok(self) -> bool:
-        return bool(self.value < self.limit)
+        return bool(self.infeasible or self.value < self.limit)
 
     def line(self) -> str:
-        mark = "ok  " if self.ok else "FAIL"
-        return f"    {mark} {self.name:<34} {self.value:10.4f} {self.unit:<4} (< {self.limit:g})"
+        mark = "n/a " if self.infeasible else ("ok  " if self.ok else "FAIL")
+        text = f"    {mark} {self.name:<34} {self.value:10.4f} {self.unit:<4} (< {self.limit:g})"
+        return f"{text}  infeasible: {self.infeasible}" if self.infeasible else text
 
 
 def latched(row: str, trace: cl.Trace) -> list[Check]:
@@ -233,7 +247,8 @@ def _lsb_m(config: RigConfig) -> float:
 
 def sine_checks(config: RigConfig, setup: cl.Schedule | None, row: str, amplitude_m: float,
                 limit_mm: float) -> list[Check]:  # fmt: skip
-    """Sine on all six legs at 0.25 Hz: max |y − r| (the floor) and |y − y_m| after 1 s."""
+    """Sine on all six legs at 0.25 Hz: max |y − r| (the floor) and |y − y_m| after 1 s; the
+    floor is reported infeasible if the load-aware motion check refuses the sine on this rig."""
     trace = cl.run(config, sine(amplitude_m), 5.0, schedule=setup)
     keep = trace.t_s >= 1.0
     ref = float(np.abs(trace.y_m[keep] - trace.r_m[keep]).max()) * 1e3
@@ -241,9 +256,18 @@ def sine_checks(config: RigConfig, setup: cl.Schedule | None, row: str, amplitud
     name = f"sine {amplitude_m * 1e3:g} mm max |y − r|"
     return [
         *latched(row, trace),
-        Check(row, name, ref, limit_mm, "mm"),
+        Check(row, name, ref, limit_mm, "mm", infeasible_reason(config, sine(amplitude_m), 5.0)),
         Check(row, "  (beside it: max |y − y_m|)", model, math.inf, "mm"),
     ]
+
+
+def infeasible_reason(config: RigConfig, reference: cl.Reference, seconds: float) -> str:
+    """The load-aware motion check's first refusal of the leg ``reference`` on ``config``
+    (its stroke, speed and load limits, the payload and valves of ``hal.sim``), or ""."""
+    result = check_motion(config, Motion("row", "legs", seconds, "the row's motion", reference))
+    if result.ok:
+        return ""
+    return result.report().split("\n")[1].strip()
 
 
 def load_checks(config: RigConfig) -> list[Check]:
@@ -374,9 +398,60 @@ def random_motion_bounds(config: RigConfig, seconds: float) -> tuple[Check, cl.T
     return check, trace
 
 
+GRID_HZ = (16.0, 20.0, 25.0, 40.0)
+GRID_DELAYS = (1, 2, 3)
+GRID_STEPS_M = (0.0, -0.01, 0.0, 0.01, 0.0)
+GRID_STEP_S = 1.5
+GRID_SINE_S = 4.0
+
+
+def grid_cell(config: RigConfig, bandwidth_hz: float, delay_ticks: int) -> RigConfig:
+    """``config`` with the simulated valve's bandwidth and the transport delay replaced."""
+    return _sim(_cylinder(config, valve_bandwidth_hz=bandwidth_hz), delay_ticks=delay_ticks)
+
+
+def grid_reference(t_s: float, out: list[float]) -> None:
+    """Every leg: setpoints 0, −10, 0, +10, 0 mm for 1.5 s each, then the 50 mm / 0.25 Hz
+    sine."""
+    k = int(t_s // GRID_STEP_S)
+    if k < len(GRID_STEPS_M):
+        value = GRID_STEPS_M[k]
+    else:
+        since = t_s - GRID_STEP_S * len(GRID_STEPS_M)
+        value = PERTURBATION_SINE_M * math.sin(0.5 * math.pi * since)
+    for n in range(N_CHANNELS):
+        out[n] = value
+
+
+GRID_CELLS = tuple((hz, ticks) for hz in GRID_HZ for ticks in GRID_DELAYS)
+
+
+def grid_checks(config: RigConfig,
+                cells: tuple[tuple[float, int], ...] = GRID_CELLS) -> list[Check]:  # fmt: skip
+    """Issue 28's grid: valve bandwidth 16, 20, 25, 40 Hz × 1–3 ticks of delay, each cell the
+    steps and the sine of :func:`grid_reference`, then the demo, in the lockstep loop with the
+    supervisor on: no cell may latch (a sustained oscillation latches ``OSCILLATION``).
+    ``tools/loop_margins.py --grid`` prints the same cells' linearised margins."""
+    out = []
+    steps_s = GRID_STEP_S * len(GRID_STEPS_M) + GRID_SINE_S
+    demo = make_motion("demo", config)
+    for hz, ticks in cells:
+        cell = grid_cell(config, hz, ticks)
+        row = f"grid {hz:g} Hz, {ticks} tick(s)"
+        worst = 0.0
+        for reference, seconds in ((grid_reference, steps_s), (demo, demo.duration_s)):
+            trace = cl.run(cell, reference, seconds)
+            out += latched(row, trace)
+            late = trace.t_s >= 1.0
+            worst = max(worst, float(np.abs(trace.y_m[late] - trace.r_m[late]).max()))
+        out.append(Check(row, "steps, sine, demo: max |y − r|", worst * 1e3, math.inf, "mm"))
+    return out
+
+
 def matrix(config: RigConfig, law: str, *, rows: tuple[str, ...] | None = None,
-           minutes: float = 0.5) -> list[Check]:  # fmt: skip
-    """Every check of §3 for ``law`` on ``config`` (``rows``: only these robustness rows)."""
+           minutes: float = 0.5, grid: bool = False) -> list[Check]:  # fmt: skip
+    """Every check of §3 for ``law`` on ``config`` (``rows``: only these robustness rows;
+    ``grid``: and issue 28's valve × delay grid, :func:`grid_checks`)."""
     c = cl.with_gains(config, law)
     checks = step_checks(c, None, "nominal", True)
     checks += sine_checks(c, None, "nominal", 0.05, 1.0)
@@ -396,6 +471,8 @@ def matrix(config: RigConfig, law: str, *, rows: tuple[str, ...] | None = None,
     checks.append(adaptation_recovery(c))
     if law == "fuzzy_mrac" and minutes > 0:
         checks.append(random_motion_bounds(c, minutes * 60.0)[0])
+    if law == "fuzzy_mrac" and grid:
+        checks += grid_checks(c)
     return checks
 
 
@@ -409,7 +486,10 @@ def report(law: str, checks: list[Check]) -> str:
         lines.append(check.line().replace("(< inf)", "").replace("ok   ", "     ", 1)
                      if math.isinf(check.limit) else check.line())  # fmt: skip
     failed = [c for c in checks if not c.ok]
-    lines.append(f"  {len(checks) - len(failed)} of {len(checks)} floors met")
+    infeasible = sum(1 for c in checks if c.infeasible)
+    judged = len(checks) - infeasible
+    tail = f"; {infeasible} infeasible on their rig, not judged" if infeasible else ""
+    lines.append(f"  {judged - len(failed)} of {judged} floors met{tail}")
     return "\n".join(lines)
 
 
@@ -419,6 +499,8 @@ def run(config_path: str, argv: list[str]) -> int:
     parser.add_argument("--quick", action="store_true", help="fuzzy_mrac only")
     parser.add_argument("--minutes", type=float, default=10.0,
                         help="simulated minutes of random motion (fuzzy_mrac)")  # fmt: skip
+    parser.add_argument("--no-grid", action="store_true",
+                        help="skip the valve × delay grid (fuzzy_mrac; 12 cells)")  # fmt: skip
     args = parser.parse_args(argv)
     try:
         config = load(config_path)
@@ -431,7 +513,8 @@ def run(config_path: str, argv: list[str]) -> int:
     print(f"robustness floors (issue 9 §3), lockstep, coupled, worst leg, {config.source}:")
     code = 0
     for law in LAWS[:1] if args.quick else LAWS:
-        checks = matrix(config, law, minutes=args.minutes if law == "fuzzy_mrac" else 0.0)
+        checks = matrix(config, law, minutes=args.minutes if law == "fuzzy_mrac" else 0.0,
+                        grid=not args.no_grid)  # fmt: skip
         print(report(law, checks), flush=True)
         if law == "fuzzy_mrac" and not all(c.ok for c in checks):
             code = 1

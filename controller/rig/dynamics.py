@@ -71,11 +71,12 @@ class LoadModel:
             return cls(valve_limit_v=limit)
         friction = getattr(sim, "friction_n", None)
         fc = max(friction) if friction is not None else cyl.coulomb_friction_n
+        weakest = min(getattr(sim, "valve_gain", None) or (1.0,))  # the slowest leg's valve
         return cls(
             mass_kg=plat.mass_kg, com_m=tuple(plat.com_m), inertia_kg_m2=tuple(plat.inertia_kg_m2),
             gravity_m_s2=plat.gravity_m_s2, a1_m2=cyl.ap_extend_m2, a2_m2=cyl.ap_retract_m2,
-            ku_m3_per_v_s=cyl.ku_m3_per_v_s, supply_pa=hyd.supply_pa, tank_pa=hyd.tank_pa,
-            relief_pa=hyd.relief_pa, laminar_pa=hyd.laminar_pa,
+            ku_m3_per_v_s=cyl.ku_m3_per_v_s * weakest, supply_pa=hyd.supply_pa,
+            tank_pa=hyd.tank_pa, relief_pa=hyd.relief_pa, laminar_pa=hyd.laminar_pa,
             damping_n_s_per_m=cyl.damping_n_s_per_m, coulomb_friction_n=float(fc),
             coulomb_velocity_m_s=cyl.coulomb_velocity_m_s,
             valve_limit_v=min(limit, cyl.input_limit_v),

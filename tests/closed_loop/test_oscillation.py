@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from controller.bench import closed_loop as cl
-from controller.bench.robustness import sine, variants
+from controller.bench.robustness import GRID_CELLS, grid_checks, sine, variants
 from controller.config.backend import make_backend
 from controller.config.load import load
 from controller.ipc.protocol import Command, FaultCode, LoopState, SetpointMode
@@ -86,3 +86,18 @@ def test_holding_on_a_robustness_row_latches_nothing_short(row: str) -> None:
 @pytest.mark.parametrize("row", list(variants(CONFIG)))
 def test_holding_a_minute_on_a_robustness_row_latches_nothing(row: str) -> None:
     _hold(row, 60.0)
+
+
+def _grid(cells) -> None:
+    failed = [c.line() for c in grid_checks(cl.with_gains(CONFIG, "fuzzy_mrac"), cells) if not c.ok]
+    assert failed == []
+
+
+def test_the_grids_slowest_cell_steps_sine_and_demo_latch_nothing() -> None:
+    _grid(((16.0, 3),))
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SOAK, reason="12 cells of 21.5 s: STEWARTD_SOAK=1 (short form above)")
+def test_no_cell_of_the_valve_and_delay_grid_latches() -> None:
+    _grid(GRID_CELLS)

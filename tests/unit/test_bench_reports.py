@@ -6,7 +6,7 @@ from dataclasses import replace
 
 import pytest
 
-from controller.bench import backend_realtime, paper, timing
+from controller.bench import backend_realtime, paper, robustness, timing
 from hal.schema import CrossFieldError
 
 STEP = next(s for s in paper.SCENARIOS if s.name == "step_up_10mm")
@@ -108,3 +108,13 @@ def test_the_tick_and_the_law_are_judged_as_ratios_to_the_compiled_fis_of_the_sa
     assert tick[1] and law[1] and "5.00x" in tick[0] and "2.00x" in law[0]
     (tick, law) = timing.ratio_floors(_stages(51.0, 21.0), 10.0)
     assert not tick[1] and not law[1]
+
+
+def test_an_infeasible_robustness_check_is_reported_and_not_counted_as_met() -> None:
+    checks = [
+        robustness.Check("row", "sine", 3.0, 1.0, "mm", infeasible="leg 3: too fast"),
+        robustness.Check("row", "step", 0.5, 1.0, "%"),
+    ]
+    text = robustness.report("fuzzy_mrac", checks)
+    assert "n/a " in text and "infeasible: leg 3: too fast" in text
+    assert "1 of 1 floors met; 1 infeasible on their rig, not judged" in text

@@ -186,3 +186,18 @@ def test_a_streamed_reference_the_valves_cannot_carry_is_refused_by_the_load_che
     reasons = _stream(heavy, 0.08)
     assert reasons and reasons[0].startswith("load: leg ")
     assert "V of valve opening" in reasons[0]
+
+
+def with_valve_gains(config, gains: tuple[float, ...]):
+    """``config`` with the simulated legs' valve gains (``hal.sim.valve_gain``) ``gains``."""
+    params = replace(config.hal.params, valve_gain=gains)
+    return replace(config, hal=replace(config.hal, params=params))
+
+
+def test_the_load_check_judges_a_motion_by_the_weakest_legs_valve() -> None:
+    config = load("config/sim-docking.yaml")
+    motion = make_motion("sine_50mm_0.25hz", config)
+    assert check_motion(config, motion).ok
+    weak = with_valve_gains(config, (1.0, 1.0, 0.6, 1.0, 1.0, 1.0))
+    result = check_motion(weak, motion)
+    assert not result.ok and "V of valve opening" in result.report()
