@@ -178,11 +178,12 @@ def test_real_time_calls_keep_no_memory(rig):
             rig.backend.write(command)
             rig.peer.pump()
 
+    ticks(1500)  # the virtual bus and the emulator settle within ~1000 ticks (not traced: 5x)
     tracemalloc.start()
     try:
-        ticks(1500)  # the virtual bus and the emulator settle within ~1000 ticks
+        ticks(200)
         before, _ = tracemalloc.get_traced_memory()
-        ticks(1000)  # one Message kept a tick would be >= 100 kB; a float alone 24 kB
+        ticks(500)  # one Message kept a tick would be >= 50 kB; a float alone 12 kB
         after, _ = tracemalloc.get_traced_memory()
     finally:
         tracemalloc.stop()
