@@ -70,6 +70,7 @@ class FakeDaemon:
         self.received: list[dict[str, Any]] = []
         self._until: tuple[float, str] | None = None
         self.telemetry_zero = False  # every telemetry value 0 (a flat chart)
+        self.telemetry_hz: float | None = None  # rows a second; None: the subscriber's rate
         self.gains = json.loads(json.dumps(GAINS))
         self.files = [dict(f) for f in FILES]
         self._logs: list[dict[str, Any]] = []
@@ -147,7 +148,7 @@ class FakeDaemon:
             for record in self._logs[sent_logs:]:
                 writer.write(json.dumps({"v": 1, "event": "log", "log": record}).encode() + b"\n")
             sent_logs = len(self._logs)
-            await asyncio.sleep(1.0 / rate_hz)
+            await asyncio.sleep(1.0 / (self.telemetry_hz or rate_hz))
 
     def log(self, event: str, level: str = "info", **fields: Any) -> None:
         """A log record, forwarded to subscribers as the daemon forwards its own."""

@@ -35,6 +35,11 @@ from fake_daemon import FakeDaemon
 ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "config" / "sim.yaml"
 
+QUIET_HZ = 2.0
+"""Telemetry rows a second from the fake daemon unless a test asks for the console's 30 Hz:
+an open page draws its charts for each row (~30 ms of renderer CPU a frame on the 2-core VM),
+which a test of buttons, panels or the link does not look at."""
+
 pytestmark = pytest.mark.skipif(missing_browser() is not None, reason=str(missing_browser()))
 
 
@@ -65,6 +70,7 @@ def _fake_console(tmp_path_factory):
 def fake_console(_fake_console):
     daemon, url = _fake_console
     daemon.reset()
+    daemon.telemetry_hz = QUIET_HZ
     return daemon, url
 
 
@@ -227,7 +233,7 @@ def test_an_all_zero_chart_is_not_scaled_0_to_100_and_negative_labels_fit(
     fake_console, page, tmp_path
 ) -> None:
     daemon, url = fake_console
-    daemon.telemetry_zero = True
+    daemon.telemetry_zero, daemon.telemetry_hz = True, None
     page.goto(url)
     page.wait_for_function("() => window.stewartConsole.rows > 30")
     scale = page.evaluate("(() => { const s = window.stewartConsole.charts.error.scales.mm;"
@@ -319,6 +325,7 @@ def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
     redrawing the charts on screen (six legs, errors, valves and the pose among them), against
     the telemetry's 30 Hz; also the renderer's and GPU process's CPU per frame."""
     daemon, url = fake_console
+    daemon.telemetry_hz = None  # the console's 30 Hz subscription
     page.goto(url)
     wait_text(page, "#state", "READY")
     daemon.state = "ENGAGED"
