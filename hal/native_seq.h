@@ -102,6 +102,36 @@ static int write_doubles(PyObject *obj, const double *v, Py_ssize_t n) {
     return 0;
 }
 
+/* obj[0:n] (integers: reads in a row held, periods) into v. */
+static int read_longs(PyObject *obj, long *v, Py_ssize_t n) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *item = (PyList_CheckExact(obj) || PyTuple_CheckExact(obj))
+                             && PySequence_Fast_GET_SIZE(obj) > i
+                             ? Py_NewRef(PySequence_Fast_ITEMS(obj)[i])
+                             : PySequence_GetItem(obj, i);
+        if (item == NULL)
+            return -1;
+        v[i] = PyLong_AsLong(item);
+        Py_DECREF(item);
+        if (v[i] == -1 && PyErr_Occurred())
+            return -1;
+    }
+    return 0;
+}
+
+/* v[0:n] into the list obj[0:n] (small integers are shared objects: no allocation). */
+static int write_longs(PyObject *obj, const long *v, Py_ssize_t n) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *x = PyLong_FromLong(v[i]);
+        if (x == NULL || PySequence_SetItem(obj, i, x) < 0) {
+            Py_XDECREF(x);
+            return -1;
+        }
+        Py_DECREF(x);
+    }
+    return 0;
+}
+
 /* The n doubles a bytes object holds (constants packed once at set-up), or NULL. */
 static const double *constants(PyObject *obj, Py_ssize_t n) {
     if (!PyBytes_CheckExact(obj) || PyBytes_GET_SIZE(obj) < (Py_ssize_t)(n * sizeof(double))) {

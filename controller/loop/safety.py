@@ -30,16 +30,25 @@ follows the channel converted before it while the two legs are commanded apart l
 ``SENSOR_FOLLOWS`` on it (a broken wire read through the multiplexer).
 
 Every method on the cyclic path is real-time safe: plain floats, no allocation, no raise.
+The input, tracking, clamp, oscillation and reference-limit loops run checks.c when gcc can
+build it (:mod:`hal.native`): the same statements in C on the same lists, bit-identical
+(tests/unit/test_checks_kernel.py); the methods here stay the reference and the fallback.
 """
 
 from __future__ import annotations
 
+import array
+import functools
 import math
+import struct
 from collections.abc import MutableSequence, Sequence
+from pathlib import Path
+from types import ModuleType
 from typing import TYPE_CHECKING
 
 from controller.ipc.protocol import FaultCode, fault_message
 from controller.loop.follow import FollowCheck
+from hal import native
 from hal.base import NEVER_HELD, Status
 from hal.schema import N_CHANNELS
 
@@ -48,6 +57,16 @@ if TYPE_CHECKING:
 
 _CHANNELS = range(N_CHANNELS)
 NO_FAULT = 0  # FaultCode.NONE as a plain int (IntEnum member lookup costs ~100 ns)
+SOURCE = Path(__file__).with_name("checks.c")
+_KERNEL_FAULTS = (0, FaultCode.SENSOR_RANGE, FaultCode.HAL_READ, FaultCode.SENSOR_JUMP,
+                  FaultCode.HARD_LIMIT)  # fmt: skip
+"""The fault of each kind checks.c's ``inputs`` returns (0: none)."""
+
+
+@functools.cache
+def load_kernel(cc: str = "gcc") -> ModuleType | None:
+    """checks.c built on first use (:func:`hal.native.build_module`); None without gcc."""
+    return native.build_module(SOURCE, "checks_kernel", cc)
 
 
 class Supervisor:
@@ -56,7 +75,7 @@ class Supervisor:
     OSCILLATION_POWER_S = 0.1
     """Time constant of the band power's exponential mean (s): a few cycles of a limit cycle."""
 
-    def __init__(self, config: RigConfig) -> None:
+    def __init__(self, config: RigConfig, *, compiled: bool = True) -> None:
         self.volts_lo, self.volts_hi = (float(v) for v in config.safety.sensor_valid_v)
         self.max_jump_m = float(config.safety.max_jump_m)
         self.tracking_max_m = float(config.safety.tracking_error_max_m)
@@ -81,12 +100,17 @@ class Supervisor:
         self._osc_power = float(s.oscillation_rms_v) ** 2
         self._osc_gap = 0.75 / s.oscillation_band_hz / period
         self._osc_need = s.oscillation_s / period
+        self._o_state = array.array("d", bytes(8 * 8 * N_CHANNELS))
+        """The watch's eight per-leg vectors below, one buffer (checks.c copies it whole)."""
+        view = memoryview(self._o_state)
         self._o_prev, self._o_h1, self._o_h2, self._o_power, self._o_sign = (
-            [0.0] * N_CHANNELS for _ in range(5)
+            view[k * N_CHANNELS : (k + 1) * N_CHANNELS] for k in range(5)
         )
         """Per leg: the last u, the high-pass's two stages, the band power, the sign of the
         last swing at amplitude."""
-        self._o_last, self._o_start, self._o_quiet = ([0.0] * N_CHANNELS for _ in range(3))
+        self._o_last, self._o_start, self._o_quiet = (
+            view[k * N_CHANNELS : (k + 1) * N_CHANNELS] for k in range(5, 8)
+        )
         """Per leg, in ticks of the watch: the last swing at amplitude, the first swing of the
         chain it ends, the last tick the band power was under its limit."""
         self._o_tick = 0.0
@@ -114,6 +138,25 @@ class Supervisor:
         ``max_jump_m`` for every period since its last one (:meth:`check_inputs`), in that
         read and the next: a fieldbus reading can be a period old (CAN's TPDOs are sampled
         at the previous SYNC), so a stall's motion shows a tick late."""
+        kernel = load_kernel() if compiled else None
+        self.compiled = kernel is not None
+        """The cyclic checks run checks.c (False: the Python methods of this class)."""
+        if kernel is not None:
+            self._bind_kernel(kernel)
+
+    def _bind_kernel(self, kernel: ModuleType) -> None:
+        """Shadow the cyclic checks with their checks.c forms (constants packed once)."""
+        self._k = kernel
+        self._k_inputs = struct.pack("4d", self.volts_lo, self.volts_hi, self.max_jump_m,
+                                     self.hard_m)  # fmt: skip
+        self._k_zone = struct.pack("12d", *(x for row in self._zone for x in row))
+        self._k_osc = struct.pack("6d", self._hp, self._power_alpha, self._osc_amp,
+                                  self._osc_power, self._osc_gap, self._osc_need)  # fmt: skip
+        self.check_inputs = self._check_inputs_c  # type: ignore[method-assign]
+        self.check_tracking = self._check_tracking_c  # type: ignore[method-assign]
+        self.clamp_command = self._clamp_command_c  # type: ignore[method-assign]
+        self.check_oscillation = self._check_oscillation_c  # type: ignore[method-assign]
+        self.limit_reference = self._limit_reference_c  # type: ignore[method-assign]
 
     # ---- latch ---------------------------------------------------------------------------
 
@@ -396,6 +439,71 @@ class Supervisor:
             lo = lim if lo > lim else (-lim if lo < -lim else lo)
             u = u_v[n]
             u_v[n] = hi if u > hi else (lo if u < lo else u)
+
+    # ---- the same checks by checks.c (bound in place of the methods above) -----------------
+
+    def _check_inputs_c(
+        self,
+        status: int,
+        volts: Sequence[float],
+        y_m: Sequence[float],
+        held: Sequence[int] = NEVER_HELD,
+    ) -> bool:
+        """:meth:`check_inputs` by checks.c. RT safe."""
+        self._volts = volts
+        self.read_ok = status == 0 or status == Status.SENSOR_FAULT
+        if not self.read_ok:
+            self.sensors_ok = False
+            self._forget()
+            return self.trip(FaultCode.HAL_READ, 0, float(status))
+        out = self._k.inputs(self._k_inputs, status, volts, y_m, held, self._prev_y,
+                             self._span, self._sample_periods, self.periods_since_read,
+                             self._have_prev, self.fault != NO_FAULT)  # fmt: skip
+        if out.__class__ is int:
+            self.sensors_ok = not out & 1
+            self.legs_inside = not out & 2
+            self._have_prev = True
+            return False
+        kind, channel, value, flags = out
+        if kind <= 2:  # SENSOR_RANGE, HAL_READ: no state changed
+            self.read_ok = kind == 1
+            self.sensors_ok = False
+            self._forget()
+            return self.trip(_KERNEL_FAULTS[kind], channel, value)
+        self.sensors_ok = not flags & 1
+        self.legs_inside = not flags & 2
+        self._have_prev = True
+        return self.trip(_KERNEL_FAULTS[kind], channel, value)
+
+    def _check_tracking_c(
+        self, tracked_m: Sequence[float], y_m: Sequence[float], held: Sequence[int] = NEVER_HELD
+    ) -> bool:
+        """:meth:`check_tracking` by checks.c. RT safe."""
+        over = self._k.tracking(self.tracking_max_m, tracked_m, y_m, held, self._grace)
+        if over < 0:
+            return False
+        return self.trip(FaultCode.TRACKING_ERROR, over + 1, tracked_m[over] - y_m[over])
+
+    def _clamp_command_c(self, y_m: Sequence[float], u_v: MutableSequence[float]) -> None:
+        """:meth:`clamp_command` by checks.c. RT safe."""
+        if self.fault != NO_FAULT:
+            for n in range(N_CHANNELS):
+                u_v[n] = 0.0
+            return
+        self._k.clamp(self._k_zone, self.soft_m, y_m, u_v)
+
+    def _check_oscillation_c(self, u_v: Sequence[float]) -> bool:
+        """:meth:`check_oscillation` by checks.c. RT safe."""
+        tick = self._o_tick = self._o_tick + 1.0
+        n = self._k.oscillation(self._k_osc, tick, u_v, self._o_state)
+        if n < 0:
+            return False
+        return self.trip(FaultCode.OSCILLATION, n + 1, math.sqrt(self._o_power[n]))
+
+    def _limit_reference_c(self, r_m: MutableSequence[float]) -> bool:
+        """:meth:`limit_reference` by checks.c. RT safe."""
+        bad = self._k.limit_reference(self.soft_m, self.hard_m, r_m)
+        return False if bad is None else self.trip(FaultCode.KINEMATICS, bad[0] + 1, bad[1])
 
 
 class HoldBias:

@@ -69,7 +69,7 @@ class FlakySim(SimBackend):
         return Status.READ_FAILED if self.fail_read else status
 
     def write(self, valve_v):
-        self.written_v = tuple(float(v) for v in valve_v)
+        self.written_v = tuple(valve_v.tolist())  # a genexpr left 88 B a tick (3.11.7)
         status = super().write(valve_v)
         if self.stall_ns and self.clock is not None:
             self.clock.advance(self.stall_ns)

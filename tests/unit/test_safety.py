@@ -20,9 +20,11 @@ MID_V = [5.0] * 6  # mid-stroke on the default calibration
 AT_REST = [0.0] * 6
 
 
-@pytest.fixture
-def sup() -> Supervisor:
-    s = Supervisor(CONFIG)
+@pytest.fixture(params=[True, False], ids=["checks.c", "python"])
+def sup(request) -> Supervisor:
+    """Each behaviour on both forms of the cyclic checks: checks.c (where gcc builds it) and
+    the Python methods, the reference and the fallback."""
+    s = Supervisor(CONFIG, compiled=request.param)
     assert not s.check_inputs(Status.OK, MID_V, AT_REST)
     return s
 

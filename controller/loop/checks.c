@@ -1,0 +1,241 @@
+/* The supervisor's per-tick checks of controller/loop/safety.py, in C.
+ *
+ * safety.py (Supervisor) is the reference and the documentation: each function here is one
+ * of its methods' loops, statement for statement with the same operands in the same order,
+ * built with -ffp-contract=off (hal/native.py), so every state and result is bit-identical
+ * (tests/unit/test_checks_kernel.py). The latch itself stays in Python: a function returns
+ * the fault it would latch (which leg, what value) and Supervisor.trip decides. The states
+ * are the Supervisor's own lists, read and written in place, so the Python form (the
+ * fallback without gcc) and this one can take over from each other at any tick.
+ */
+
+#include "native_seq.h"
+#include <math.h>
+
+#define N 6
+
+#define ARGS(count, usage)                                                                 \
+    if (nargs != (count)) {                                                                \
+        PyErr_SetString(PyExc_TypeError, usage);                                           \
+        return NULL;                                                                       \
+    }
+
+enum { JUMPED = 1, OUTSIDE = 2 }; /* flags of inputs(): sensors not ok, a leg past hard */
+enum { NONE = 0, RANGE = 1, STATUS = 2, JUMP = 3, HARD = 4 }; /* the fault it would latch */
+
+static PyObject *result(int kind, int channel, double value, int flags) {
+    if (kind == NONE)
+        return PyLong_FromLong(flags);
+    return Py_BuildValue("(iidi)", kind, channel, value, flags);
+}
+
+/* inputs(consts, status, volts, y, held, prev, spans, sample_periods, periods, have_prev,
+ * faulted): Supervisor.check_inputs after the read status. consts: volts_lo, volts_hi,
+ * max_jump_m, hard_m. Returns the flags, or (kind, channel, value, flags) where a check
+ * would latch; RANGE and STATUS change no state. */
+static PyObject *inputs(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(11, "inputs(consts, status, volts, y, held, prev, spans, sample_periods, periods, "
+             "have_prev, faulted)");
+    const double *c = constants(args[0], 4);
+    if (c == NULL)
+        return NULL;
+    const double lo = c[0], hi = c[1], max_jump = c[2], hard = c[3];
+    long status = PyLong_AsLong(args[1]);
+    double volts[N], y[N], prev[N];
+    long held[N], spans[N], sample_periods[N];
+    if ((status == -1 && PyErr_Occurred()) || read_doubles(args[2], volts, N) < 0)
+        return NULL;
+    for (int n = 0; n < N; n++) {
+        double v = volts[n];
+        if (!(lo <= v && v <= hi))
+            return result(RANGE, n + 1, v, 0);
+    }
+    if (status)
+        return result(STATUS, 0, (double)status, 0);
+    if (read_doubles(args[3], y, N) < 0 || read_longs(args[4], held, N) < 0
+        || read_doubles(args[5], prev, N) < 0 || read_longs(args[6], spans, N) < 0
+        || read_longs(args[7], sample_periods, N) < 0)
+        return NULL;
+    long periods = PyLong_AsLong(args[8]);
+    int have_prev = PyObject_IsTrue(args[9]), faulted = PyObject_IsTrue(args[10]);
+    if ((periods == -1 && PyErr_Occurred()) || have_prev < 0 || faulted < 0)
+        return NULL;
+    int tripped = 0, kind = NONE, channel = 0, flags = 0;
+    double value = 0.0;
+    for (int n = 0; n < N; n++) {
+        double yn = y[n];
+        long span = spans[n] + periods, late = sample_periods[n] - periods;
+        double allowed = max_jump * (double)(late > 0 ? span + late : span);
+        if (have_prev && fabs(yn - prev[n]) > allowed && !tripped) {
+            flags |= JUMPED;
+            if (!faulted) {
+                tripped = 1;
+                kind = JUMP, channel = n + 1, value = yn - prev[n];
+            }
+        }
+        if (held[n])
+            spans[n] = span;
+        else
+            spans[n] = 0, sample_periods[n] = periods;
+        if (fabs(yn) > hard) {
+            flags |= OUTSIDE;
+            if (!tripped && !faulted) {
+                tripped = 1;
+                kind = HARD, channel = n + 1, value = yn;
+            }
+        }
+        prev[n] = yn;
+    }
+    if (write_doubles(args[5], prev, N) < 0 || write_longs(args[6], spans, N) < 0
+        || write_longs(args[7], sample_periods, N) < 0)
+        return NULL;
+    return result(kind, channel, value, flags);
+}
+
+/* tracking(limit, tracked, y, held, grace): Supervisor.check_tracking's loop; the leg
+ * (0-5) whose error would latch TRACKING_ERROR, or -1. */
+static PyObject *tracking(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(5, "tracking(limit, tracked, y, held, grace)");
+    double limit = PyFloat_AsDouble(args[0]), tracked[N], y[N];
+    long held[N], grace[N];
+    if ((limit == -1.0 && PyErr_Occurred()) || read_doubles(args[1], tracked, N) < 0
+        || read_doubles(args[2], y, N) < 0 || read_longs(args[3], held, N) < 0
+        || read_longs(args[4], grace, N) < 0)
+        return NULL;
+    int over = -1;
+    double worst = 0.0;
+    for (int n = 0; n < N; n++) {
+        long h = held[n];
+        if (h) {
+            grace[n] = h;
+            continue;
+        }
+        if (grace[n]) {
+            grace[n] -= 1;
+            continue;
+        }
+        double a = fabs(tracked[n] - y[n]);
+        if (a != a) {
+            over = n;
+            break;
+        }
+        if (a > limit && a > worst)
+            over = n, worst = a;
+    }
+    if (write_longs(args[4], grace, N) < 0)
+        return NULL;
+    return PyLong_FromLong(over);
+}
+
+/* clamp(zone, soft, y, u): Supervisor.clamp_command's soft-stroke and voltage limit of u in
+ * place (not faulted). zone: per leg the zone gain (V/m) and the limit (V). */
+static PyObject *clamp(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(4, "clamp(zone, soft, y, u)");
+    const double *zone = constants(args[0], 2 * N);
+    double soft = PyFloat_AsDouble(args[1]), y[N], u[N];
+    if (zone == NULL || (soft == -1.0 && PyErr_Occurred()) || read_doubles(args[2], y, N) < 0
+        || read_doubles(args[3], u, N) < 0)
+        return NULL;
+    for (int n = 0; n < N; n++) {
+        double k = zone[2 * n], lim = zone[2 * n + 1], yn = y[n];
+        double hi = k * (soft - yn);
+        hi = hi > lim ? lim : (hi < -lim ? -lim : hi);
+        double lo = -k * (soft + yn);
+        lo = lo > lim ? lim : (lo < -lim ? -lim : lo);
+        double un = u[n];
+        u[n] = un > hi ? hi : (un < lo ? lo : un);
+    }
+    if (write_doubles(args[3], u, N) < 0)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+/* oscillation(consts, tick, u, state): one tick of Supervisor.check_oscillation; the leg
+ * (0-5) that would latch OSCILLATION, or -1. consts: the high-pass a, the power's alpha, the
+ * amplitude (V), the power limit (V^2), the gap and the time needed (ticks). state: the
+ * Supervisor's _o_state, a buffer of 8 x 6 doubles (prev, h1, h2, power, sign, last, start,
+ * quiet), updated in place. */
+static PyObject *oscillation(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(4, "oscillation(consts, tick, u, state)");
+    const double *c = constants(args[0], 6);
+    double tick = PyFloat_AsDouble(args[1]);
+    double u[N];
+    if (c == NULL || (tick == -1.0 && PyErr_Occurred()) || read_doubles(args[2], u, N) < 0)
+        return NULL;
+    Py_buffer view;
+    if (!buffer_of_doubles(args[3], &view, 1, 8 * N)) {
+        PyErr_SetString(PyExc_TypeError, "oscillation's state is a writable buffer of 48 doubles");
+        return NULL;
+    }
+    double *st = (double *)view.buf;
+    double *prev = st, *s1 = st + N, *s2 = st + 2 * N, *power = st + 3 * N, *sign = st + 4 * N;
+    double *last = st + 5 * N, *start = st + 6 * N, *quiet = st + 7 * N;
+    const double a = c[0], alpha = c[1], amp = c[2], power_max = c[3], gap = c[4], need = c[5];
+    int found = -1;
+    for (int n = 0; n < N; n++) {
+        double v = u[n];
+        double h1 = a * (s1[n] + v - prev[n]);
+        double h = a * (s2[n] + h1 - s1[n]);
+        prev[n] = v;
+        s1[n] = h1;
+        s2[n] = h;
+        double p = power[n];
+        p += alpha * (h * h - p);
+        power[n] = p;
+        if (p <= power_max)
+            quiet[n] = tick;
+        else if (tick - quiet[n] >= need) {
+            found = n;
+            break;
+        }
+        if ((h > amp && sign[n] <= 0.0) || (h < -amp && sign[n] >= 0.0)) {
+            sign[n] = h > 0.0 ? 1.0 : -1.0;
+            if (tick - last[n] > gap)
+                start[n] = tick;
+            else if (tick - start[n] >= need) {
+                found = n;
+                break;
+            }
+            last[n] = tick;
+        }
+    }
+    PyBuffer_Release(&view);
+    return PyLong_FromLong(found);
+}
+
+/* limit_reference(soft, hard, r): Supervisor.limit_reference's clamp of r in place; None,
+ * or (leg 0-5, value) of the first reference that would latch KINEMATICS. */
+static PyObject *limit_reference(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(3, "limit_reference(soft, hard, r)");
+    double soft = PyFloat_AsDouble(args[0]), hard = PyFloat_AsDouble(args[1]), r[N];
+    if (PyErr_Occurred() || read_doubles(args[2], r, N) < 0)
+        return NULL;
+    int bad = -1;
+    double value = 0.0;
+    for (int n = 0; n < N; n++) {
+        double x = r[n];
+        if (!(fabs(x) <= hard) && bad < 0)
+            bad = n, value = isfinite(x) ? x : 0.0;
+        r[n] = x > soft ? soft : (x < -soft ? -soft : (x == x ? x : 0.0));
+    }
+    if (write_doubles(args[2], r, N) < 0)
+        return NULL;
+    if (bad < 0)
+        Py_RETURN_NONE;
+    return Py_BuildValue("(id)", bad, value);
+}
+
+#define METHOD(name, doc) {#name, (PyCFunction)(void (*)(void))name, METH_FASTCALL, doc}
+
+static PyMethodDef methods[] = {
+    METHOD(inputs, "Supervisor.check_inputs after the read status"),
+    METHOD(tracking, "Supervisor.check_tracking's loop"),
+    METHOD(clamp, "Supervisor.clamp_command, not faulted"),
+    METHOD(oscillation, "one tick of Supervisor.check_oscillation, state in place"),
+    METHOD(limit_reference, "Supervisor.limit_reference's clamp"),
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "checks_kernel", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit_checks_kernel(void) { return PyModule_Create(&module); }
