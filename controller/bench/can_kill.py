@@ -8,8 +8,9 @@ waits until the valves move, SIGKILLs the target and takes the time from the kil
 peer's outputs at null with the enable low, as the peer saw it (``time.monotonic``, one clock
 for both). Targets: ``loop`` (the loop process alone), ``daemon`` (every process of the
 daemon, as a power loss of the host or systemd's kill), ``companion`` (the companion alone:
-the loop sees its parent gone within 5 ms and e-stops). ``alternate`` (the default) cycles
-through the three.
+its pulse stops at once, and the loop e-stops ``loop.companion_timeout_ms`` later, long
+before the kernel has torn the companion down). ``alternate`` (the default) cycles through
+the three.
 
 Floor: every kill nulls the valves within the rig file's heartbeat consumer time
 (``hal.can.host_heartbeat_timeout_s``); NOT MET exits 1, and so does a round that never
@@ -203,16 +204,17 @@ class Daemon:
             time.sleep(0.05)
         return None
 
-    def kill(self, target: str) -> float:
-        """SIGKILL ``target`` (``loop``, ``companion`` or ``daemon``); the monotonic time."""
+    def kill(self, target: str, sig: int = signal.SIGKILL) -> float:
+        """Signal ``target`` (``loop``, ``companion`` or ``daemon``; ``sig``, SIGKILL by
+        default); the monotonic time."""
         pid = self.loop_pid() if target == "loop" else self.companion_pid()
         if pid is None:
             raise RuntimeError("no loop process found")
         t = time.monotonic()
         if target == "daemon":
-            os.killpg(self.proc.pid, signal.SIGKILL)
+            os.killpg(self.proc.pid, sig)
         else:
-            os.kill(pid, signal.SIGKILL)
+            os.kill(pid, sig)
         return t
 
     def close(self) -> str:
@@ -256,9 +258,17 @@ class Kill:
 
 
 def one_kill(
-    ns: str, rig: Path, target: str, moving_timeout_s: float = 60.0, null_timeout_s: float = 60.0
+    ns: str,
+    rig: Path,
+    target: str,
+    moving_timeout_s: float = 60.0,
+    null_timeout_s: float = 60.0,
+    sig: int = signal.SIGKILL,
 ) -> Kill:
-    """SIGKILL ``target`` while the valves move; how long until the peer's outputs were null."""
+    """SIGKILL ``target`` while the valves move; how long until the peer's outputs were null.
+
+    ``sig=SIGSTOP``: the target stops running but stays (what a SIGKILLed process is until the
+    kernel has torn it down, held as long as one likes); it is killed with the daemon after."""
     peer = Peer(ns, rig)
     daemon = Daemon(ns, rig, "--motion", "demo", "--duration", "600")
     try:
@@ -266,9 +276,9 @@ def one_kill(
         if moving is None or not daemon.alive():
             last = daemon.close().strip().splitlines()
             raise NotMovingError(last[-1] if last else "no output")
-        t_kill = daemon.kill(target)
+        t_kill = daemon.kill(target, sig)
         gone_s = None
-        if target == "companion":
+        if target == "companion" and sig == signal.SIGKILL:
             with contextlib.suppress(subprocess.TimeoutExpired):
                 daemon.proc.wait(null_timeout_s)
                 gone_s = time.monotonic() - t_kill

@@ -54,6 +54,7 @@ from controller.companion.motion_check import CheckedFile
 from controller.companion.operator import Operator
 from controller.companion.paths import daemon_socket_path
 from controller.companion.plan import Plan, RunPlan, run_report
+from controller.companion.pulse import pulsing
 from controller.companion.recorder import RecordingError, rig_preamble
 from controller.companion.report import TelemetrySummary
 from controller.companion.restart import GainsRestart
@@ -144,7 +145,12 @@ def run(
         return EXIT_CONFIG
     notifier = Notifier.from_environ()
     try:
-        with lock, SignalPipe() as signals, Shared.create(key=lock.key) as shared:
+        with (
+            lock,
+            SignalPipe() as signals,
+            Shared.create(key=lock.key) as shared,
+            pulsing(shared, config, logs.get_logger("stewartd"), enabled=not lockstep),
+        ):
             companion = Companion(config, shared, notifier, signals, stall_timeout_s, roots)
             if checked is not None:  # played by its confined path, not checked again
                 companion.feeder.adopt(checked)

@@ -16,6 +16,7 @@ import importlib
 import inspect
 import math
 import multiprocessing
+import os
 import signal
 import sys
 import time
@@ -119,6 +120,7 @@ class LoopSupervisor:
         args = (loop_main, config, self.shared.name, lockstep, ends)
         self.proc = ctx.Process(target=_loop_entry, args=args, name="stewartd-loop")
         self.estop.before_start()
+        self.shared.set_companion_pid(os.getpid())  # the loop's parent, from its first line
         with children_ignore_stop_signals():
             self.proc.start()
         if gate is not None:

@@ -15,7 +15,9 @@ Each check returns :class:`~hal.schema.Problem` s naming the key to change:
   limit), within ``motion.condition_max`` (a singular geometry would crash the IK and the
   simulated platform);
 - the simulated rig: legs at open() inside the soft stroke, a physical (positive definite,
-  triangle-inequality) inertia.
+  triangle-inequality) inertia;
+- a CAN rig: a silent companion seen (``loop.companion_timeout_ms`` and one 5 ms check) inside
+  the output nodes' heartbeat consumer time, the guard time a host's death is judged by.
 
 Not real-time (numpy, allocation); used by :mod:`controller.config.load`.
 """
@@ -27,6 +29,7 @@ import math
 from typing import Any
 
 from controller.config.records import RigConfig
+from controller.ipc.protocol import PARENT_CHECK_S
 from controller.rig.workspace import workspace_poses
 from hal.kinematics import Kinematics
 from hal.schema import ABSENT, N_CHANNELS, Problem
@@ -44,6 +47,7 @@ def rig_problems(config: RigConfig) -> list[Problem]:
     if not problems:  # the condition number needs a consistent home pose
         problems += _singularity(config, kin)
     problems += _sim(config)
+    problems += _companion_guard(config)
     problems += _commission(config)
     return problems
 
@@ -216,3 +220,26 @@ def _sim(config: RigConfig) -> list[Problem]:
         allowed = "each principal moment must be ≤ the sum of the other two (a physical body)"
         out.append(Problem(key, list(inertia), allowed))
     return out
+
+
+def _companion_guard(config: RigConfig) -> list[Problem]:
+    """The consumer time as :func:`hal.can.setup.consumer_time_ms` sets it (the rig file's,
+    else 3 heartbeats of whole ticks), read off the parameters so python-can is not imported."""
+    params, loop = config.hal.params, config.loop
+    if config.hal.backend != "can" or params is None:
+        return []
+    consumer_s = params.host_heartbeat_timeout_s
+    if consumer_s is None:
+        consumer_s = (
+            3 * max(1, round(params.host_heartbeat_period_s / loop.period_s)) * loop.period_s
+        )
+    seen_ms = loop.companion_timeout_ms + 1e3 * PARENT_CHECK_S
+    if seen_ms <= 1e3 * consumer_s + 1e-9:
+        return []
+    allowed = (
+        f"a silent companion is seen after this and one {1e3 * PARENT_CHECK_S:g} ms check "
+        f"({seen_ms:g} ms): must fit the output nodes' heartbeat consumer time "
+        f"({1e3 * consumer_s:g} ms, hal.can.host_heartbeat_timeout_s), the guard time a "
+        "host's death is judged by"
+    )
+    return [Problem("loop.companion_timeout_ms", loop.companion_timeout_ms, allowed)]

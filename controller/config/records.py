@@ -153,6 +153,12 @@ class LoopConfig:
     require_realtime: bool = False
     spin_s: float = num(300e-6, ge=0.0, le=1e-3, unit="s", doc="busy-wait before each deadline")
     overrun_fault_ms: float = num(10.0, gt=0.0, le=1000.0, unit="ms", doc="late this long: fault")
+    companion_timeout_ms: float = num(
+        20.0, ge=10.0, le=1000.0, unit="ms",
+        doc="no pulse of the companion for this long (the loop's own ticks): COMPANION_SILENT",
+        why="the companion's pulse beats every 2 ms, so under 10 ms one late beat would trip; "
+        "over a second a killed companion's valves would move on for that long",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         # A spin of half the period or more leaves the loop no sleep: RT throttling stops it.

@@ -34,6 +34,13 @@ class LoopExit(IntEnum):
     PARENT_DIED = 6  # the companion vanished; e-stopped (valves null at once) and left
 
 
+PARENT_CHECK_S = 0.005
+"""How often the loop looks for its companion (its parent and its pulse word,
+:mod:`controller.loop.parent`): well inside the CAN output nodes' heartbeat consumer time
+(30 ms by default), so a dead companion's valves are null before the devices' own guard
+would have to act."""
+
+
 class FaultCode(IntEnum):
     NONE = 0
     SENSOR_RANGE = 1  # sensor voltage outside safety.sensor_valid_v (wire break, short)
@@ -50,6 +57,7 @@ class FaultCode(IntEnum):
     OSCILLATION = 12  # a leg's valve command oscillating longer than safety.oscillation_s
     LEG_FORCE = 13  # |A1·P1 − A2·P2| of a leg over safety.leg_force_max_n (pressure transducers)
     SENSOR_FOLLOWS = 14  # a leg's reading follows another's (value: that leg, 1-6): a broken wire
+    COMPANION_SILENT = 15  # no pulse of the companion for loop.companion_timeout_ms (value: s)
 
 
 FAULT_MESSAGES: dict[int, str] = {
@@ -70,6 +78,9 @@ FAULT_MESSAGES: dict[int, str] = {
     FaultCode.SENSOR_FOLLOWS: (
         "a sensor reads what another channel reads while their legs are commanded apart "
         "(a broken wire following the multiplexer)"
+    ),
+    FaultCode.COMPANION_SILENT: (
+        "the companion's pulse stopped (killed or stopped: nobody could e-stop); valves null"
     ),
 }
 
@@ -202,6 +213,7 @@ __all__ = [
     "HOME_MOTION",
     "N_ADAPT_PER_LEG",
     "N_COLUMNS",
+    "PARENT_CHECK_S",
     "TELEMETRY_COLUMNS",
     "BufferEnd",
     "Command",

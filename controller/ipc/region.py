@@ -10,7 +10,10 @@ killed daemon of the same rig left behind (:func:`remove_stale`), and nothing el
 
 Parts of the region:
 
-- header words: heartbeat, state, fault, ring heads/tails, loop pid, exit code, flags;
+- header words: heartbeat, state, fault, ring heads/tails, loop pid, exit code, flags, the
+  companion's PID and its pulse (``CLOCK_MONOTONIC`` ns, stamped by the companion's own
+  native thread, :mod:`controller.companion.pulse`; the loop's watch on it is
+  :mod:`controller.loop.parent`);
 - a command ring (companion → loop, 16 slots), a setpoint slot under a sequence lock;
 - a trajectory ring (companion → loop, :data:`TRJ_SLOTS` samples of six float64: poses or
   leg outputs at the loop rate). The companion fills it ahead of time and the loop takes one
@@ -54,7 +57,7 @@ from controller.ipc.protocol import COL_ADAPT, COL_TRUE_STROKE, N_COLUMNS, LoopS
 from hal.schema import N_CHANNELS
 
 MAGIC = 0x5354_4557_4152_5444  # "STEWARTD"
-VERSION = 3
+VERSION = 4
 
 
 EVENT_FIELDS = 5  # tick, code, a, b, value (stored as float64)
@@ -96,7 +99,9 @@ MESSAGE_BYTES = 16384
     H_HAL_TAIL,
     H_HAL_DROPPED,
     H_ESTOP,
-) = range(28)
+    H_COMPANION_PID,
+    H_PULSE_NS,
+) = range(30)
 HEADER_WORDS = 32
 # The e-stop socket's words (controller.companion.estop_listener): the last two header words,
 # each with one writer: the listener bumps H_ESTOP_SOCKET, the loop copies it to
@@ -521,6 +526,14 @@ class Shared:
         self._hdr[H_FLAGS] |= FLAG_EXITED
         self._hdr[H_STATE] = LoopState.EXITED
 
+    def pulse_ns(self) -> int:
+        """The companion's pulse word: its last beat (monotonic ns), 0 before any. RT safe."""
+        return self._hdr[H_PULSE_NS]
+
+    def companion_pid(self) -> int:
+        """The companion's PID as it wrote it before starting the loop (0: none did)."""
+        return self._hdr[H_COMPANION_PID]
+
     def post_message(self, text: str) -> None:
         """Append one line of start-up text (warnings, errors) for the companion. Not RT."""
         data = (text.rstrip("\n") + "\n").encode("utf-8", "replace")
@@ -555,6 +568,21 @@ class Shared:
         """The loop's exit code once it has returned, else None."""
         code = self._hdr[H_EXIT_CODE]
         return None if code == NO_EXIT else code
+
+    def set_companion_pid(self, pid: int) -> None:
+        """Companion, before it starts a loop: the PID that loop must keep as its parent."""
+        self._hdr[H_COMPANION_PID] = pid
+
+    def pulse_address(self) -> int:
+        """The address of the pulse word in this mapping, for the pulse thread (companion).
+
+        Valid while the region is mapped: stop the thread before :meth:`close`.
+        """
+        anchor = ctypes.c_int64.from_buffer(self._shm._mmap, 8 * H_PULSE_NS)
+        try:
+            return ctypes.addressof(anchor)
+        finally:
+            del anchor
 
     def request_estop(self) -> None:
         """Companion: ask the loop to e-stop at its next tick (the e-stop word; one writer)."""

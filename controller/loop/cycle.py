@@ -29,7 +29,6 @@ arrays (the HAL interface wants them).
 from __future__ import annotations
 
 import array
-import os
 import time
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
@@ -51,6 +50,7 @@ from controller.ipc.stats import N_STAGES, Stats
 from controller.law.channels import make_channels
 from controller.law.pressure_feedback import make_pressure_feedback
 from controller.loop.clock import Clock, SimClock
+from controller.loop.parent import CompanionWatch
 from controller.loop.safety import HoldBias, Supervisor
 from controller.loop.sequencer import ENGAGED as S_ENGAGED
 from controller.loop.sequencer import FAULT as S_FAULT
@@ -69,10 +69,6 @@ if TYPE_CHECKING:
     from hal.base import Backend
 
 COMMANDS_PER_TICK = 4
-PARENT_CHECK_S = 0.005
-"""How often the loop looks for its companion (one ``getppid``): well inside the CAN output
-nodes' heartbeat consumer time (30 ms by default), so a dead companion's valves are null
-before the devices' own guard would have to act."""
 HAL_EVENTS_PER_CALL = 16  # more wait for the next HAL call (the backend keeps them)
 ADAPT_EVERY = 8  # ticks between two copies of the adaptive parameters into telemetry (ENGAGED)
 
@@ -120,7 +116,6 @@ class Loop:
             config, self.kin, self.supervisor, self.motions, self._event, ring=self.shared
         )
         self.period_ns = round(config.loop.period_s * 1e9)
-        self._parent_every = max(1, round(PARENT_CHECK_S / config.loop.period_s))
         self.overrun_fault_ns = round(config.loop.overrun_fault_ms * 1e6)
         self._behind_since_ns = 0
         self.park_timeout_s = config.safety.park_timeout_s
@@ -160,7 +155,7 @@ class Loop:
         self._beat = False
         self._t0_ns = None
         self._next_ns = 0
-        self._parent = 0
+        self._watch: CompanionWatch | None = None
         self._hal_buf = array.array("q", bytes(8 * EVENT_WORDS * HAL_EVENTS_PER_CALL))
         self._notes_posted = 0
         backend.open()
@@ -233,14 +228,21 @@ class Loop:
     def run(self, max_ticks: int | None = None, parent_pid: int = 0) -> int:
         """The cyclic schedule until SHUTDOWN finishes (or ``max_ticks``); returns ticks run.
 
-        ``parent_pid`` (process mode): if the parent changes, the loop e-stops at once (valves
+        ``parent_pid`` (process mode: the companion's PID) starts the watch on the companion
+        (:mod:`.parent`): its pulse silent for ``loop.companion_timeout_ms`` latches
+        COMPANION_SILENT; a parent that is not ``parent_pid`` any more e-stops at once (valves
         null, enable low in that tick) and finishes: with the companion gone nobody can
         e-stop, acknowledge or watch, so it does not park under control (issue 29).
         """
         clock, stats, period = self.clock, self.stats, self.period_ns
         if self._t0_ns is None:
             self._t0_ns = self._next_ns = clock.now_ns() + period
-        self._parent = parent_pid
+        if parent_pid and (self._watch is None or self._watch.companion_pid != parent_pid):
+            loop = self.config.loop
+            self._watch = CompanionWatch(
+                self.shared, parent_pid, loop.period_s, loop.companion_timeout_ms * 1e-3,
+                judge_pulse=not clock.lockstep,
+            )  # fmt: skip
         count = 0
         try:
             while not self.seq.finished and (max_ticks is None or count < max_ticks):
@@ -383,13 +385,23 @@ class Loop:
             self.exit_code = LoopExit.PARK_TIMEOUT
             self.supervisor.trip(FaultCode.SHUTDOWN_TIMEOUT, 0, t - seq.shutdown_t)
             self._on_fault()
-        if self._parent and self.ticks % self._parent_every == 0 and os.getppid() != self._parent:
-            self._parent = 0
-            self.exit_code = LoopExit.PARENT_DIED
-            seq.request_shutdown(t, self.y)
-            if self.supervisor.trip(FaultCode.ESTOP, 0, 0.0) or seq.state != S_FAULT:
-                self._on_fault()
+        watch = self._watch
+        if watch is not None and self.ticks % watch.every == 0 and watch.check():
+            self._companion_changed(watch)
         self.demand = seq.reference_into(t, self.y, mode, self.setpoint)
+
+    def _companion_changed(self, watch: CompanionWatch) -> None:
+        """The companion fell silent, spoke again, or is gone (:mod:`.parent`). RT safe."""
+        sup, seq = self.supervisor, self.seq
+        sup.companion_silent = watch.silent
+        if watch.gone:
+            self._watch = None
+            self.exit_code = LoopExit.PARENT_DIED
+            seq.request_shutdown(self.t_s, self.y)
+            if sup.trip(FaultCode.ESTOP, 0, 0.0) or seq.state != S_FAULT:
+                self._on_fault()
+        elif watch.silent and sup.trip(FaultCode.COMPANION_SILENT, 0, watch.silent_s):
+            self._on_fault()
 
     def _held(self) -> bool:
         """Whether any leg's reading is held this tick (no new sample: a late TPDO). RT."""

@@ -40,9 +40,9 @@ def loop_process_main(
     ``(reached, limits)``) makes the simulated clock wait for the companion at each limit.
     """
     shared = Shared.attach(shared_name)
-    parent = os.getppid()
+    parent = shared.companion_pid() or os.getppid()
     try:
-        code = _run(config, shared, lockstep, gate)
+        code = _run(config, shared, lockstep, gate, parent)
     except BaseException:
         where = f"after tick {shared.tick()}" if shared.heartbeat() else "before the first tick"
         shared.post_message(f"loop: unexpected error {where}\n" + traceback.format_exc())
@@ -74,7 +74,16 @@ def _tell_journal(code: int, parent: int, tick: int) -> None:
         print(json.dumps(record), file=sys.stderr, flush=True)
 
 
-def _run(config: RigConfig, shared: Shared, lockstep: bool, gate: tuple | None) -> int:
+def _run(config: RigConfig, shared: Shared, lockstep: bool, gate: tuple | None, parent: int) -> int:
+    """Build, enter real time, tick until SHUTDOWN. ``parent``: the companion's PID.
+
+    A companion that died while this process was starting (its ``getppid()`` is already
+    another's) leaves nothing to run for: the loop ends before opening the backend, and
+    otherwise sees it at its first tick (issue 29: such a loop used to run on, holding the
+    rig, because it took whoever was its parent by then for the companion)."""
+    if os.getppid() != parent:
+        shared.post_message(f"loop: the companion (PID {parent}) died before the loop started")
+        return LoopExit.PARENT_DIED
     if lockstep:
         clock = SimClock() if gate is None else GatedClock(*gate)
     else:
@@ -90,7 +99,7 @@ def _run(config: RigConfig, shared: Shared, lockstep: bool, gate: tuple | None) 
             return LoopExit.REALTIME
         shared.mark_started(realtime, lockstep)
         shared.push_event(0, EventCode.LOOP_STARTED, int(realtime), 0, config.loop.period_s)
-        loop.run(parent_pid=os.getppid())
+        loop.run(parent_pid=parent)
         return loop.exit_code
     finally:
         try:

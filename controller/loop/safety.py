@@ -131,6 +131,7 @@ class Supervisor:
         self.sensors_ok = True
         self.legs_inside = True
         self.overrunning = False
+        self.companion_silent = False  # the loop sets it (controller/loop/parent.py)
         self.periods_since_read = 1
         """Loop periods since the previous read (the loop sets it: more than 1 after an
         overrun). The legs move on while the loop stalls, and while a fieldbus holds a
@@ -184,6 +185,8 @@ class Supervisor:
             return not self.write_ok
         if code == FaultCode.OVERRUN:
             return self.overrunning
+        if code == FaultCode.COMPANION_SILENT:
+            return self.companion_silent
         if code == FaultCode.LEG_FORCE:
             return any(not abs(f) <= self.leg_force_max_n for f in self.leg_force_n)
         if code == FaultCode.SENSOR_FOLLOWS:

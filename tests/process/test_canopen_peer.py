@@ -130,13 +130,31 @@ def test_sigkill_of_the_host_nulls_the_valves_within_the_consumer_time(ns, rig, 
     assert _kill(ns, rig, target).null_s <= consumer_time_s(rig)
 
 
-def test_sigkill_of_the_companion_nulls_the_valves_as_soon_as_it_is_gone(ns, rig):
-    """The loop looks for its parent every 5 ms and e-stops (it parked for seconds before:
-    issue 29). Judged from the companion's exit: the kernel's teardown of the SIGKILLed
-    companion (130-210 ms at load 10 here, before the loop can see it) is not the loop's."""
+def test_sigkill_of_the_companion_nulls_the_valves_within_the_consumer_time(ns, rig):
+    """Issue 29: the loop waited for ``getppid`` to change, which happens only once the kernel
+    has torn the SIGKILLed companion down (0.2-0.7 s at load 10-14 here: 184-741 ms to null).
+    The companion's pulse stops at once; the loop e-stops ``loop.companion_timeout_ms`` later."""
     kill = _kill(ns, rig, "companion")
-    assert kill.gone_s is not None
-    assert kill.null_s <= kill.gone_s + consumer_time_s(rig), kill
+    assert kill.null_s <= consumer_time_s(rig), kill
+
+
+def test_a_companion_that_runs_no_more_but_is_not_gone_has_its_valves_null_in_the_consumer_time(
+    ns, rig
+):
+    """A SIGKILLed companion runs nothing, yet is its loop's parent until the kernel has torn
+    it down: 0.2-0.7 s at load 10-14 (184-741 ms to null, issue 29), a few ms on an idle
+    machine. SIGSTOP holds that state: the loop sees the pulse stop, not its parent gone (it
+    drove the valves on for as long as the companion stayed stopped)."""
+    why = ""
+    for _ in range(3):
+        try:
+            kill = one_kill(ns, rig, "companion", null_timeout_s=5.0, sig=signal.SIGSTOP)
+        except NotMovingError as exc:
+            why = str(exc)
+            continue
+        assert kill.null_s <= consumer_time_s(rig), kill
+        return
+    pytest.fail(f"the daemon never moved the valves in 3 starts: {why}")
 
 
 def test_without_the_guard_a_killed_loop_leaves_the_valves_where_they_were(ns, tmp_path):

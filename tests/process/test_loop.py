@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import ctypes
 import mmap
 import multiprocessing
+import os
 import time
 import tracemalloc
 from collections.abc import Iterator
@@ -584,6 +586,86 @@ def test_when_the_companion_vanishes_the_loop_nulls_the_valves_at_once_and_exits
     assert loop.fault == FaultCode.ESTOP
     assert list(loop.valve_v) == NULL_V
     assert loop.y == pytest.approx(held, abs=1e-3)
+
+
+class PulsedSim(FlakySim):
+    """The simulated rig, beating the companion's pulse word once a tick until told to stop
+    (the companion's pulse thread, in step with the ticks; the SIGKILL is ``beating = False``)."""
+
+    def __init__(self, config, clock=None) -> None:
+        super().__init__(config, clock)
+        self.word: ctypes.c_int64 | None = None
+        self.beating = True
+        self.enable_v: list[bool] = []
+
+    def write(self, valve_v):
+        if self.beating and self.word is not None:
+            self.word.value += 1
+        return super().write(valve_v)
+
+    def set_safety_output(self, on):
+        self.enable_v.append(on)
+        return super().set_safety_output(on)
+
+
+class JudgedSimClock(SimClock):
+    """Simulated time with the pulse judged (a real-time loop's watch, run in lockstep)."""
+
+    lockstep = False
+
+
+def _pulsed_loop(make_loop) -> tuple[Loop, PulsedSim]:
+    clock = JudgedSimClock()
+    backend = PulsedSim(CONFIG, clock)
+    loop = make_loop(backend=backend, clock=clock)
+    backend.word = ctypes.c_int64.from_address(loop.shared.pulse_address())
+    return loop, backend
+
+
+def test_a_companion_whose_pulse_stops_latches_companion_silent_with_valves_null_in_its_timeout(
+    make_loop,
+):
+    """Issue 29: a SIGKILLed companion's pulse stops at once; the kernel's teardown, which
+    ``getppid`` waits for, took 0.2-0.7 s. The loop drops the enable and nulls the valves within
+    ``loop.companion_timeout_ms`` (20 ms) plus one check (5 ms) of the last beat."""
+    loop, backend = _pulsed_loop(make_loop)
+    loop.request(Command.ENGAGE)
+    assert loop.run_until(lambda: loop.state == LoopState.ENGAGED, 20.0)
+    loop.request(Command.PLAY, SINE)
+    loop.run(max_ticks=500, parent_pid=os.getppid())
+    assert loop.fault == FaultCode.NONE and backend.enable_v[-1] is True
+    backend.beating = False
+    at = loop.ticks
+    limit = round((CONFIG.loop.companion_timeout_ms * 1e-3 + 0.005) / CONFIG.loop.period_s)
+    assert loop.run_until(lambda: loop.fault != FaultCode.NONE, 1.0)
+    assert loop.fault == FaultCode.COMPANION_SILENT
+    assert loop.ticks - at <= limit
+    assert backend.enable_v[-1] is False
+    assert list(loop.valve_v) == NULL_V
+    assert not loop.finished  # silent is not gone: the companion may come back
+
+
+def test_ack_of_companion_silent_is_refused_while_silent_and_taken_once_it_beats_again(make_loop):
+    loop, backend = _pulsed_loop(make_loop)
+    loop.run(max_ticks=50, parent_pid=os.getppid())
+    backend.beating = False
+    assert loop.run_until(lambda: loop.fault == FaultCode.COMPANION_SILENT, 1.0)
+    loop.request(Command.ACK)
+    loop.run_for(0.01)
+    assert loop.fault == FaultCode.COMPANION_SILENT
+    rejected = [(code, a, b) for _, code, a, b, _ in loop.events()]
+    assert (EventCode.REJECTED, Command.ACK, Reject.CAUSE_PRESENT) in rejected
+    backend.beating = True
+    loop.run_for(0.01)
+    loop.request(Command.ACK)
+    loop.run_for(0.01)
+    assert loop.fault == FaultCode.NONE
+
+
+def test_a_pulse_that_beats_trips_nothing_over_a_minute_of_ticks(make_loop):
+    loop, _ = _pulsed_loop(make_loop)
+    loop.run(max_ticks=60_000, parent_pid=os.getppid())
+    assert loop.fault == FaultCode.NONE
 
 
 def test_in_real_time_the_same_loop_is_paced_by_the_clock(make_loop):

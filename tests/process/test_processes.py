@@ -220,6 +220,39 @@ def test_when_the_companion_dies_the_loop_e_stops_logs_its_exit_on_stderr_and_ex
     assert "e-stopped at once, valves null" in record["reason"]
 
 
+def _ended(pid: int, timeout_s: float) -> bool:
+    """Whether process ``pid`` has ended (gone, or a zombie) within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            if Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z":
+                return True
+        except OSError:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_companion_killed_while_its_loop_starts_leaves_no_loop_running(
+    daemons: Callable[..., Daemon],
+) -> None:
+    """Issue 29: SIGKILLed before its loop process ticked, the companion left that loop running
+    in READY, holding the rig (the next daemon was refused), because the loop took whoever was
+    its parent when it began ticking for the companion. Killed here as soon as the loop process
+    exists, while it is still importing (about a second before its first tick)."""
+    d = daemons("--config", SIM, "--motion", "none")
+    loop_pid = d.loop_pid()
+    d.proc.kill()
+    d.proc.wait(10)
+    try:
+        assert _ended(loop_pid, 60.0), "the loop of the killed companion still runs"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(loop_pid, signal.SIGKILL)
+    records = [json.loads(x) for x in d.proc.stderr.read().splitlines() if x.startswith("{")]
+    assert records and records[-1]["exit"] == "PARENT_DIED", records
+
+
 class CrashingSim(SimBackend):
     """The simulated rig, whose plant raises at tick 93 (as a zero inertia did)."""
 

@@ -161,5 +161,5 @@ def test_an_ending_loop_process_nulls_in_real_time_then_leaves_it_before_its_tea
     monkeypatch.setattr(rt, "leave_realtime", lambda: calls.append("leave real time"))
     monkeypatch.setattr(rt, "thaw_gc", lambda: calls.append("thaw gc"))
     config = load(os.path.join(os.path.dirname(__file__), "..", "..", "config", "sim.yaml"))
-    assert process._run(config, _Shared(), False, None) == 0
+    assert process._run(config, _Shared(), False, None, os.getppid()) == 0
     assert calls == ["run", "close (valves null)", "leave real time", "thaw gc"]

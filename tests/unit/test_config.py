@@ -203,3 +203,18 @@ def test_the_overrun_fault_is_a_time_in_ms_and_the_tick_count_is_gone(sim_data) 
     sim_data["loop"]["overrun_fault_count"] = 5
     (line,) = _errors(sim_data)
     assert "loop.overrun_fault_count: unknown key" in line
+
+
+def test_a_companion_timeout_the_can_nodes_guard_time_cannot_hold_is_refused_naming_both():
+    """Issue 29: a killed companion's valves must be null within the output nodes' consumer
+    time (30 ms by default at 1 kHz); seen after the timeout and one 5 ms check."""
+    data = yaml.safe_load((ROOT / "config" / "can.yaml").read_text())
+    assert load_text(yaml.safe_dump(_set(data, "loop.companion_timeout_ms", 25)), "rig.yaml")
+    (line,) = _errors(_set(data, "loop.companion_timeout_ms", 26))
+    assert line.startswith("rig.yaml: loop.companion_timeout_ms: got 26")
+    assert "(31 ms)" in line and "consumer time (30 ms, hal.can.host_heartbeat_timeout_s)" in line
+
+
+def test_a_companion_timeout_under_five_pulse_periods_is_refused_with_its_reason(sim_data):
+    (line,) = _errors(_set(sim_data, "loop.companion_timeout_ms", 5))
+    assert "loop.companion_timeout_ms: got 5" in line and "one late beat would trip" in line
