@@ -32,7 +32,9 @@ test: $(STAMP) comedilib daq-emulator udevadm
 	@# PYTHONDONTWRITEBYTECODE emptied: pytest then caches its assertion rewriting of the test
 	@# modules (without, every worker and the serial run rewrite all of them again: ~15 s of CPU
 	@# each), and the serial run collects only the files that mark tests serial (~19 s less).
+	@# The browser tests' screenshots are kept in build/test-artifacts/ (git ignores build/).
 	rc=0; export PYTHONDONTWRITEBYTECODE=; \
+	export STEWARTD_TEST_ARTIFACTS=$${STEWARTD_TEST_ARTIFACTS:-$(CURDIR)/build/test-artifacts}; \
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m 'not serial' || rc=$$?; \
 	$(BIN)/python -m pytest -m serial $(SERIAL_FILES) || rc=$$?; \
 	exit $$rc

@@ -71,6 +71,7 @@ class FakeDaemon:
         self._until: tuple[float, str] | None = None
         self.telemetry_zero = False  # every telemetry value 0 (a flat chart)
         self.telemetry_hz: float | None = None  # rows a second; None: the subscriber's rate
+        self.subscribe_rate_max_hz = 100.0  # operator.subscribe_rate_max_hz's default
         self.gains = json.loads(json.dumps(GAINS))
         self.files = [dict(f) for f in FILES]
         self._logs: list[dict[str, Any]] = []
@@ -121,10 +122,9 @@ class FakeDaemon:
                 self.received.append(request)
                 reply = self.handle(request)
                 writer.write(json.dumps(reply).encode() + b"\n")
-                if request.get("cmd") == "subscribe" and streamer is None:
-                    streamer = self._track(
-                        asyncio.create_task(self._stream(writer, request["rate_hz"]))
-                    )
+                if request.get("cmd") == "subscribe" and reply["ok"] and streamer is None:
+                    rate_hz = request.get("rate_hz", 30.0)
+                    streamer = self._track(asyncio.create_task(self._stream(writer, rate_hz)))
         except (ConnectionError, ValueError):
             pass
         finally:
@@ -140,15 +140,24 @@ class FakeDaemon:
         return task
 
     async def _stream(self, writer: asyncio.StreamWriter, rate_hz: float) -> None:
-        sent_logs = len(self._logs)
+        """Rows at ``telemetry_hz`` or else ``rate_hz`` of the daemon's clock, as the real one
+        sends them: every row due since the last wake in one line (a late wake sends two, never
+        fewer rows a second)."""
+        sent_logs, due = len(self._logs), time.monotonic()
         while not writer.is_closing():
             self._advance()
-            event = {"v": 1, "event": "telemetry", "rows": [self._row()]}
-            writer.write(json.dumps(event).encode() + b"\n")
+            period_s = 1.0 / (self.telemetry_hz or rate_hz)
+            rows = []
+            while due <= time.monotonic():
+                rows.append(self._row(due))
+                due += period_s
+            if rows:
+                event = {"v": 1, "event": "telemetry", "rows": rows}
+                writer.write(json.dumps(event).encode() + b"\n")
             for record in self._logs[sent_logs:]:
                 writer.write(json.dumps({"v": 1, "event": "log", "log": record}).encode() + b"\n")
             sent_logs = len(self._logs)
-            await asyncio.sleep(1.0 / (self.telemetry_hz or rate_hz))
+            await asyncio.sleep(max(0.0, due - time.monotonic()))
 
     def log(self, event: str, level: str = "info", **fields: Any) -> None:
         """A log record, forwarded to subscribers as the daemon forwards its own."""
@@ -166,7 +175,12 @@ class FakeDaemon:
         if cmd == "gains":
             return {**base, "ok": True, "result": self.gains}
         if cmd == "subscribe":
-            return {**base, "ok": True, "result": {"rate_hz": request.get("rate_hz")}}
+            rate_hz = request.get("rate_hz", 30.0)
+            if rate_hz > self.subscribe_rate_max_hz:
+                error = {"code": "out_of_range", "message": f"rate_hz: got {rate_hz:g}; allowed "
+                         f"0 (stop) to {self.subscribe_rate_max_hz:g} Hz"}  # fmt: skip
+                return {**base, "ok": False, "error": error}
+            return {**base, "ok": True, "result": {"rate_hz": rate_hz}}
         if cmd == "record" and request.get("action") == "list":
             done = [{"file": f, "rows": 1, "lost": 0} for f in self.recordings]
             current = None if self.recording is None else {"file": self.recording, "rows": 0}
@@ -233,22 +247,23 @@ class FakeDaemon:
         if self.motion and now - self.motion["start"] > self.motion["duration_s"]:
             self.motion = None
 
-    def _legs(self) -> list[float]:
+    def _legs(self, at: float | None = None) -> list[float]:
         if not self.motion:
             return [0.0] * 6
-        t = time.monotonic() - self.motion["start"]
+        t = (time.monotonic() if at is None else at) - self.motion["start"]
         return [0.05 * math.sin(2 * math.pi * 0.5 * t + n) for n in range(6)]
 
-    def _row(self) -> dict[str, Any]:
+    def _row(self, at: float) -> dict[str, Any]:
+        """The row of monotonic time ``at``."""
         if self.telemetry_zero:
             zero = [0.0] * 6
-            return {"t_s": time.monotonic() - self._t0, "state": self.state, "r_m": zero,
+            return {"t_s": at - self._t0, "state": self.state, "r_m": zero,
                     "y_m": zero, "ym_m": zero, "u_v": zero, "pose": zero,
                     "adaptive": {f"kc_v{n}": 0.0 for n in range(1, 7)}}  # fmt: skip
-        r = self._legs()
+        r = self._legs(at)
         y = [v * 0.98 for v in r]
         return {
-            "t_s": time.monotonic() - self._t0,
+            "t_s": at - self._t0,
             "state": self.state,
             "r_m": r,
             "y_m": y,

@@ -18,7 +18,7 @@ import sys
 import tempfile
 import time
 import urllib.request
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from playwright.sync_api import BrowserContext, Page, sync_playwright
@@ -73,6 +73,16 @@ def new_page(context: BrowserContext) -> Page:
 def browser_cpu_s() -> float:
     """CPU seconds used so far by this process's chromium renderers and GPU process (what
     drawing the page costs; the browser and its helpers are left out)."""
+    return _descendants_cpu_s(lambda cmd: b"--type=renderer" in cmd or b"--type=gpu-process" in cmd)
+
+
+def console_cpu_s() -> float:
+    """CPU seconds used so far by the ``stewartd console`` servers this process started."""
+    return _descendants_cpu_s(lambda cmd: b"controller.cli\0console\0" in cmd)
+
+
+def _descendants_cpu_s(chosen: Callable[[bytes], bool]) -> float:
+    """CPU seconds of this process's descendants whose command line is ``chosen``."""
     children: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -86,12 +96,20 @@ def browser_cpu_s() -> float:
         pid = todo.pop()
         todo += children.get(pid, [])
         with contextlib.suppress(OSError, ValueError, IndexError):
-            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
-            if b"--type=renderer" in cmdline or b"--type=gpu-process" in cmdline:
+            if chosen(Path(f"/proc/{pid}/cmdline").read_bytes()):
                 fields = Path(f"/proc/{pid}/stat").read_text()
                 fields = fields[fields.rfind(")") + 2 :].split()
                 total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
     return total
+
+
+def artifact(name: str, fallback: Path) -> str:
+    """Where a screenshot ``name`` goes: ``$STEWARTD_TEST_ARTIFACTS`` (``make test`` sets
+    ``build/test-artifacts/``, which git ignores) when set, else the directory ``fallback``."""
+    kept = os.environ.get("STEWARTD_TEST_ARTIFACTS")
+    if kept:
+        Path(kept).mkdir(parents=True, exist_ok=True)
+    return str(Path(kept or fallback) / name)
 
 
 def free_port() -> int:
@@ -101,8 +119,11 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def running_daemon(config: Path, socket_path: Path, *extra: str) -> Iterator[subprocess.Popen]:
-    """``stewartd run --service`` with its command socket at ``socket_path``; SIGTERM at the end.
+def running_daemon(
+    config: Path, socket_path: Path, *extra: str, timeout_s: float = START_TIMEOUT_S
+) -> Iterator[subprocess.Popen]:
+    """``stewartd run --service`` with its command socket at ``socket_path`` within
+    ``timeout_s``; SIGTERM at the end.
 
     Its log goes to ``daemon.log`` beside the socket (a pipe nobody reads would stall it).
     """
@@ -113,7 +134,7 @@ def running_daemon(config: Path, socket_path: Path, *extra: str) -> Iterator[sub
     with log_path.open("wb") as log:
         child = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + START_TIMEOUT_S
+        deadline = time.monotonic() + timeout_s
         while not socket_path.exists():
             if child.poll() is not None or time.monotonic() > deadline:
                 tail = log_path.read_text(errors="replace")[-2000:]
@@ -125,8 +146,11 @@ def running_daemon(config: Path, socket_path: Path, *extra: str) -> Iterator[sub
 
 
 @contextlib.contextmanager
-def running_console(config: Path, socket_path: Path, port: int) -> Iterator[str]:
-    """``stewartd console`` as a child; yields its URL, with the token it printed, once up."""
+def running_console(
+    config: Path, socket_path: Path, port: int, timeout_s: float = START_TIMEOUT_S
+) -> Iterator[str]:
+    """``stewartd console`` as a child; yields its URL, with the token it printed, once it
+    answers (within ``timeout_s``)."""
     command = [sys.executable, "-m", "controller.cli", "console", "--config", str(config),
                "--socket", str(socket_path), "--port", str(port)]  # fmt: skip
     child = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
@@ -134,7 +158,7 @@ def running_console(config: Path, socket_path: Path, port: int) -> Iterator[str]
     token = first.partition("?token=")[2].split(" ")[0]
     url = f"http://127.0.0.1:{port}/?token={token}"
     try:
-        _wait_until_up(f"http://127.0.0.1:{port}/api/status?token={token}", child)
+        _wait_until_up(f"http://127.0.0.1:{port}/api/status?token={token}", child, timeout_s)
         yield url
     finally:
         _stop(child, signal.SIGTERM, 10.0)
@@ -167,12 +191,12 @@ def _stop(child: subprocess.Popen, how: int, timeout_s: float) -> None:
         child.wait()
 
 
-def _wait_until_up(url: str, child: subprocess.Popen) -> None:
-    deadline = time.monotonic() + START_TIMEOUT_S
+def _wait_until_up(url: str, child: subprocess.Popen, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if child.poll() is not None:
             raise RuntimeError(f"stewartd console exited with {child.returncode}")
         with contextlib.suppress(OSError), urllib.request.urlopen(url, timeout=1):
             return
         time.sleep(0.1)
-    raise RuntimeError(f"stewartd console did not answer at {url} in {START_TIMEOUT_S:g} s")
+    raise RuntimeError(f"stewartd console did not answer at {url} in {timeout_s:g} s")

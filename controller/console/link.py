@@ -1,11 +1,12 @@
 """The console's connection to the daemon's command socket (docs: the socket contract).
 
 One Unix-socket connection carries everything: the console subscribes to the decimated
-telemetry, polls ``status`` a few times a second and forwards the operator's commands. Replies
-come back in order and carry the request's ``id``; unsolicited ``event`` lines go to a
-callback. When the daemon goes away (EOF, error, or a status reply later than
-``reply_timeout_s``) the link reports itself down and reconnects by itself. Not real-time:
-this runs in the console process, never in the loop process.
+telemetry (at the daemon's default rate if it refuses the console's), polls ``status`` a few
+times a second and forwards the operator's commands. Replies come back in order and carry
+the request's ``id``; unsolicited ``event`` lines go to a callback. When the daemon goes away
+(EOF, error, or a status reply later than ``reply_timeout_s``) the link reports itself down
+and reconnects by itself. Not real-time: this runs in the console process, never in the loop
+process.
 """
 
 from __future__ import annotations
@@ -97,7 +98,11 @@ class DaemonLink:
         self.connected = True
         read_task = asyncio.create_task(self._read(reader))
         try:
-            await self.request("subscribe", timeout_s=self._reply_timeout_s, rate_hz=self._rate_hz)
+            reply = await self.request(
+                "subscribe", timeout_s=self._reply_timeout_s, rate_hz=self._rate_hz
+            )
+            if not reply.get("ok"):  # above the daemon's operator.subscribe_rate_max_hz
+                await self.request("subscribe", timeout_s=self._reply_timeout_s)
             while not read_task.done():
                 reply = await self.request("status", timeout_s=self._reply_timeout_s)
                 if reply.get("ok"):

@@ -15,8 +15,9 @@ Routes:
 - ``GET /api/recordings`` the daemon's recordings, each with the plots found next to it;
   ``POST /api/plot`` ``{"file": ...}`` makes them (``stewartd plot``, at low priority);
   ``GET /api/plot?file=...&name=...`` serves one PNG of a listed recording.
-- ``GET /ws`` a WebSocket that pushes ``status`` (5 Hz), decimated ``telemetry`` and each
-  ``event`` (a log record of the daemon).
+- ``GET /ws`` a WebSocket that pushes ``status`` (5 Hz), ``telemetry`` decimated to 60 Hz
+  (the rows of one daemon line in one message; a page that fell behind gets what queued for
+  it merged, one message) and each ``event`` (a log record of the daemon).
 
 Every request passes :func:`controller.console.access.check` first.
 """
@@ -41,7 +42,7 @@ from controller.console.hub import Hub
 from controller.console.link import DaemonLink, LinkDownError
 
 STATIC = resources.files("controller.console") / "static"
-TELEMETRY_RATE_HZ = 30.0
+TELEMETRY_RATE_HZ = 60.0  # the page draws 40 frames a second, so most have a new row
 WS_HEARTBEAT_S = 30.0  # a ping every 30 s, its pong due within 15 s
 NO_ARGS: tuple[str, ...] = ()
 COMMANDS: dict[str, tuple[str, ...]] = {
@@ -325,4 +326,19 @@ async def _websocket(request: web.Request) -> web.WebSocketResponse:
 async def _send(ws: web.WebSocketResponse, queue: asyncio.Queue[dict[str, Any]]) -> None:
     with contextlib.suppress(ConnectionError, RuntimeError):
         while not ws.closed:
-            await ws.send_str(json.dumps(await queue.get()))
+            batch = [await queue.get()]
+            while not queue.empty():
+                batch.append(queue.get_nowait())
+            for message in merged(batch):
+                await ws.send_str(json.dumps(message))
+
+
+def merged(messages: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """``messages`` in order, each run of telemetry messages as one (its rows in order)."""
+    out: list[dict[str, Any]] = []
+    for message in messages:
+        if message.get("type") == "telemetry" and out and out[-1].get("type") == "telemetry":
+            out[-1] = {"type": "telemetry", "rows": [*out[-1]["rows"], *message["rows"]]}
+        else:
+            out.append(message)
+    return out

@@ -4,8 +4,9 @@ Against the fake daemon (tests/fake_daemon.py): buttons follow ``accepts``, the 
 "disconnected" within 1 s and comes back by itself, confirmations stay inside the page and
 never cover or disable E-STOP, Space and Esc are E-STOP, motions and motion files show their
 verdicts, each panel shows what the status carries, and (serial, on request) the charts draw
-at the telemetry's 30 Hz. Screenshots (``console-*.png``) go to ``$STEWARTD_TEST_ARTIFACTS``
-when set, else to the test's temporary directory. The run against the real daemon on the
+30 frames a second or more while playing. Screenshots (``console-*.png``) go to
+``$STEWARTD_TEST_ARTIFACTS`` when set (``make test``: build/test-artifacts/), else to the
+test's temporary directory. The run against the real daemon on the
 simulated rig is tests/process/test_console_e2e.py.
 """
 
@@ -22,7 +23,9 @@ pytest.importorskip("playwright.sync_api", reason="playwright missing: pip insta
 
 from controller.console.browser import (
     START_TIMEOUT_S,
+    artifact,
     browser_cpu_s,
+    console_cpu_s,
     free_port,
     headless_browser,
     missing_browser,
@@ -36,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[2]
 SIM_YAML = ROOT / "config" / "sim.yaml"
 
 QUIET_HZ = 2.0
-"""Telemetry rows a second from the fake daemon unless a test asks for the console's 30 Hz:
+"""Telemetry rows a second from the fake daemon unless a test asks for the console's 60 Hz:
 an open page draws its charts for each row (~30 ms of renderer CPU a frame on the 2-core VM),
 which a test of buttons, panels or the link does not look at."""
 
@@ -72,14 +75,6 @@ def fake_console(_fake_console):
     daemon.reset()
     daemon.telemetry_hz = QUIET_HZ
     return daemon, url
-
-
-def artifact(tmp_path: Path, name: str) -> str:
-    """Where a screenshot goes: ``$STEWARTD_TEST_ARTIFACTS`` (kept by CI) or the test's tmp."""
-    kept = os.environ.get("STEWARTD_TEST_ARTIFACTS")
-    if kept:
-        Path(kept).mkdir(parents=True, exist_ok=True)
-    return str(Path(kept or tmp_path) / name)
 
 
 def wait_text(page, selector: str, text: str, timeout_s: float = 60.0) -> None:
@@ -168,7 +163,7 @@ def test_a_confirmation_never_covers_or_disables_e_stop(fake_console, page, tmp_
         [box["x"] + box["width"] / 2, box["y"] + box["height"] / 2],
     )
     assert on_top == "btn-estop"
-    page.screenshot(path=artifact(tmp_path, "console-confirm.png"))
+    page.screenshot(path=artifact("console-confirm.png", tmp_path))
     page.click("#btn-estop")
     wait_text(page, "#state", "FAULT")
     assert page.is_hidden("#confirm")
@@ -251,7 +246,7 @@ def test_an_all_zero_chart_is_not_scaled_0_to_100_and_negative_labels_fit(
     assert fits
     labels = page.evaluate("window.stewartConsole.charts.error.axes[1]._values")
     assert any(label.startswith(("-", "−")) for label in labels)
-    page.screenshot(path=artifact(tmp_path, "console-zero.png"))
+    page.screenshot(path=artifact("console-zero.png", tmp_path))
 
 
 def test_the_panels_show_pose_tracking_stream_safety_adaptive_and_the_rig(
@@ -273,7 +268,7 @@ def test_the_panels_show_pose_tracking_stream_safety_adaptive_and_the_rig(
     assert "off (commanded)" in safety and "no interlock input" in safety
     assert "ok ok ok ok ok ok" in safety
     assert "37.300 … 233.300" in page.inner_text("#adaptive")
-    page.screenshot(path=artifact(tmp_path, "console-panels.png"), full_page=True)
+    page.screenshot(path=artifact("console-panels.png", tmp_path), full_page=True)
 
 
 def test_motions_and_the_motion_dir_files_show_their_verdicts_and_a_file_plays(
@@ -315,35 +310,41 @@ def test_the_event_history_is_timestamped_and_survives_a_reload(fake_console, pa
 @pytest.mark.serial
 @pytest.mark.skipif(
     not os.environ.get("STEWARTD_CONSOLE_FPS"),
-    reason="drawing-rate floor, on a quiet machine: STEWARTD_CONSOLE_FPS=1 (27.6-28.5 frames/s "
-    "at load 3.5 on the 2-core VM, 20.7 at load 5, 6.3 at load 8)",
+    reason="drawing-rate floor, judged on a machine with a core to spare: STEWARTD_CONSOLE_FPS=1 "
+    "(docs/console.md: the page's renderer gets 10-30 % of a core at load 12-25 on the 2-core VM)",
 )
 def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
     fake_console, page, tmp_path
 ) -> None:
-    """Frames drawn per second of wall time over 4 s while the fake daemon plays, each frame
+    """Frames drawn per second of wall time over 4 s of the fake daemon's 8 s sine, each frame
     redrawing the charts on screen (six legs, errors, valves and the pose among them), against
-    the telemetry's 30 Hz; also the renderer's and GPU process's CPU per frame."""
+    the 30 Hz floor; also the telemetry's rows a second, the renderer's and GPU process's CPU
+    a frame, and the console server's share of a core."""
     daemon, url = fake_console
-    daemon.telemetry_hz = None  # the console's 30 Hz subscription
+    daemon.telemetry_hz = None  # the console's 60 Hz subscription
     page.goto(url)
     wait_text(page, "#state", "READY")
     daemon.state = "ENGAGED"
-    page.evaluate("send({cmd: 'play', motion: 'demo'})")
+    page.evaluate("send({cmd: 'play', motion: 'sine_50mm_0.25hz'})")
+    wait_text(page, "#motion", "playing sine_50mm_0.25hz")
     page.wait_for_function("() => window.stewartConsole.rows > 60")
     drawn = page.evaluate("[...window.stewartConsole.visible]")
     assert {f"leg{n}" for n in range(1, 7)} | {"position", "orientation"} <= set(drawn), drawn
     probe = "[window.stewartConsole.frames, window.stewartConsole.rows]"
-    (frames0, rows0), cpu0, start = page.evaluate(probe), browser_cpu_s(), time.monotonic()
+    (frames0, rows0), cpu0, server0 = page.evaluate(probe), browser_cpu_s(), console_cpu_s()
+    start = time.monotonic()
     page.wait_for_timeout(4000)
-    (frames1, rows1), cpu1 = page.evaluate(probe), browser_cpu_s()
+    (frames1, rows1), cpu1, server1 = page.evaluate(probe), browser_cpu_s(), console_cpu_s()
     seconds = time.monotonic() - start
     fps, rows_s = (frames1 - frames0) / seconds, (rows1 - rows0) / seconds
     cpu_ms = 1e3 * (cpu1 - cpu0) / max(1, frames1 - frames0)
-    said = f"{fps:.1f} frames/s drawn, {rows_s:.1f} rows/s received, {cpu_ms:.1f} ms CPU a frame"
+    said = (f"{fps:.1f} frames/s drawn, {rows_s:.1f} rows/s received, {cpu_ms:.1f} ms renderer "
+            f"CPU a frame, console server {100 * (server1 - server0) / seconds:.1f} % of a core, "
+            f"load {os.getloadavg()[0]:.1f}")  # fmt: skip
     print(f"console: {said}")
-    page.screenshot(path=artifact(tmp_path, "console-playing.png"))
-    assert fps >= 27.0, said
+    page.screenshot(path=artifact("console-playing.png", tmp_path))
+    assert daemon.motion is not None, "the sine ended before the count did"
+    assert fps >= 30.0, said
 
 
 def test_adaptive_parameters_that_arrive_get_a_chart_with_one_series_per_leg(

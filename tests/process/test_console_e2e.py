@@ -2,14 +2,15 @@
 
 One operator's session, in order: open the page, engage, play the six-leg sine and see the
 traces move, e-stop and see FAULT with its message, acknowledge, park. The screenshot taken
-during the sine is written to ``$STEWARTD_CONSOLE_SCREENSHOT`` when set (docs/console.png).
+during the sine is written to ``$STEWARTD_CONSOLE_SCREENSHOT`` when set (docs/console.png);
+both screenshots go to ``$STEWARTD_TEST_ARTIFACTS`` when set (``make test``), else the test's
+temporary directory.
 """
 
 from __future__ import annotations
 
 import os
 import shutil
-import time
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,7 @@ import yaml
 pytest.importorskip("playwright.sync_api", reason="playwright missing: pip install -e '.[test]'")
 
 from controller.console.browser import (
+    artifact,
     free_port,
     headless_browser,
     missing_browser,
@@ -52,52 +54,39 @@ def wait_state(page, state: str, timeout_s: float = PAGE_TIMEOUT_S) -> None:
     )
 
 
-def wait_or_say(page, condition: str) -> None:
+def wait_or_say(page, condition: str, arg: object = None) -> None:
     """Wait for ``condition``; if it never holds, fail with the page's command log and events."""
     try:
-        page.wait_for_function(condition, timeout=PAGE_TIMEOUT_S * 1000)
+        page.wait_for_function(condition, arg=arg, timeout=PAGE_TIMEOUT_S * 1000, polling=250)
     except Exception:
         said = page.evaluate("[document.querySelector('#log').innerText,"
                              " document.querySelector('#events').innerText]")  # fmt: skip
         pytest.fail(f"{condition} never held; commands:\n{said[0]}\nevents:\n{said[1]}")
 
 
-def trace_spread_mm(page, chart: str, series: int) -> float:
-    """max − min of one series of one chart over the shown window."""
-    return page.evaluate(
-        """([chart, series]) => {
-            const data = window.stewartConsole.buffers[chart].data[series];
-            const values = data.filter(Number.isFinite);
-            return values.length ? Math.max(...values) - Math.min(...values) : 0;
-        }""",
-        [chart, series],
-    )
+SWINGING = """([rows, mm]) => {
+    const spread = (chart, series) => {
+        const values = window.stewartConsole.buffers[chart].data[series].filter(Number.isFinite);
+        return values.length ? Math.max(...values) - Math.min(...values) : 0;
+    };
+    return window.stewartConsole.rows > rows && spread("leg1", 1) > mm && spread("leg6", 3) > mm;
+}"""
 
 
-def page_shows_the_sine(page, rows_before: int, seconds: float) -> tuple[int, float, float]:
-    """(rows drawn, spread of leg 1's r, of leg 6's y in mm) once the page has drawn 75 rows
-    more and both traces swing by 10 mm, or after ``seconds``, whichever comes first (5 s
-    when the screenshot is kept for the docs). A generous wait, not a rate: a loaded machine
-    draws fewer frames a second, the drawing rate is ``bench console``'s."""
-    keep = bool(os.environ.get("STEWARTD_CONSOLE_SCREENSHOT"))
-    deadline = time.monotonic() + (5.0 if keep else seconds)
-    while True:
-        shown = (
-            page.evaluate("window.stewartConsole.rows"),
-            trace_spread_mm(page, "leg1", 1),
-            trace_spread_mm(page, "leg6", 3),
-        )
-        done = shown[0] - rows_before > 75 and min(shown[1:]) > 10.0
-        if time.monotonic() >= deadline or (done and not keep):
-            return shown
-        page.wait_for_timeout(100)
+def wait_for_the_sine(page, rows_before: int) -> None:
+    """Until the page has drawn 75 rows more and leg 1's r and leg 6's y each swing by more
+    than 10 mm on their charts (a 50 mm sine). A wait on the page, not a rate: a loaded
+    machine draws fewer frames a second (the drawing rate is the browser test's)."""
+    wait_or_say(page, SWINGING, [rows_before + 75, 10.0])
 
 
 def tolerant_rig(tmp_path: Path) -> Path:
     """sim.yaml with overruns never faulting: the shared VM stalls for ms at a time
     (docs/results.md); and the fastest engage/park ramp allowed: parking in real time takes
-    2 s, not 9."""
+    2 s, not 9. Its own rig name: the shared memory of another run's daemon on sim.yaml that
+    was killed (its loop PID reused) refused this daemon "already driven"."""
     data = yaml.safe_load(SIM_YAML.read_text())
+    data["name"] = f"console e2e {os.getpid()}"
     data["loop"]["overrun_fault_ms"] = 1000.0
     data["motion"]["ramp_speed_m_s"] = 0.1
     path = tmp_path / "sim-tolerant.yaml"
@@ -109,8 +98,8 @@ def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(
     socket_path = tmp_path / "control.sock"
     rig = tolerant_rig(tmp_path)
     with (
-        running_daemon(rig, socket_path),
-        running_console(rig, socket_path, free_port()) as url,
+        running_daemon(rig, socket_path, timeout_s=PAGE_TIMEOUT_S),
+        running_console(rig, socket_path, free_port(), timeout_s=PAGE_TIMEOUT_S) as url,
         headless_browser() as browser,
     ):
         wait_for_verdicts(socket_path)  # their CPU-bound child starved the page at load 12
@@ -134,15 +123,13 @@ def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(
             " || document.querySelector('#events').textContent.includes('motion_started')",
         )
         rows_before = page.evaluate("window.stewartConsole.rows")
-        shown = page_shows_the_sine(page, rows_before, PAGE_TIMEOUT_S)
-        shot = tmp_path / "console.png"
-        page.screenshot(path=str(shot), full_page=True)
+        wait_for_the_sine(page, rows_before)
+        if os.environ.get("STEWARTD_CONSOLE_SCREENSHOT"):
+            page.wait_for_timeout(3000)  # the docs' picture: a few seconds of the sine drawn
+        shot = artifact("console-e2e-sine.png", tmp_path)
+        page.screenshot(path=shot, full_page=True)
         if os.environ.get("STEWARTD_CONSOLE_SCREENSHOT"):
             shutil.copy(shot, os.environ["STEWARTD_CONSOLE_SCREENSHOT"])
-        rows, r_mm, y_mm = shown
-        assert rows - rows_before > 75  # ~30 Hz
-        assert r_mm > 10.0  # r of leg 1 swings (50 mm sine)
-        assert y_mm > 10.0  # and y follows
 
         page.click("#btn-estop")
         wait_state(page, "FAULT")
@@ -162,4 +149,4 @@ def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(
         for sent in ("engage", "play", "estop", "ack", "park"):
             assert f'"cmd":"{sent}"' in log
         assert "refused" not in log
-        page.screenshot(path=str(tmp_path / "console-parked.png"), full_page=True)
+        page.screenshot(path=artifact("console-e2e-parked.png", tmp_path), full_page=True)

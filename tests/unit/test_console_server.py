@@ -16,7 +16,7 @@ from aiohttp.test_utils import TestClient, TestServer
 
 from controller.console.hub import Hub
 from controller.console.link import DaemonLink
-from controller.console.server import Settings, make_app
+from controller.console.server import Settings, make_app, merged
 
 from fake_daemon import FakeDaemon
 
@@ -319,7 +319,7 @@ def test_a_websocket_from_another_sites_page_is_refused(daemon) -> None:
     run(go())
 
 
-def test_the_websocket_pushes_status_and_telemetry_at_about_30_hz(daemon) -> None:
+def test_the_websocket_pushes_status_and_telemetry_at_about_60_hz(daemon) -> None:
     async def go() -> None:
         async with console(daemon.socket_path) as client:
             await connected(client)
@@ -335,7 +335,7 @@ def test_the_websocket_pushes_status_and_telemetry_at_about_30_hz(daemon) -> Non
                 else:
                     statuses += 1
             await ws.close()
-            assert 20 <= len(rows) <= 36
+            assert 45 <= len(rows) <= 66  # 60 Hz: the page draws 40 frames a second
             assert {"t_s", "r_m", "y_m", "ym_m", "u_v", "pose", "adaptive"} <= set(rows[0])
             assert statuses >= 3
 
@@ -473,3 +473,32 @@ def test_a_run_of_one_warning_is_kept_as_one_counted_record_and_pushed_rarely() 
     assert [(r["event"], r.get("repeated")) for r in pushed] == [
         ("fault", None), ("overrun", None), ("overrun", 100), ("overrun", 200),
         ("state", None)]  # fmt: skip
+
+
+def test_a_daemon_that_refuses_60_hz_telemetry_is_subscribed_at_its_default(daemon) -> None:
+    daemon.subscribe_rate_max_hz = 30.0  # the rig file's operator.subscribe_rate_max_hz
+
+    async def go() -> None:
+        async with console(daemon.socket_path) as client:
+            await connected(client)
+            ws = await client.ws_connect("/ws")
+            while (body := json.loads((await ws.receive(timeout=5)).data))["type"] != "telemetry":
+                pass
+            await ws.close()
+            assert body["rows"]
+            assert [r.get("rate_hz") for r in daemon.received if r["cmd"] == "subscribe"] == [
+                60.0, None]  # fmt: skip
+
+    run(go())
+
+
+def test_what_queued_for_a_slow_page_goes_as_one_message_the_telemetry_merged_in_order() -> None:
+    status = {"type": "status", "connected": True}
+    event = {"type": "event", "record": {"event": "fault"}}
+    rows = [{"type": "telemetry", "rows": [{"t_s": t}]} for t in range(4)]
+    assert merged([rows[0], rows[1], status, rows[2], event, rows[3]]) == [
+        {"type": "telemetry", "rows": [{"t_s": 0}, {"t_s": 1}]}, status,
+        rows[2], event, rows[3]]  # fmt: skip
+    assert merged([rows[0], rows[1], rows[2]]) == [
+        {"type": "telemetry", "rows": [{"t_s": 0}, {"t_s": 1}, {"t_s": 2}]}]  # fmt: skip
+    assert rows[0] == {"type": "telemetry", "rows": [{"t_s": 0}]}  # not changed in place

@@ -12,9 +12,11 @@ const CONFIRM = {
   play: (m) => `Play motion '${m}'? The platform will move.`,
   home: "Move the platform to home?",
 };
-const FRAME_MS = 1000 / 30;   // the charts are drawn at most 30 times a second
+const DRAW_HZ = 40;           // the charts are drawn up to 40 times a second (the floor is 30)
+const FRAME_MS = 1000 / DRAW_HZ;
 const PANELS_MS = 200;        // the side panels are refreshed at most 5 times a second
-const MAX_POINTS = 600;       // points kept per series: 10 s at the 30 Hz telemetry, twice
+const STROKES_MS = 100;       // the stroke bars 10 times a second (each frame: 2 ms of 10 a frame)
+const MAX_POINTS = 1200;      // points kept per series: 10 s at the 60 Hz telemetry, twice
 const POSE_AXES = ["x", "y", "z", "roll", "pitch", "yaw"];
 const EVENTS_SHOWN = 300;     // the daemon's log records listed (the server keeps as many)
 const EVENT_SKIP = new Set(["event", "level", "ts", "logger", "timestamp"]);
@@ -22,7 +24,8 @@ const EVENT_SKIP = new Set(["event", "level", "ts", "logger", "timestamp"]);
 const view = {
   status: null, connected: false, daemonStarted: undefined, lastMessageMs: 0, rows: 0, charts: {},
   buffers: {}, adaptiveKeys: "", motionsLoaded: false, panelsMs: -Infinity,
-  frames: 0, drawMs: 0, lastDrawMs: -Infinity, framePending: false, lastRow: null,
+  frames: 0, drawMs: 0, nextDrawMs: -Infinity, framePending: false, lastRow: null,
+  strokesMs: -Infinity,
   visible: new Set(), stale: new Set(), events: [], pending: null, gains: null, motions: [],
 };
 window.stewartConsole = view;   // read by the browser test
@@ -600,10 +603,13 @@ function makeChart(spec) {
     scales.z = { range: valueRange };
     axes.push({ scale: "z", side: 1, grid: { show: false }, size: axisWidth });
   }
+  // Lines 1 px wide: chromium without a GPU strokes them 3-4 times faster than 1.5 px ones
+  // (ten charts redrawn: 7-13 ms against 22-45 ms at load 13), which is what lets it draw
+  // 30 frames a second on a busy machine.
   const options = {
     width: Math.max(320, box.clientWidth - 8), height: 170, scales, axes, legend: { live: false },
     series: [{ label: "t, s" }, ...spec.series.map(([label, stroke, , scale]) => ({
-      label, stroke, width: 1.5, scale: scale || "mm", points: { show: false },
+      label, stroke, width: 1, scale: scale || "mm", points: { show: false },
     }))],
   };
   const data = [[], ...spec.series.map(() => [])];
@@ -650,10 +656,12 @@ function onTelemetry(rows) {
   requestFrame();
 }
 
-// Drawn in the browser's animation frames, at most every FRAME_MS, only what is on screen
-// and has new rows: a frame is never drawn that the browser will not show, so a starved page
-// (2-core machine at load 12) draws fewer frames but never queues work behind them (drawing
-// outside animation frames left it answering a click after a minute).
+// Drawn in the browser's animation frames, DRAW_HZ of them a second on average (telemetry
+// comes at 60 Hz, so most frames have new rows: at 30 Hz, one a frame, the page drew 27-29
+// frames a second), only what is on screen and has new rows. A frame is never drawn that
+// the browser will not show, so a starved page (2-core machine at load 12) draws fewer
+// frames but never queues work behind them (drawing outside animation frames left it
+// answering a click after a minute), and after a stall it does not draw the missed ones.
 function requestFrame() {
   if (view.framePending) return;
   view.framePending = true;
@@ -663,7 +671,7 @@ function requestFrame() {
 function frame(nowMs) {
   view.framePending = false;
   flushEvents();
-  if (nowMs - view.lastDrawMs < 0.75 * FRAME_MS) { requestFrame(); return; }
+  if (nowMs < view.nextDrawMs) { requestFrame(); return; }
   const start = performance.now();
   let drawn = 0;
   for (const id of view.stale) {
@@ -673,10 +681,14 @@ function frame(nowMs) {
     view.stale.delete(id);
     drawn += 1;
   }
-  if (view.lastRow) showStrokes(view.lastRow.y_m);
-  view.lastRow = null;
-  view.lastDrawMs = nowMs;
+  if (view.lastRow && nowMs - view.strokesMs >= STROKES_MS) {
+    view.strokesMs = nowMs;
+    showStrokes(view.lastRow.y_m);
+    view.lastRow = null;
+  }
   if (!drawn) return;
+  // the next slot one period on, or half a period from now after a stall (no catching up)
+  view.nextDrawMs = Math.max(view.nextDrawMs + FRAME_MS, nowMs - FRAME_MS / 2);
   view.frames += 1;
   view.drawMs += performance.now() - start;
 }
