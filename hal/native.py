@@ -32,7 +32,8 @@ import sysconfig
 from pathlib import Path
 from types import ModuleType
 
-__all__ = ["FLAGS", "HEADER", "build", "build_module", "cache_dir", "library_path"]
+__all__ = ["FLAGS", "HEADER", "build", "build_module", "cache_dir", "library_path", "private",
+           "private_stat"]  # fmt: skip
 
 FLAGS = ("-O2", "-Wall", "-ffp-contract=off", "-shared", "-fPIC")
 HEADER = Path(__file__).with_name("native_seq.h")
@@ -59,22 +60,25 @@ def library_path(source: Path, flags: tuple[str, ...] = FLAGS, extra: bytes = b"
     return cache_dir() / f"lib{source.stem}-{hashlib.sha256(text).hexdigest()[:16]}.so"
 
 
-def _private(path: Path) -> bool:
+def private_stat(st: os.stat_result) -> bool:
+    """Whether what ``st`` describes belongs to this user and nobody else may write it."""
+    return st.st_uid == os.geteuid() and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+
+
+def private(path: Path) -> bool:
     """Whether ``path`` (not a symlink) belongs to this user and nobody else may write it."""
     try:
         st = path.lstat()
     except OSError:
         return False
-    if stat.S_ISLNK(st.st_mode):
-        return False
-    return st.st_uid == os.geteuid() and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+    return not stat.S_ISLNK(st.st_mode) and private_stat(st)
 
 
 def _built(source: Path, cc: str, flags: tuple[str, ...], extra: bytes = b"") -> Path | None:
     """The private cache's library of ``source`` (compiled now if missing), or None."""
     out = library_path(source, flags, extra)
     out.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-    if not _private(out.parent):
+    if not private(out.parent):
         return None
     if not out.exists():
         compiler = shutil.which(cc)
@@ -86,7 +90,7 @@ def _built(source: Path, cc: str, flags: tuple[str, ...], extra: bytes = b"") ->
             tmp.unlink(missing_ok=True)
             return None
         tmp.replace(out)
-    return out if _private(out) else None
+    return out if private(out) else None
 
 
 def build(source: Path, cc: str = "gcc", flags: tuple[str, ...] = FLAGS) -> ctypes.CDLL | None:
