@@ -23,11 +23,17 @@ from typing import Any
 
 import yaml
 
-from controller.companion.paths import SERVICE_USER, candidate_paths, trusted_server_uids
-from controller.companion.requests import PROTOCOL_VERSION, encode
+from controller.companion.paths import (
+    SERVICE_USER,
+    candidate_paths,
+    estop_socket_path,
+    trusted_server_uids,
+)
+from controller.companion.wire import PROTOCOL_VERSION, encode
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 CLEAR = "\x1b[H\x1b[2J"
+ESTOP_REPLY_S = 2.0  # the e-stop socket answers within 50 ms; past this, the command socket
 
 
 class UnreachableError(Exception):
@@ -128,6 +134,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"stewartctl: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
+        if args.command == "estop":
+            return _estop(args)
         with _connect(args) as client:
             if args.command == "status" and args.watch:
                 return _watch(client, args)
@@ -257,6 +265,29 @@ def _connect(args: argparse.Namespace) -> Iterator[Client]:
         client.close()
 
 
+def _estop(args: argparse.Namespace) -> int:
+    """The e-stop socket first (its own process: no wait behind the companion's poll); the
+    command socket, said on stderr, when the e-stop socket cannot be reached or gives no
+    reply within :data:`ESTOP_REPLY_S` (an older daemon, its listener gone). A second
+    request is harmless: an e-stop of an e-stopped rig changes nothing."""
+    control = find_socket(args.socket, args.config)
+    path = estop_socket_path(control)
+    try:
+        client = Client(path, min(args.timeout, ESTOP_REPLY_S))
+        try:
+            return _show(client.request("estop"), args)
+        finally:
+            client.close()
+    except UnreachableError as exc:
+        print(f"stewartctl: the e-stop socket: {exc}; sending estop on the command socket "
+              f"{control}", file=sys.stderr)  # fmt: skip
+    client = Client(control, args.timeout)
+    try:
+        return _show(client.request("estop"), args)
+    finally:
+        client.close()
+
+
 def _show(reply: dict[str, Any], args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(reply))
@@ -341,7 +372,9 @@ def render(command: str, result: dict[str, Any]) -> str:
         lines += [f"  {r['file']}: {r['rows']} rows, {r['lost']} lost" for r in result["done"]]
         return "\n".join(lines)
     extra = f" ({result['motion']})" if result.get("motion") else ""
-    return f"{command}{extra}: accepted; state {result.get('state')}"
+    pending = result.get("pending")
+    later = "; no loop ticked since: it latches at its next tick" if pending else ""
+    return f"{command}{extra}: accepted; state {result.get('state')}{later}"
 
 
 def _motion_line(m: dict[str, Any]) -> str:

@@ -2,15 +2,20 @@
 
 Starts a live ``stewartd run --service`` on the simulated rig in real time (its socket and
 state directory in a temporary directory), attaches to its shared region, and for each row
-runs one attack while it sends ``estop`` the way ``stewartctl estop`` does (a new connection,
-one line) and times the request to the tick in which the loop latched ESTOP, the tick that
-writes the valves null (the region's state word, polled every 0.2 ms). Then ``ack`` and, for
-rows whose attack needs it, ``engage`` again. Rows: the quiet baseline; 40 idle connections;
+runs one attack while it sends ``estop`` the way ``stewartctl estop`` does (a new connection
+to the e-stop socket, one line; ``--via control``: the command socket, through the
+companion's poll) and times the request to the tick in which the loop latched ESTOP, the
+tick that writes the valves null (the region's state word, polled every 0.2 ms by a thread
+at SCHED_FIFO where allowed, so that the bench's own wait for the CPU is not timed). Then
+``ack`` (with the attack lifted where it would keep the ack out) and, for rows whose attack
+needs it, ``engage`` again. Rows: the quiet baseline; 40 idle connections on each socket;
 ``play`` of a FIFO and of ``/dev/zero`` by a client in a loop (ENGAGED); a 10^6-row motion
 file being checked; a flood of bad UDP frames from another user (uid 65534) at the stream
 port; e-stops during ``set_gains`` restarts (the valves are null in READY: the row times the
 reply and checks that the restarted loop comes up latched); recording on a machine made busy
-by two CPU hogs per core. Floor per row: p99 <= 50 ms, max <= 100 ms; NOT MET exits 1.
+by two CPU hogs per core; the companion's main thread given no CPU at all (SCHED_IDLE beside
+a busy process on its core: whatever could delay its poll, at its worst). Floor per row: p99
+<= 50 ms, max <= 100 ms; NOT MET exits 1.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from controller.companion.paths import estop_socket_path
 from controller.ipc.protocol import FaultCode, LoopState
 from controller.ipc.region import Shared, shm_dir
 
@@ -40,26 +46,33 @@ __all__ = ["run"]
 
 P99_FLOOR_S, MAX_FLOOR_S = 0.050, 0.100
 POLL_S = 0.0002
-BENCH_NICE = -15  # where allowed (root): the timing side ahead of the companion (-10) and hogs
+BENCH_RT_PRIORITY = 1  # where allowed (root): the timing side ahead of all time-shared work
 CLI = [sys.executable, "-m", "controller.cli"]
-ROWS = ("quiet", "idle", "fifo", "zero", "bigfile", "flood", "restart", "busy")
+ROWS = ("quiet", "idle", "fifo", "zero", "bigfile", "flood", "restart", "busy", "starved")
 
 
 class Daemon:
     """A real-time service-mode daemon on the simulated rig, and a control connection."""
 
-    def __init__(self, tmp: Path, config: str) -> None:
+    def __init__(self, tmp: Path, config: str, via: str = "estop") -> None:
         self.tmp, self.socket = tmp, tmp / "control.sock"
+        self.estop_path = estop_socket_path(self.socket) if via == "estop" else self.socket
         self.state_dir = tmp / "state"
         rig = tmp / "rig.yaml"
         rig.write_text(Path(config).read_text() + "\nstream: {port: 0}\n")
+        # its lock in its own runtime directory: a simulator run elsewhere on the machine
+        # (same rig name) must not refuse it, nor it them
         env = {**os.environ, "STEWARTD_SOCKET": str(self.socket),
-               "STATE_DIRECTORY": str(self.state_dir)}  # fmt: skip
+               "STATE_DIRECTORY": str(self.state_dir),
+               "STEWARTD_RUNTIME_DIR": str(tmp)}  # fmt: skip
         self.log_path = tmp / "daemon.log"
         with self.log_path.open("w") as log:
             self.proc = subprocess.Popen([*CLI, "run", "--service", "--config", str(rig)],
                                          env=env, stdout=log, stderr=subprocess.STDOUT)  # fmt: skip
         self.refaults: dict[str, int] = {}  # faults the machine latched after an ack, by name
+        # an attack the bench lifts while it acknowledges (its own ack must get in), put back
+        # before the next e-stop: what is timed is only the e-stop's
+        self.lifted: Callable[[], contextlib.AbstractContextManager[None]] = contextlib.nullcontext
         try:
             self._until_ready()
         except BaseException:  # a daemon that never came up must not outlive the bench
@@ -101,10 +114,12 @@ class Daemon:
                     return int(record["port"])
         raise RuntimeError("the daemon logged no stream_listening")
 
-    def ask(self, cmd: str, timeout_s: float = 30.0, **args: Any) -> dict[str, Any]:
+    def ask(
+        self, cmd: str, timeout_s: float = 30.0, path: Path | None = None, **args: Any
+    ) -> dict[str, Any]:
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
             s.settimeout(timeout_s)
-            s.connect(str(self.socket))
+            s.connect(str(path or self.socket))
             s.sendall(json.dumps({"v": 1, "cmd": cmd, **args}).encode() + b"\n")
             return json.loads(_line(s))
 
@@ -124,8 +139,15 @@ class Daemon:
         return " | ".join(self.log_path.read_text().splitlines()[-lines:])
 
     def command(self, cmd: str) -> dict[str, Any]:
-        """A loop command that must be taken: its refusal is an error naming the reply."""
+        """A loop command that must be taken: its refusal is an error naming the reply (a
+        ``busy`` or ``wrong_state`` is asked again for 10 s: after an attack is lifted the
+        companion may not have seen the closed connections or the loop's FAULT yet)."""
+        deadline = time.monotonic() + 10
         reply = self.ask(cmd)
+        while (reply.get("error", {}).get("code") in ("busy", "wrong_state")
+               and time.monotonic() < deadline):  # fmt: skip
+            time.sleep(0.05)
+            reply = self.ask(cmd)
         if not reply.get("ok"):
             raise RuntimeError(f"{cmd} refused in {LoopState(self.state()).name}: {reply}")
         return reply
@@ -151,7 +173,7 @@ class Daemon:
         t0 = time.perf_counter()
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.settimeout(10)
-        s.connect(str(self.socket))
+        s.connect(str(self.estop_path))
         s.sendall(b'{"v":1,"cmd":"estop"}\n')
         deadline = t0 + 10
         while self.shared.state()[0] != LoopState.FAULT:  # valves null from that tick
@@ -163,7 +185,8 @@ class Daemon:
         with contextlib.suppress(OSError):
             _line(s)
         s.close()
-        self.recover()
+        with self.lifted():
+            self.recover()
         return latency
 
     def recover(self, tries: int = 5) -> None:
@@ -211,16 +234,74 @@ def _line(s: socket.socket) -> bytes:
 
 @contextlib.contextmanager
 def _idle_connections(d: Daemon, n: int = 40) -> Iterator[None]:
-    held = []
-    for _ in range(n):
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.connect(str(d.socket))
-        held.append(s)
+    """``n`` connections that send nothing, on the command socket and on the e-stop socket."""
+    paths = dict.fromkeys([d.socket, d.estop_path])
+    held: list[socket.socket] = []
+
+    def hold() -> None:
+        for path in paths:
+            for _ in range(n):
+                s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+                s.connect(str(path))
+                held.append(s)
+
+    def release() -> None:
+        for s in held:
+            s.close()
+        held.clear()
+
+    with _lifted_for_ack(d, hold, release):
+        yield
+
+
+@contextlib.contextmanager
+def _lifted_for_ack(
+    d: Daemon, start: Callable[[], None], stop: Callable[[], None]
+) -> Iterator[None]:
+    """An attack started, stopped while the bench acknowledges, started again; stopped."""
+
+    @contextlib.contextmanager
+    def lifted() -> Iterator[None]:
+        stop()
+        try:
+            yield
+        finally:
+            start()
+
+    start()
+    d.lifted = lifted
     try:
         yield
     finally:
-        for s in held:
-            s.close()
+        d.lifted = contextlib.nullcontext
+        stop()
+
+
+@contextlib.contextmanager
+def _starved_companion(d: Daemon) -> Iterator[None]:
+    """The companion's main thread gets no CPU: SCHED_IDLE, pinned to one core beside a
+    busy process (its other threads keep their scheduling). Root only."""
+    core = min(os.sched_getaffinity(0))
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    os.sched_setaffinity(hog.pid, {core})
+    pid, affinity = d.proc.pid, os.sched_getaffinity(d.proc.pid)
+    policy, param = os.sched_getscheduler(pid), os.sched_getparam(pid)
+
+    def starve() -> None:
+        os.sched_setaffinity(pid, {core})
+        os.sched_setscheduler(pid, os.SCHED_IDLE, os.sched_param(0))
+
+    def feed() -> None:
+        with contextlib.suppress(ProcessLookupError):
+            os.sched_setscheduler(pid, policy, param)
+            os.sched_setaffinity(pid, affinity)
+
+    try:
+        with _lifted_for_ack(d, starve, feed):
+            yield
+    finally:
+        hog.kill()
+        hog.wait()
 
 
 @contextlib.contextmanager
@@ -229,6 +310,7 @@ def _repeating_play(d: Daemon, motion: str) -> Iterator[None]:
     stop = threading.Event()
 
     def attack() -> None:
+        _time_shared()  # a thread inherits the bench's SCHED_FIFO: an attacker must not have it
         while not stop.is_set():
             with contextlib.suppress(OSError, ValueError):
                 d.ask("play", timeout_s=5, motion=motion)
@@ -316,7 +398,7 @@ def _restart_latencies(d: Daemon, samples: int) -> list[float]:
         setter.sendall(json.dumps(request).encode() + b"\n")
         _wait_for_restart(d)
         t0 = time.perf_counter()
-        reply = d.ask("estop", timeout_s=10)
+        reply = d.ask("estop", timeout_s=10, path=d.estop_path)
         latency = time.perf_counter() - t0
         with contextlib.suppress(OSError):
             _line(setter)
@@ -339,6 +421,7 @@ def _row(d: Daemon, name: str, samples: int, big_rows: int) -> list[float]:
         "bigfile": lambda: _checking_big_file(d, big_rows),
         "flood": lambda: _udp_flood(d),
         "busy": lambda: _busy_recording(d),
+        "starved": lambda: _starved_companion(d),
     }
     if name == "restart":
         return _restart_latencies(d, samples)
@@ -357,26 +440,47 @@ def _row(d: Daemon, name: str, samples: int, big_rows: int) -> list[float]:
 
 LABELS = {
     "quiet": "quiet baseline",
-    "idle": "40 idle connections",
+    "idle": "40 idle connections per socket",
     "fifo": "play of a FIFO, repeated",
     "zero": "play /dev/zero, repeated",
     "bigfile": "a long motion file being checked",
     "flood": "bad UDP frames from uid 65534",
     "restart": "during set_gains restarts (reply)",
     "busy": "recording, 2 CPU hogs per core",
+    "starved": "the companion gets no CPU",
 }
 
 
+def _time_shared() -> None:
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def _timing_priority() -> str:
+    """The bench's own thread at SCHED_FIFO (its children reset to time-shared) where allowed,
+    so that what it times is the daemon, not its own wait for the CPU; what it got."""
+    try:
+        policy = os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
+        os.sched_setscheduler(0, policy, os.sched_param(BENCH_RT_PRIORITY))
+    except (OSError, AttributeError) as exc:
+        return f"time-shared ({getattr(exc, 'strerror', None) or type(exc).__name__})"
+    return f"SCHED_FIFO {BENCH_RT_PRIORITY}"
+
+
 def measure(
-    config: str, rows: tuple[str, ...], samples: int, big_rows: int, progress: bool = False
-) -> list[dict]:
+    config: str, rows: tuple[str, ...], samples: int, big_rows: int, progress: bool = False,
+    via: str = "estop",
+) -> list[dict]:  # fmt: skip
     """Each row's latencies (s) on one live daemon (``progress``: print each row when done,
-    so that a row that breaks the daemon does not take the others' figures with it)."""
+    so that a row that breaks the daemon does not take the others' figures with it);
+    ``via``: ``estop`` (the e-stop socket, as ``stewartctl estop``) or ``control``."""
     results = []
     with tempfile.TemporaryDirectory(prefix="stewartd-bench-estop-") as tmp:
-        d = Daemon(Path(tmp), config)
-        with contextlib.suppress(OSError):  # the timing side must not wait behind the hogs
-            os.setpriority(os.PRIO_PROCESS, 0, BENCH_NICE)
+        d = Daemon(Path(tmp), config, via)
+        scheduled = os.sched_getparam(0), os.sched_getscheduler(0)
+        setup = _timing_priority()
+        if progress:
+            print(f"the bench's timing thread: {setup}", flush=True)
         try:
             for name in rows:
                 before = dict(d.refaults)
@@ -392,6 +496,8 @@ def measure(
                 if progress:
                     print_row(results[-1], results)
         finally:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, scheduled[1], scheduled[0])
             d.close()
     return results
 
@@ -440,6 +546,9 @@ def run(config_path: str, argv: list[str]) -> int:
     parser.add_argument("--samples", type=int, default=20, help="e-stops per row")
     parser.add_argument("--rows", default=",".join(ROWS), help=f"rows, of {','.join(ROWS)}")
     parser.add_argument("--file-rows", type=int, default=1_000_000, help="the long file's rows")
+    parser.add_argument("--via", choices=("estop", "control"), default="estop",
+                        help="the e-stop socket (stewartctl estop's way, default) or the "
+                        "command socket's estop (through the companion's poll)")  # fmt: skip
     args = parser.parse_args(argv)
     rows = tuple(r for r in args.rows.split(",") if r)
     unknown = [r for r in rows if r not in ROWS]
@@ -447,9 +556,10 @@ def run(config_path: str, argv: list[str]) -> int:
         print(f"stewartd bench estop: rows {unknown} unknown (known: {', '.join(ROWS)}) "
               "or --samples < 1", file=sys.stderr)  # fmt: skip
         return 2
-    print(f"bench estop: {args.samples} e-stops per row, request → loop latched ESTOP "
-          f"(valves null in that tick), simulated rig in real time, {config_path}")  # fmt: skip
+    print(f"bench estop: {args.samples} e-stops per row via the {args.via} socket, request → "
+          f"loop latched ESTOP (valves null in that tick), simulated rig in real time, "
+          f"{config_path}")  # fmt: skip
     print(f"load average {os.getloadavg()[0]:.1f}; each row as measured:\n{HEADER}", flush=True)
-    results = measure(config_path, rows, args.samples, args.file_rows, progress=True)
+    results = measure(config_path, rows, args.samples, args.file_rows, progress=True, via=args.via)
     print(f"load average {os.getloadavg()[0]:.1f}; the whole table:")
     return 0 if report(results) else 1

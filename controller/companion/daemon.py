@@ -7,6 +7,8 @@ each in its own module and each given only what it uses:
 
 - the e-stop path (:mod:`.estop`): the request bumps the region's e-stop word, which the
   loop reads first every tick; it shares nothing that can fill up, and is the shortest;
+  the e-stop socket (:mod:`.estop_socket`) has a process of its own at SCHED_FIFO, so
+  ``stewartctl estop`` does not wait for this process's poll or its share of the CPU;
 - the supervisor (:mod:`.supervisor`): the loop process's lifecycle, the heartbeat watch
   and the systemd watchdog, death and hang (valves null, exit 3), the ``set_gains``
   restart (:mod:`.restart`), and the commands to the loop (:mod:`.commands`, held at the
@@ -42,6 +44,7 @@ import yaml
 from controller.companion import logs
 from controller.companion.adaptation import save_adaptation, seeded
 from controller.companion.estop import EstopPath
+from controller.companion.estop_socket import EstopSocket
 from controller.companion.events import enum_name
 from controller.companion.fanout import Fanout, Recordings, Subscribers
 from controller.companion.feeder import MotionFeeder, check_confined
@@ -52,7 +55,7 @@ from controller.companion.lock import RigBusyError, RigLock, lock_key
 from controller.companion.loop_view import LoopView
 from controller.companion.motion_check import CheckedFile
 from controller.companion.operator import Operator
-from controller.companion.paths import daemon_socket_path
+from controller.companion.paths import daemon_socket_path, estop_socket_path
 from controller.companion.plan import Plan, RunPlan, run_report
 from controller.companion.pulse import pulsing
 from controller.companion.recorder import RecordingError, rig_preamble
@@ -262,6 +265,7 @@ class Companion:
                              self.subscribers, notifier, log, config.hal.backend)  # fmt: skip
         self.streaming = Streaming(config, shared, log)
         self.server: ControlServer | None = None
+        self.estop_socket: EstopSocket | None = None
         self._served_at = -math.inf
         self.operator = Operator(
             config,
@@ -409,6 +413,8 @@ class Companion:
         self.commands.open_gate()
         server, sup = self.server, self.supervisor
         readers: list[Any] = [self.signals, *sup.readers()]
+        if self.estop_socket is not None:
+            readers += self.estop_socket.readers()
         writers: list[Any] = []
         serve = server is not None and time.monotonic() - self._served_at >= SERVE_MIN_S
         if serve:
@@ -419,6 +425,8 @@ class Companion:
         sup.take(readable)
         for signum in self.signals.read():
             self._on_signal(signum)
+        if self.estop_socket is not None:
+            self.estop_socket.poll()
         self._drain()
         self.feeder.poll()
         self.streaming.poll()
@@ -466,6 +474,12 @@ class Companion:
                 idle_timeout_s=op.idle_timeout_s,
             )
             self.server.open()
+            self.estop_socket = EstopSocket(
+                estop_socket_path(self.server.path), self.shared, self.estop, self.log,
+                mode=op.socket_mode, group=op.socket_group,
+                loop_priority=self.config.loop.rt_priority,
+            )  # fmt: skip
+            self.estop_socket.open()
             self.subscribers.server = self.server
             tee.sink = self.subscribers.log_record
             for problem in self.roots.create():
@@ -482,6 +496,9 @@ class Companion:
         self.streaming.close()
         self.operator.close()
         self.recordings.close()
+        if self.estop_socket is not None:
+            self.estop_socket.close()
+            self.estop_socket = None
         if self.server is not None:
             self.server.close()
             self.server = None

@@ -1,6 +1,11 @@
-"""The e-stop's path: the shortest in the companion, and shared with nothing that can fill up.
+"""The e-stop's path in the companion: the shortest, and shared with nothing that can fill up.
 
-Every e-stop request (a socket client's ``estop``, also from a connection over the limits,
+``stewartctl estop`` takes a shorter one still, which does not pass through the companion at
+all: the e-stop socket (:mod:`controller.companion.estop_listener`, a process of its own at
+SCHED_FIFO with its own word of the region). What follows is the command socket's ``estop``
+(the console's, a script's, a client without the e-stop socket).
+
+Every such request (a socket client's ``estop``, also from a connection over the limits,
 which the server holds in a reserved slot for it; a second stop signal) ends in
 :meth:`EstopPath.request`, which first bumps the region's e-stop word
 (:meth:`controller.ipc.region.Shared.request_estop`) and only then logs. The loop reads that
@@ -54,6 +59,11 @@ class EstopPath:
             self.pending = True
         self.requests += 1
         self.log.warning("command", command="ESTOP", arg=0.0, pending=not running, **who)
+
+    def noted(self, **who: Any) -> None:
+        """The e-stop socket's listener took a request (it wrote its own word): count, log."""
+        self.requests += 1
+        self.log.warning("command", command="ESTOP", arg=0.0, **who)
 
     def loop_stopping(self) -> None:
         """A restart stops the loop: from now on keep a request for the next one."""

@@ -32,12 +32,13 @@ __all__ = [
     "SocketDirError",
     "candidate_paths",
     "daemon_socket_path",
+    "estop_socket_path",
     "prepare_socket_dir",
     "trusted_server_uids",
 ]
 
 SOCKET_ENV = "STEWARTD_SOCKET"
-SOCKET_NAME = "control.sock"
+SOCKET_NAME = "control.sock"  # the e-stop socket beside it: estop_socket_path
 SYSTEM_DIR = Path("/run/stewartd")
 SERVICE_USER = "stewartd"
 
@@ -65,6 +66,12 @@ def daemon_socket_path(configured: str | None) -> Path:
     if runtime:
         return Path(runtime.split(":")[0]) / SOCKET_NAME
     return _user_dirs()[0] / SOCKET_NAME
+
+
+def estop_socket_path(control: Path) -> Path:
+    """The e-stop socket beside the command socket ``control``: ``control.sock`` →
+    ``control.sock.estop`` (:mod:`controller.companion.estop_listener`)."""
+    return control.with_name(control.name + ".estop")
 
 
 def candidate_paths(configured: str | None = None) -> list[Path]:

@@ -9,12 +9,21 @@ functions: no state, no I/O, so they can be fuzzed. Not real-time.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from controller.companion.wire import (
+    PROTOCOL_VERSION,
+    encode,
+    error_reply,
+    ok_reply,
+    strict_loads,
+)
+from controller.companion.wire import is_scalar as _is_scalar
+from controller.companion.wire import reason as _reason
+from controller.companion.wire import show as _show
 from controller.law.registry import law_names
 
 __all__ = [
@@ -29,7 +38,6 @@ __all__ = [
     "parse_request",
 ]
 
-PROTOCOL_VERSION = 1
 ERROR_CODES = (
     "bad_json",
     "bad_request",
@@ -145,9 +153,7 @@ _ENVELOPE = ("v", "id", "cmd")
 def parse_request(line: bytes) -> Request:
     """Check one request line; raises :class:`ProtocolError` (``id`` attribute set if known)."""
     try:
-        data = json.loads(
-            line.decode("utf-8"), parse_constant=_no_constant, object_pairs_hook=_unique_keys
-        )
+        data = strict_loads(line)
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:
         raise ProtocolError("bad_json", f"not a JSON object on one line: {_reason(exc)}") from None
     if not isinstance(data, dict):
@@ -195,70 +201,3 @@ def _check(data: dict[str, Any], req_id: Any) -> Request:
     if cmd == "record" and args["action"] == "start" and "file" not in args:
         raise ProtocolError("bad_request", "record start: missing field 'file'")
     return Request(cmd, req_id, args)
-
-
-def ok_reply(req_id: Any, result: dict[str, Any]) -> dict[str, Any]:
-    return {"v": PROTOCOL_VERSION, "id": req_id, "ok": True, "result": result}
-
-
-def error_reply(req_id: Any, code: str, message: str) -> dict[str, Any]:
-    error = {"code": code, "message": message}
-    return {"v": PROTOCOL_VERSION, "id": req_id, "ok": False, "error": error}
-
-
-def encode(message: dict[str, Any]) -> bytes:
-    """One reply or event line (UTF-8, newline-terminated); NaN and ±inf become null."""
-    try:
-        text = json.dumps(message, allow_nan=False, separators=(",", ":"), default=_plain)
-    except ValueError:
-        text = json.dumps(_finite(message), separators=(",", ":"), default=_plain)
-    return text.encode("utf-8") + b"\n"
-
-
-def _finite(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite(v) for v in value]
-    return value
-
-
-def _plain(value: Any) -> Any:
-    """numpy arrays and scalars become lists and numbers; anything else its ``str``."""
-    tolist = getattr(value, "tolist", None)
-    return tolist() if callable(tolist) else str(value)
-
-
-def _no_constant(name: str) -> None:
-    raise ValueError(f"{name} is not JSON")
-
-
-def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    """An object whose keys are all different: ``{"cmd":"status","cmd":"estop"}`` is refused
-    (json would keep the last one, which a reader of the line may not expect)."""
-    data: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in data:
-            raise ValueError(f"duplicate key {_show(key)[:60]}")
-        data[key] = value
-    return data
-
-
-def _is_scalar(value: Any) -> bool:
-    return value is None or isinstance(value, str | int | float | bool)
-
-
-def _reason(exc: BaseException) -> str:
-    if isinstance(exc, RecursionError):
-        return "nested too deeply"
-    return str(exc).splitlines()[0][:200] if str(exc) else type(exc).__name__
-
-
-def _show(value: Any) -> str:
-    try:
-        text = json.dumps(value, default=str) if not isinstance(value, float) else repr(value)
-    except (ValueError, RecursionError):
-        text = type(value).__name__
-    return text if len(text) <= 60 else text[:57] + "..."

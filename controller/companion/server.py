@@ -49,7 +49,7 @@ from controller.companion.requests import (
     parse_request,
 )
 
-__all__ = ["ControlServer", "Deferred", "Peer", "ServerError", "peer_allowed"]
+__all__ = ["ControlServer", "Deferred", "Peer", "ServerError", "open_listener", "peer_allowed"]
 
 READ_BYTES = 65536
 REQUESTS_PER_POLL = 32
@@ -112,6 +112,60 @@ def peer_allowed(peer: Peer, gid: int | None, own_uid: int | None = None) -> boo
         return False
 
 
+def open_listener(path: Path, mode: int, gid: int | None, group: str, log: Any) -> socket.socket:
+    """A non-blocking Unix stream socket listening at ``path`` with ``mode`` and group ``gid``
+    (the directory checked or made first, a dead daemon's socket file removed); raises
+    :class:`ServerError` with the reason. Bound under a temporary name, given its mode and
+    group, listening, then renamed into place: no client ever sees it with the wrong mode or
+    not yet listening."""
+    try:
+        prepare_socket_dir(path.parent)
+    except SocketDirError as exc:
+        raise ServerError(str(exc)) from None
+    _clear_stale(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        sock.bind(str(tmp))
+        os.chmod(tmp, mode)
+        if gid is not None:
+            try:
+                os.chown(tmp, -1, gid)
+            except PermissionError:
+                log.warning("socket_group_not_set", group=group, path=str(path))
+        sock.listen(socket.SOMAXCONN)  # a burst of clients waits in the backlog, not EAGAIN
+        sock.setblocking(False)
+        os.rename(tmp, path)
+    except OSError as exc:
+        sock.close()
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise ServerError(f"cannot serve {path}: {exc.strerror or exc}") from exc
+    return sock
+
+
+def _clear_stale(path: Path) -> None:
+    """A socket file left by a dead daemon is removed; a live one is an error."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return
+    if not stat.S_ISSOCK(st.st_mode):
+        raise ServerError(f"{path} exists and is not a socket; not touching it")
+    probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        probe.connect(str(path))
+    except OSError:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+        return
+    finally:
+        probe.close()
+    raise ServerError(f"another stewartd is serving {path}")
+
+
 class _Client:
     def __init__(self, sock: socket.socket, peer: Peer) -> None:
         self.sock, self.peer = sock, peer
@@ -157,58 +211,12 @@ class ControlServer:
 
     def open(self) -> None:
         """Bind, set mode and group, listen. Raises :class:`ServerError` with the reason."""
-        try:
-            prepare_socket_dir(self.path.parent)
-        except SocketDirError as exc:
-            raise ServerError(str(exc)) from None
-        self._clear_stale()
-        # Bound under a temporary name, given its mode and group, listening, then renamed
-        # into place: no client ever sees it with the wrong mode or not yet listening.
-        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}")
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
-            sock.bind(str(tmp))
-            os.chmod(tmp, self.mode)
-            if self.gid is not None:
-                try:
-                    os.chown(tmp, -1, self.gid)
-                except PermissionError:
-                    self.log.warning("socket_group_not_set", group=self.group, path=str(self.path))
-            sock.listen(socket.SOMAXCONN)  # a burst of clients waits in the backlog, not EAGAIN
-            sock.setblocking(False)
-            os.rename(tmp, self.path)
-        except OSError as exc:
-            sock.close()
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(tmp)
-            raise ServerError(f"cannot serve {self.path}: {exc.strerror or exc}") from exc
-        self.listener = sock
+        self.listener = open_listener(self.path, self.mode, self.gid, self.group, self.log)
 
     def describe(self) -> dict[str, Any]:
         """Where and how it listens (for the log line)."""
         group = self.group if self.gid is not None else None
         return {"path": str(self.path), "mode": oct(self.mode), "group": group}
-
-    def _clear_stale(self) -> None:
-        """A socket file left by a dead daemon is removed; a live one is an error."""
-        try:
-            st = os.lstat(self.path)
-        except FileNotFoundError:
-            return
-        if not stat.S_ISSOCK(st.st_mode):
-            raise ServerError(f"{self.path} exists and is not a socket; not touching it")
-        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
-            probe.connect(str(self.path))
-        except OSError:
-            with contextlib.suppress(FileNotFoundError):
-                os.unlink(self.path)
-            return
-        finally:
-            probe.close()
-        raise ServerError(f"another stewartd is serving {self.path}")
 
     def close(self) -> None:
         for client in [*self.clients.values(), *self.reserved.values()]:

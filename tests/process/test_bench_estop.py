@@ -36,7 +36,7 @@ def test_every_estop_latches_within_a_second_behind_idle_connections_a_udp_flood
         assert np.isfinite(row["latencies_s"]).all(), row
         assert row["latencies_s"].max() < 1.0, row
     report(results)
-    assert "40 idle connections" in capsys.readouterr().out
+    assert "40 idle connections per socket" in capsys.readouterr().out
 
 
 def test_a_daemon_that_never_comes_up_ready_is_killed_not_left_holding_the_rig(
