@@ -24,6 +24,7 @@ from controller.companion.paths import candidate_paths, daemon_socket_path
 from controller.config.checks import workspace_condition
 from controller.config.load import load
 from controller.config.records import ConfigError, RigConfig, is_loopback
+from controller.ipc.protocol import kernels_line
 from controller.law.registry import law_names
 from controller.rig.feasibility import check_motion
 from controller.rig.motion_file import MotionFileError, is_motion_file
@@ -67,6 +68,7 @@ LAZY = {
     "replay": "controller.bench.replay:replay",
     "can_map": "controller.can_map:run",
     "commission": "controller.commission.cli:run",
+    "kernel_forms": "controller.loop.cycle:kernel_forms",
 }
 
 EMULATORS = {
@@ -122,7 +124,9 @@ def _parser() -> argparse.ArgumentParser:
     check.add_argument("file")
     check.add_argument("--service", action="store_true",
                        help="also refuse devices the systemd unit would not let the daemon open "
-                       "(the unit's ExecStartPre)")  # fmt: skip
+                       "(the unit's ExecStartPre); and build the loop's compiled kernels into "
+                       "the cache the daemon will load them from, saying which form each will "
+                       "run (compiled, or the Python fallback)")  # fmt: skip
     check.add_argument("--unit", type=Path, default=unit_check.INSTALLED_UNIT, metavar="FILE",
                        help=f"the unit --service checks against (default "
                        f"{unit_check.INSTALLED_UNIT})")  # fmt: skip
@@ -228,6 +232,12 @@ def _check_config(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     print("OK")
     print(summary(config))
+    if args.service:
+        forms = load_target(LAZY["kernel_forms"])(config)
+        slow = ", ".join(name for name, form in forms.items() if form != "compiled")
+        print(kernels_line(forms).removeprefix("loop ") + (
+            f" (the Python fallback for {slow}: no gcc or Python headers, or no private "
+            "cache; the tick costs more)" if slow else ""))  # fmt: skip
     return 0
 
 

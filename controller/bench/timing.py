@@ -22,8 +22,10 @@ mean ≤ 2× (issue 26 §7). Its last line says MET or NOT MET; exit status 1 if
 
 Where the law's time goes, in the same run: fuzzy_mrac's Python passes one by one beside its
 compiled tick on the demo's inputs (:mod:`controller.bench.law_passes`), and
-``--reference-seconds`` (10 s; 0 skips) of the real-time loop again with the Python passes,
-whose two ratios are the before of the compiled tick (printed, not judged).
+``--reference-seconds`` (10 s; 0 skips) of the real-time loop again with every kernel's
+Python form (law.py's passes, the supervisor's checks, the kinematics, the telemetry row and
+statistics), whose two ratios and stage means are the before of the compiled kernels
+(printed, not judged).
 
 ``--sweep`` then runs the loop and the machine alone at 1, 2, 4 and 8 kHz (20 s each, spin
 scaled to 0.3 of the period, as the 300 µs of the 1 kHz default) and gives the highest rate
@@ -121,7 +123,8 @@ def _child(
 ) -> None:
     """Loop process of one run: engage, repeat the demo, stop after ``seconds`` (with
     ``at_rest``, only demos that end :data:`REST_S` before then: the rig is home and still;
-    with ``reference_law``, fuzzy_mrac runs law.py's Python passes, not its compiled tick)."""
+    with ``reference_law``, every kernel of the tick runs its Python form: fuzzy_mrac
+    law.py's passes, not its compiled tick, and the checks, kinematics and telemetry theirs)."""
 
     shared = Shared.attach(shared_name)
     config = at_rate(load(config_path), rate_hz, spin_s)
@@ -130,7 +133,8 @@ def _child(
     if reference_law and config.controller.law == "fuzzy_mrac":
         channels = FuzzyMracChannels.from_config(config)
         channels.reset([0.0] * N_CHANNELS)
-    loop = Loop(config, make_backend(config), clock, shared=shared, channels=channels)
+    loop = Loop(config, make_backend(config), clock, shared=shared, channels=channels,
+                compiled=not reference_law)  # fmt: skip
     demo = MOTION_NAMES.index("demo")
     info: dict[str, Any] = {"fifo": False, "mlockall": False, "warnings": []}
     try:
@@ -346,14 +350,22 @@ def ratio_floors(real: dict, fis_us: float) -> list[tuple[str, bool]]:
     ]
 
 
-def print_reference(reference: dict, fis_us: float, seconds: float) -> None:
-    """The ratios of the run with law.py's passes (the before of the compiled tick)."""
+def print_reference(reference: dict, real: dict, fis_us: float, seconds: float) -> None:
+    """The ratios of the run with every kernel's Python form (the before of the compiled
+    tick) and its stage means beside the real-time run's."""
     tick, law = reference["compute_us"]["p50"], reference["stages"]["law"]["mean_us"]
     print(
-        f"  the same loop {seconds:g} s with law.py's Python passes (before the compiled "
-        f"tick): tick compute p50 {tick:.1f} µs = {tick / fis_us:.2f}x, law stage mean "
-        f"{law:.1f} µs = {law / fis_us:.2f}x the compiled FIS"
+        f"  the same loop {seconds:g} s with the Python forms (law.py's passes, the checks, the "
+        f"kinematics, the telemetry; before the compiled kernels): tick compute p50 "
+        f"{tick:.1f} µs = {tick / fis_us:.2f}x, law stage mean {law:.1f} µs = "
+        f"{law / fis_us:.2f}x the compiled FIS"
     )
+    stages = ", ".join(
+        f"{name} {real['stages'][name]['mean_us']:.1f}/{s['mean_us']:.1f}"
+        for name, s in reference["stages"].items()
+        if name not in ("read", "write")
+    )
+    print(f"    stage means, compiled/Python forms (µs): {stages}")
     for note in run_notes(reference):
         print(f"    {note}")
 
@@ -696,8 +708,8 @@ def run(config_path: str, argv: list[str]) -> int:
         "--reference-seconds",
         type=float,
         default=10.0,
-        help="the real-time run again with fuzzy_mrac's Python passes, the before of its "
-        "compiled tick (s; 0: skip)",
+        help="the real-time run again with every kernel's Python form (fuzzy_mrac's passes, "
+        "the checks, kinematics, telemetry), the before of the compiled kernels (s; 0: skip)",
     )
     parser.add_argument("--sweep", action="store_true", help="also sweep 1, 2, 4 and 8 kHz")
     parser.add_argument("--sweep-seconds", type=float, default=SWEEP_SECONDS)
@@ -753,7 +765,7 @@ def run(config_path: str, argv: list[str]) -> int:
         print(f"  floor {text}: {'met' if ok else 'NOT met'}")
     checks += ratios
     if reference is not None:
-        print_reference(reference, fis_us, args.reference_seconds)
+        print_reference(reference, real, fis_us, args.reference_seconds)
     met = all(ok for _, ok in checks)
     print(f"bench timing: {'MET' if met else 'NOT MET'} ({sum(ok for _, ok in checks)} of "
           f"{len(checks)} floors)")  # fmt: skip

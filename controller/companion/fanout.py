@@ -20,7 +20,16 @@ from controller.companion.files import FileAccessError, open_in
 from controller.companion.recorder import Recorder, RecordingError
 from controller.companion.requests import PROTOCOL_VERSION, encode
 from controller.companion.status import PoseTracker, adaptive_values
-from controller.ipc.protocol import COL_R, COL_STATE, COL_T, COL_U, COL_Y, COL_YM, LoopState
+from controller.ipc.protocol import (
+    COL_R,
+    COL_STATE,
+    COL_T,
+    COL_U,
+    COL_Y,
+    COL_YM,
+    LoopState,
+    parse_kernels,
+)
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -192,6 +201,12 @@ class Fanout:
     def _messages(self) -> None:
         for line in self.shared.read_messages()[self._messages_seen :]:
             self._messages_seen += 1
+            kernels = parse_kernels(line)
+            if kernels is not None:  # one line at start: which form each kernel runs
+                slow = [name for name, form in kernels.items() if form != "compiled"]
+                log = self.log.warning if slow else self.log.info
+                log("loop_kernels", **kernels, **({"python": ", ".join(slow)} if slow else {}))
+                continue
             note = self.hal.note(line)
             if note is None:
                 self.log.warning("loop_message", text=line)

@@ -29,7 +29,13 @@ from controller.companion.gate import LockstepGate
 from controller.companion.restart import GainsRestart, Phase
 from controller.companion.safe_outputs import null_valves
 from controller.companion.signals import STOP_SIGNALS, children_ignore_stop_signals
-from controller.ipc.protocol import Command, FaultCode, fault_message, parse_hal_note
+from controller.ipc.protocol import (
+    Command,
+    FaultCode,
+    fault_message,
+    parse_hal_note,
+    parse_kernels,
+)
 
 if TYPE_CHECKING:
     from controller.companion.estop import EstopPath
@@ -206,7 +212,8 @@ class LoopSupervisor:
         code = self.proc.exitcode
         cause = f"signal {enum_name(signal.Signals, -code)}" if code < 0 else f"exit code {code}"
         self._drain()
-        messages = [m for m in self.shared.read_messages() if parse_hal_note(m) is None]
+        messages = [m for m in self.shared.read_messages()
+                    if parse_hal_note(m) is None and parse_kernels(m) is None]  # fmt: skip
         why = messages[-1].removeprefix("loop: ") if messages else "see the log"
         if self.shared.heartbeat() == 0:
             self.log.error("loop_start_failed", detail=f"loop process ended ({cause})")

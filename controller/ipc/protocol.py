@@ -179,6 +179,22 @@ def hal_note_line(level: str, text: str) -> str:
     return f"hal {level}: {text}"
 
 
+KERNELS_PREFIX = "loop kernels: "
+
+
+def kernels_line(forms: dict[str, str]) -> str:
+    """The form each loop kernel runs (``{"checks": "compiled", ...}``) as one message line."""
+    return KERNELS_PREFIX + ", ".join(f"{name} {form}" for name, form in forms.items())
+
+
+def parse_kernels(line: str) -> dict[str, str] | None:
+    """The forms of a line made by :func:`kernels_line`, else None."""
+    if not line.startswith(KERNELS_PREFIX):
+        return None
+    pairs = (item.rpartition(" ") for item in line.removeprefix(KERNELS_PREFIX).split(", "))
+    return {name: form for name, _, form in pairs}
+
+
 def parse_hal_note(line: str) -> tuple[str, str] | None:
     """(level, text) of a line made by :func:`hal_note_line`, else None."""
     head, sep, text = line.partition(": ")
@@ -211,6 +227,7 @@ __all__ = [
     "COL_YM",
     "FAULT_MESSAGES",
     "HOME_MOTION",
+    "KERNELS_PREFIX",
     "N_ADAPT_PER_LEG",
     "N_COLUMNS",
     "PARENT_CHECK_S",
@@ -225,5 +242,7 @@ __all__ = [
     "SetpointMode",
     "fault_message",
     "hal_note_line",
+    "kernels_line",
     "parse_hal_note",
+    "parse_kernels",
 ]

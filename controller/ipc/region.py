@@ -52,8 +52,9 @@ from typing import Any
 
 import numpy as np
 
+from controller.ipc import kernel
 from controller.ipc import stats as _stats
-from controller.ipc.protocol import COL_ADAPT, COL_TRUE_STROKE, N_COLUMNS, LoopState
+from controller.ipc.protocol import COL_ADAPT, COL_R, COL_TRUE_STROKE, N_COLUMNS, LoopState
 from hal.schema import N_CHANNELS
 
 MAGIC = 0x5354_4557_4152_5444  # "STEWARTD"
@@ -125,6 +126,16 @@ _ROW_BUT_ADAPT = struct.Struct(
     f"{COL_ADAPT}d{8 * (COL_TRUE_STROKE - COL_ADAPT)}x{N_COLUMNS - COL_TRUE_STROKE}d"
 )
 """The row with a hole where the adaptive parameters go (packed as zero bytes, then copied)."""
+_ROW_LAYOUT = {"N_COLUMNS": N_COLUMNS, "COL_R": COL_R, "COL_ADAPT": COL_ADAPT,
+               "COL_TRUE_STROKE": COL_TRUE_STROKE}  # fmt: skip
+"""The columns publish.c's ``row`` writes, where the protocol places them."""
+
+
+def row_kernel() -> Any:
+    """publish.c's ``row`` (built now if need be), or None without it or if its columns
+    differ from the protocol's. Not RT."""
+    k = kernel.fits(kernel.load_kernel(), _ROW_LAYOUT)
+    return None if k is None else k.row
 
 
 class RegionFullError(OSError):
@@ -284,6 +295,8 @@ class Shared:
         self._msg = buf[layout["msg"] : layout["msg"] + MESSAGE_BYTES]
         self._views = [self._hdr, self._cmd, self._sp, self._trj, self._ev, self._hal,
                        self._tel_flat, self._tel_bytes, self._msg]  # fmt: skip
+        self._k_row: Any = None
+        self.set_compiled(True)
         self._sp_seen = 0
         self.setpoint_stamp_s = math.nan  # the receive time of the setpoint read last (s)
         self._estop_seen = 0  # the loop latches ESTOP while H_ESTOP differs (a new loop: any)
@@ -420,6 +433,44 @@ class Shared:
         _ROW_BUT_ADAPT.pack_into(self._tel_bytes, _ROW.size * slot, *row)
         k = N_COLUMNS * slot
         self._tel_flat[k + COL_ADAPT : k + COL_TRUE_STROKE] = adapt
+        hdr[H_TEL_HEAD] = head + 1
+        hdr[H_STATE] = state
+        hdr[H_FAULT] = fault
+        hdr[H_TICK] = tick
+        hdr[H_HEARTBEAT] += 1
+
+    @property
+    def compiled(self) -> bool:
+        """:meth:`publish_tick` packs the row with publish.c (False: struct, in Python)."""
+        return self._k_row is not None
+
+    def set_compiled(self, on: bool) -> None:
+        """publish.c's row where it builds (``on``), else the Python statements. Not RT."""
+        self._k_row = row_kernel() if on else None
+
+    def publish_tick(
+        self, state: int, fault: int, tick: int, adapt: Any, t_s: float, motion: int,
+        wake_s: float, compute_s: float, r: Any, y: Any, ym: Any, u: Any, stroke: Any,
+        force: Any,
+    ) -> None:  # fmt: skip
+        """:meth:`publish` with the row's vectors as they are (six floats each: lists, or
+        buffers of doubles such as a compiled law's ``ym_m``), packed by publish.c where gcc
+        builds it (:mod:`controller.ipc.kernel`): the same words, no tuple of 85 arguments
+        to build and unpack. Real-time safe."""
+        hdr = self._hdr
+        head = hdr[H_TEL_HEAD]
+        row = self._k_row
+        if row is None:
+            _ROW_BUT_ADAPT.pack_into(
+                self._tel_bytes, _ROW.size * (head % self.telemetry_rows),
+                t_s, tick, state, fault, motion, wake_s, compute_s,
+                *r, *y, *ym[:], *u, *stroke, *force,
+            )  # fmt: skip
+            k = N_COLUMNS * (head % self.telemetry_rows)
+            self._tel_flat[k + COL_ADAPT : k + COL_TRUE_STROKE] = adapt
+        else:
+            row(self._tel_flat, head % self.telemetry_rows, t_s, tick, state, fault, motion,
+                wake_s, compute_s, r, y, ym, u, adapt, stroke, force)  # fmt: skip
         hdr[H_TEL_HEAD] = head + 1
         hdr[H_STATE] = state
         hdr[H_FAULT] = fault

@@ -3,7 +3,9 @@
 Everything lives in one flat block of int64 words (a ``bytearray`` in-process, or a slice of
 the shared region so the companion reads it without copying through the loop). The loop
 only increments words through a ``memoryview`` (``record_*``: real-time safe, no allocation
-beyond transient ints); :func:`summarise` turns a block into percentiles and is not real-time.
+beyond transient ints; ``record_tick``, nine stages a tick, by publish.c where gcc builds it:
+:mod:`controller.ipc.kernel`); :func:`summarise` turns a block into percentiles and is not
+real-time.
 
 Histogram bins are 1 µs wide; the last bin of each collects everything beyond it. The
 percentile of a bin is reported as its upper edge (a conservative figure).
@@ -20,6 +22,8 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from controller.ipc import kernel
 
 STAGES = (
     "read",
@@ -48,6 +52,13 @@ _STAGE_HIST = _COMPUTE + COMPUTE_BINS
 _SETPOINT = _STAGE_HIST + N_STAGES * STAGE_BINS
 N_WORDS = _SETPOINT + SETPOINT_BINS
 NBYTES = 8 * N_WORDS
+LAYOUT = {
+    "N_STAGES": N_STAGES, "STAGE_SUM": _STAGE_SUM, "STAGE_MAX": _STAGE_MAX, "WAKE": _WAKE,
+    "WAKE_BINS": WAKE_BINS, "COMPUTE": _COMPUTE, "COMPUTE_BINS": COMPUTE_BINS,
+    "STAGE_HIST": _STAGE_HIST, "STAGE_BINS": STAGE_BINS, "TICKS": TICKS,
+    "COMPUTE_MAX_NS": COMPUTE_MAX_NS,
+}  # fmt: skip
+"""The words publish.c's ``record_tick`` writes, where this module places them."""
 _STAGE_SLOTS = tuple(
     (_STAGE_SUM + k, _STAGE_MAX + k, _STAGE_HIST + k * STAGE_BINS) for k in range(N_STAGES)
 )
@@ -60,10 +71,23 @@ class Stats:
     ``None`` allocates a private one.
     """
 
-    def __init__(self, buffer: Any = None) -> None:
+    def __init__(self, buffer: Any = None, *, compiled: bool = True) -> None:
         if buffer is None:
             buffer = bytearray(NBYTES)
         self._mv = memoryview(buffer).cast("B")[:NBYTES].cast("q")
+        self.compiled = False
+        """:meth:`record_tick` runs publish.c (False: its Python statements)."""
+        self.set_compiled(compiled)
+
+    def set_compiled(self, on: bool) -> None:
+        """publish.c's ``record_tick`` where it builds (``on``), else the Python one. Not RT."""
+        k = kernel.fits(kernel.load_kernel(), LAYOUT) if on else None
+        self.compiled = k is not None
+        if k is not None:
+            self._k_record = k.record_tick
+            self.record_tick = self._record_tick_c  # type: ignore[method-assign]
+        else:
+            self.__dict__.pop("record_tick", None)
 
     def release(self) -> None:
         """Drop the view of the buffer (needed before a shared region can close)."""
@@ -112,12 +136,16 @@ class Stats:
             if dt > mv[worst]:
                 mv[worst] = dt
             us = dt // 1000
-            mv[hist + (us if us < STAGE_BINS else STAGE_BINS - 1)] += 1
+            mv[hist + (0 if us < 0 else (us if us < STAGE_BINS else STAGE_BINS - 1))] += 1
         compute = prev - stamps_ns[0] - plant_ns
         us = compute // 1000
         mv[_COMPUTE + (us if 0 <= us < COMPUTE_BINS else COMPUTE_BINS - 1)] += 1
         if compute > mv[COMPUTE_MAX_NS]:
             mv[COMPUTE_MAX_NS] = compute
+
+    def _record_tick_c(self, stamps_ns: Sequence[int], plant_ns: int) -> None:
+        """:meth:`record_tick` by publish.c. Real-time safe."""
+        self._k_record(self._mv, stamps_ns, plant_ns)
 
     def record_overrun(self, skipped: int) -> int:
         """A tick ended after the next deadline; ``skipped`` deadlines were passed over.

@@ -45,7 +45,7 @@ from controller.ipc.protocol import (
     Reject,
     hal_note_line,
 )
-from controller.ipc.region import Shared
+from controller.ipc.region import Shared, row_kernel
 from controller.ipc.stats import N_STAGES, Stats
 from controller.law.channels import make_channels
 from controller.law.pressure_feedback import make_pressure_feedback
@@ -85,6 +85,8 @@ class Loop:
     :meth:`close`. Without ``shared`` a private region is created (``request``/``events``/
     ``telemetry`` then talk to it). ``channels`` defaults to ``law.make_channels(config)``,
     ``motions`` to every motion of ``controller.rig.motions`` (index = MOTION_NAMES order).
+    ``compiled=False``: the supervisor's checks, the kinematics and the telemetry run their
+    Python forms even where gcc builds their C (``channels`` chooses the law's).
     Everything is allocated here; :meth:`tick` is real-time safe.
     """
 
@@ -98,6 +100,7 @@ class Loop:
         channels: Channels | None = None,
         motions: Sequence[Motion] | None = None,
         telemetry_rows: int = 65536,
+        compiled: bool = True,
     ) -> None:
         self.config = config
         self.backend = backend
@@ -105,9 +108,12 @@ class Loop:
         self._own_shared = shared is None
         self.shared = shared if shared is not None else Shared.create(telemetry_rows)
         self.stats: Stats = self.shared.stats_block
-        self.kin = Kinematics(config.geometry)
+        if not compiled:
+            self.shared.set_compiled(False)
+            self.stats.set_compiled(False)
+        self.kin = Kinematics(config.geometry, compiled=compiled)
         self.channels = channels if channels is not None else make_channels(config)
-        self.supervisor = Supervisor(config)
+        self.supervisor = Supervisor(config, compiled=compiled)
         self.hold_bias = HoldBias(config)
         self.sensors = SensorCalibrator(config)
         self.valves = ValveCalibrator(config)
@@ -167,6 +173,13 @@ class Loop:
         self.supervisor.follow.use_order(backend.mux_predecessors())
         self._post_notes()
         self.shared.set_state(S_OFF, FaultCode.NONE)
+
+    def kernel_forms(self) -> dict[str, str]:
+        """Which form each kernel of the tick runs: ``compiled`` (its C, from the private
+        cache) or ``python`` (the reference: no gcc, no private cache, or asked for). The
+        law is named only if it has a C form (``fuzzy_mrac``)."""
+        return forms(getattr(self.channels, "compiled", None), self.supervisor.compiled,
+                     self.kin.compiled, self.shared.compiled and self.stats.compiled)  # fmt: skip
 
     # ---- in-process conveniences (not real-time) ---------------------------------------
 
@@ -502,15 +515,27 @@ class Loop:
             self.channels.adaptation_into(self._adapt, 0)
         plant = st[1] - st[0] + st[8] - st[7] if self.simulated else 0
         stroke, force = self._truth
-        # ym_m[:]: a compiled law's ym_m is a ctypes view, which * unpacks element by element
-        # through its iterator (2 µs); its slice is one C call
-        self.shared.publish(
-            state, sup.fault, ticks, self._adapt,
-            self.t_s, ticks, state, sup.fault, seq.playing, self.wake_ns * 1e-9,
-            (st[8] - st[0] - plant) * 1e-9,
-            *seq.r, *self.y, *(self.channels.ym_m[:] if self._was_active else seq.r), *self.u,
-            *stroke, *force,
+        self.shared.publish_tick(
+            state, sup.fault, ticks, self._adapt, self.t_s, seq.playing, self.wake_ns * 1e-9,
+            (st[8] - st[0] - plant) * 1e-9, seq.r, self.y,
+            self.channels.ym_m if self._was_active else seq.r, self.u, stroke, force,
         )  # fmt: skip
 
 
-__all__ = ["COMMANDS_PER_TICK", "Loop"]
+def forms(law: bool | None, checks: bool, kinematics: bool, telemetry: bool) -> dict[str, str]:
+    """Each kernel's form by name (``law`` None: the law has no C form, not listed)."""
+    named = {"law": law, "checks": checks, "kinematics": kinematics, "telemetry": telemetry}
+    return {n: "compiled" if c else "python" for n, c in named.items() if c is not None}
+
+
+def kernel_forms(config: RigConfig) -> dict[str, str]:
+    """The forms a loop of ``config`` will run (:meth:`Loop.kernel_forms`), each kernel built
+    into the private cache now if it can be (``stewartd check-config``: the daemon's start
+    then finds them there). Not RT."""
+    channels = make_channels(config)
+    law = getattr(channels, "compiled", None)
+    telemetry = row_kernel() is not None and Stats().compiled
+    return forms(law, Supervisor(config).compiled, Kinematics(config.geometry).compiled, telemetry)
+
+
+__all__ = ["COMMANDS_PER_TICK", "Loop", "kernel_forms"]

@@ -20,7 +20,7 @@ from datetime import UTC, datetime
 
 from controller.config.backend import make_backend
 from controller.config.records import RigConfig
-from controller.ipc.protocol import EventCode, LoopExit
+from controller.ipc.protocol import EventCode, LoopExit, kernels_line
 from controller.ipc.region import Shared
 from controller.loop import rt
 from controller.loop.clock import RealClock, SimClock
@@ -93,6 +93,7 @@ def _run(config: RigConfig, shared: Shared, lockstep: bool, gate: tuple | None, 
     except HalError as exc:
         shared.post_message(f"loop: cannot start the {config.hal.backend!r} backend: {exc}")
         return LoopExit.BACKEND
+    shared.post_message(kernels_line(loop.kernel_forms()))
     try:
         realtime = _enter_realtime(config, shared, lockstep)
         if realtime is None:

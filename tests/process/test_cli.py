@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 from controller.cli import main
 
@@ -25,6 +29,34 @@ def test_check_config_keeps_every_summary_line_readable(capsys) -> None:
     lines = capsys.readouterr().out.splitlines()
     assert max(len(line) for line in lines) <= 100
     assert any("kff_bounds_ratio=[0.4, 2.5]" in line for line in lines)
+
+
+def _check_service(tmp_path: Path, **env: str) -> subprocess.CompletedProcess:
+    """``check-config --service`` of the sim rig in a child with an empty kernel cache."""
+    env = {**os.environ, "STEWARTD_CACHE_DIR": str(tmp_path / "cache"), **env}
+    cmd = [sys.executable, "-m", "controller.cli", "check-config", "--service", "--unit",
+           str(tmp_path / "no.service"), SIM]  # fmt: skip
+    return subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300, check=False)
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="no C compiler")
+def test_check_config_service_builds_the_loop_kernels_and_says_they_run_compiled(tmp_path):
+    done = _check_service(tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-1] == (
+        "kernels: law compiled, checks compiled, kinematics compiled, telemetry compiled"
+    )
+    built = {p.name.partition("-")[0] for p in (tmp_path / "cache").glob("*.so")}
+    assert {"libkernel", "libchecks", "libkinematics", "libpublish"} <= built  # the daemon's
+
+
+def test_check_config_service_says_when_the_python_fallback_will_run(tmp_path):
+    done = _check_service(tmp_path, PATH=str(tmp_path))  # no gcc to be found
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines()[-1].startswith(
+        "kernels: law python, checks python, kinematics python, telemetry python (the Python "
+        "fallback for law, checks, kinematics, telemetry: no gcc"
+    )
 
 
 def test_bench_control_exits_1_when_it_prints_its_floor_not_met(monkeypatch, capsys) -> None:

@@ -314,6 +314,17 @@ def test_sigterm_in_service_mode_sends_stopping_and_exits_0(
     assert not d.events("command") or all(r["command"] == "SHUTDOWN" for r in d.events("command"))
 
 
+def test_the_log_warns_which_loop_kernels_run_their_python_fallback(
+    daemons: Callable[..., Daemon], tmp_path: Path
+) -> None:
+    # no gcc on PATH and an empty cache: no kernel can be built, each runs its Python form
+    env = {"PATH": str(tmp_path), "STEWARTD_CACHE_DIR": str(tmp_path / "cache")}
+    d = daemons("--config", SIM, "--service", "--lockstep", env=env)
+    record = d.wait_for(lambda r: r["event"] == "loop_kernels")
+    assert record["level"] == "warning"
+    assert record["python"] == "law, checks, kinematics, telemetry"
+
+
 def test_ctrl_c_to_the_process_group_does_not_kill_the_loop(
     daemons: Callable[..., Daemon],
 ) -> None:
