@@ -107,7 +107,8 @@ static PyObject *tracking(PyObject *self, PyObject *const *args, Py_ssize_t narg
     for (int n = 0; n < N; n++) {
         long h = held[n];
         if (h) {
-            grace[n] = h;
+            if (h > grace[n])
+                grace[n] = h;
             continue;
         }
         if (grace[n]) {

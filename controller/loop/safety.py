@@ -300,7 +300,9 @@ class Supervisor:
         tick: a late or lost TPDO, a starved peer) is not judged: its y is the leg of some
         ticks ago, and the reference went on; nor for as many ticks again once samples are
         back, while the law recovers from acting on the old reading (a 40 ms hold at 78 mm/s
-        leaves 2.4 mm at the first new sample, under 1 mm 0.3 s later). Held past the
+        leaves 2.4 mm at the first new sample, under 1 mm 0.3 s later); a shorter hold
+        meanwhile (a TPDO of the backlog a starved peer sends, one tick late) does not cut
+        that grace short. Held past the
         backend's ``stale_ticks`` it is a sensor fault (``HAL_READ``, the TPDO named), never
         this leg's tracking error; so a leg goes unjudged at most 2 × ``stale_ticks``.
 
@@ -314,7 +316,8 @@ class Supervisor:
         for n in range(N_CHANNELS):
             h = held[n]
             if h:
-                grace[n] = h
+                if h > grace[n]:  # a short hold in a long one's grace does not cut it
+                    grace[n] = h
                 continue
             if grace[n]:
                 grace[n] -= 1

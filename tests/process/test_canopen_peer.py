@@ -200,20 +200,21 @@ def _starved_run(ns: str, rig: Path) -> tuple[int, str, int]:
     return code, out, made
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="issue 29, open: in real time a leg is still blamed (TRACKING_ERROR 7 ticks after "
-    "the first 40 ms stall, fresh clone at load 2, 2026-12-24); the held-reading rule holds in "
-    "lockstep (test_held_readings_of_a_starved_node_are_not_judged_for_tracking); cause not found",
-)
 def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, tmp_path):
     """Issue 29: under load the emulated demo latched TRACKING_ERROR on a leg while the
     emulator was starved (its TPDOs held). With the tracking limit at 3 mm, 40 ms stalls of
     the peer at up to 78 mm/s put the held readings 3 mm behind: they are not judged, the
     stalls are logged as late TPDOs (or, where the loaded machine stretches one past 50
-    ticks, the run ends on stale TPDOs, named), and no leg is blamed. A run that faults
-    before the last stall, or in which the daemon's own loop overran 10 ticks or more (its
-    stall, not the peer's), is run again, up to three times."""
+    ticks, the run ends on stale TPDOs, named), and no leg is blamed. Judged: a run with at
+    least one late TPDO that either made every stall or ended on stale ones. A run with none
+    late (the first stall already stale, or a fault before it), or in which the daemon's own
+    loop overran 10 ticks or more (its stall, not the peer's), is run again, up to three times.
+
+    Seen once in real time (a fresh clone at load 2, not reproduced since at load 13-28):
+    TRACKING_ERROR 7 ticks after a stall. The way found: once samples are back, a TPDO one
+    tick late (held 1, as a peer catching up after a stall sends them) cut the 40 ticks of
+    grace to 1, and the leg was judged while the law still recovered from the stall. The
+    grace is now the longest hold's (test_safety, failing on the old code)."""
     rig = rig_copy(tmp_path)
     rig.write_text(rig.read_text().replace(
         "tracking_error_max_m: 0.010",
@@ -230,8 +231,8 @@ def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, tmp_path):
         blamed = [f for f in faults if f.get("code") == "TRACKING_ERROR"]
         assert not blamed, [x for x in out.splitlines() if '"overrun"' in x or "late" in x][-8:]
         assert not blamed, blamed
-        if made == STALLS and (code == 0 or "missing for 50 ticks (stale sensor data)" in out):
-            assert "tpdo_late" in out or "stale sensor data" in out
+        stale = "missing for 50 ticks (stale sensor data)" in out
+        if "tpdo_late" in out and ((made == STALLS and code == 0) or (code != 0 and stale)):
             return  # the stalls said so: late TPDOs, or stale ones past stale_ticks
         outs.append(out.strip().splitlines()[-1] if out.strip() else "no output")
     pytest.fail("no run to judge in 3: " + " | ".join(outs))

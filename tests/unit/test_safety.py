@@ -168,6 +168,21 @@ def test_a_held_reading_is_not_judged_for_tracking_nor_as_many_ticks_after(sup):
     assert (sup.fault, sup.channel) == (FaultCode.TRACKING_ERROR, 3)
 
 
+def test_a_one_tick_hold_after_a_long_one_does_not_cut_the_long_one_s_grace(sup):
+    """Issue 29, the starved peer in real time: after a 40 ms stall its TPDOs come back as a
+    backlog, and one that misses a read by a tick (held 1) set the grace to 1 tick, so the leg
+    was judged on readings still tens of ms old (TRACKING_ERROR 7 ticks after the stall)."""
+    far = _with(AT_REST, 3, 2 * CONFIG.safety.tracking_error_max_m)
+    for held in range(1, 41):
+        assert not sup.check_tracking(far, AT_REST, [0, 0, held, 0, 0, 0])
+    for held in (0, 0, 1, 0):
+        assert not sup.check_tracking(far, AT_REST, [0, 0, held, 0, 0, 0])
+    for _ in range(37):  # 40 ticks of grace in all, less the three fresh ones above
+        assert not sup.check_tracking(far, AT_REST)
+    assert sup.check_tracking(far, AT_REST)
+    assert (sup.fault, sup.channel) == (FaultCode.TRACKING_ERROR, 3)
+
+
 def test_a_reference_beyond_the_hard_stroke_is_a_kinematics_fault(sup):
     assert sup.check_reference(_with(AT_REST, 2, 0.2))
     assert sup.fault == FaultCode.KINEMATICS
