@@ -20,6 +20,8 @@ from typing import Any
 
 PROTOCOL_VERSION = 1
 LINE_LIMIT_BYTES = 4 * 1024 * 1024
+ESTOP_SUFFIX = ".estop"  # the e-stop socket: the command socket's path + this (docs/protocol.md)
+ESTOP_REPLY_S = 2.0  # it answers within 50 ms; past this, the command socket
 
 
 class LinkDownError(Exception):
@@ -70,7 +72,16 @@ class DaemonLink:
             await asyncio.sleep(self._retry_s)
 
     async def request(self, cmd: str, timeout_s: float = 5.0, **args: Any) -> dict[str, Any]:
-        """Send one request; return the reply (``ok`` true or false) as the daemon sent it."""
+        """Send one request; return the reply (``ok`` true or false) as the daemon sent it.
+
+        ``estop`` goes to the e-stop socket first, as ``stewartctl estop`` does: its own
+        process, which the companion's poll cannot delay, and reachable while this link is
+        down; the command socket if it gives no reply.
+        """
+        if cmd == "estop" and not args:
+            reply = await self._estop_socket(timeout_s)
+            if reply is not None:
+                return reply
         writer = self._writer
         if writer is None or not self.connected:
             raise LinkDownError(f"daemon not connected ({self.last_error})")
@@ -89,6 +100,24 @@ class DaemonLink:
             raise LinkDownError(f"no reply to {cmd!r}: {_describe(exc)}") from exc
         finally:
             self._pending.pop(ident, None)
+
+    async def _estop_socket(self, timeout_s: float) -> dict[str, Any] | None:
+        """The e-stop socket's reply to one ``estop``; None if it is not there or silent."""
+        path = self.socket_path.with_name(self.socket_path.name + ESTOP_SUFFIX)
+        line = json.dumps({"v": PROTOCOL_VERSION, "id": next(self._ids), "cmd": "estop"})
+        try:
+            async with asyncio.timeout(min(timeout_s, ESTOP_REPLY_S)):
+                reader, writer = await asyncio.open_unix_connection(str(path))
+                try:
+                    writer.write(line.encode() + b"\n")
+                    await writer.drain()
+                    answer = await reader.readline()
+                finally:
+                    writer.close()
+            message = json.loads(answer, parse_constant=_not_a_number)
+        except (TimeoutError, OSError, ValueError):
+            return None
+        return message if isinstance(message, dict) and "ok" in message else None
 
     async def _session(self) -> None:
         reader, writer = await asyncio.open_unix_connection(
