@@ -66,6 +66,9 @@ controller:
   law: fuzzy_mrac          # or: paper, pid; fuzzy_mrac's gains: the defaults (docs/control.md)
   reference_model: {wn_rad_s: 15.0, zeta: 1.0}
   # Starting point: the gains tuned on the simulated rig (docs/tuning.md); retune on the rig.
+  fuzzy_mrac:
+    adaptation_dead_zone_m: 7.0e-5  # one count of the 12-bit card (68 µm): k± and k_c± learn
+                                    # from errors beyond it only (docs/control.md)
   paper:                   # the paper's law: u = sat(Kp·(r − y) + Kc·f(Ke·e, Kė·ė)), e = y_m − y
     kp_v_per_m: 445.0
     ke_per_m: 46500.0      # 129 µm of error reaches the edge of the fuzzy domain (±6)

@@ -24,7 +24,7 @@ Deterministic, so the floors are correctness checks, not timings. Rows:
   bounds;
 - grid (issue 28, ``--no-grid`` skips it): valve bandwidth 16, 20, 25, 40 Hz × 1–3 ticks of
   delay, each cell steps, the 50 mm sine and the demo: nothing may latch (a sustained
-  oscillation latches ``OSCILLATION``); its max |y − r| is printed beside it;
+  oscillation latches ``OSCILLATION``); its max |y − y_m| is printed beside it;
 - platform (our floor, not the issue's): the demo motion (heave, roll and yaw through the
   IK) and then 3 s at home. Yaw and sway barely change the nearly upright legs' strokes, so
   the legs hold them only through large forces on their leaky oil columns: seen from a leg,
@@ -55,7 +55,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from controller.bench import closed_loop as cl
-from controller.config.load import load
+from controller.config.load import derive, load
 from controller.config.records import ConfigError, RigConfig
 from controller.law.fuzzy_mrac.params import adaptive_bounds
 from controller.law.registry import law_names
@@ -161,8 +161,16 @@ def variants(config: RigConfig) -> dict[str, tuple[RigConfig, cl.Schedule | None
             None,
             0.05,
         ),
-        QUANTISED_ROW: (_sim(config, adc_bits=12), None, 0.05),
+        QUANTISED_ROW: (_quantised(config), None, 0.05),
     }
+
+
+def _quantised(config: RigConfig) -> RigConfig:
+    """The rig with 12-bit sensors, as a 12-bit rig file sets its law: k± and k_c± learn only
+    from errors beyond one A/D count (``adaptation_dead_zone_m``, docs/control.md)."""
+    coarse = _sim(config, adc_bits=12)
+    zone = {"fuzzy_mrac": {"adaptation_dead_zone_m": _lsb_m(coarse)}}
+    return derive(coarse, {"controller": zone})
 
 
 LEG_VALVE_GAINS = (0.85, 1.15, 0.95, 1.05, 0.9, 1.1)
@@ -442,9 +450,9 @@ def grid_checks(config: RigConfig,
         for reference, seconds in ((grid_reference, steps_s), (demo, demo.duration_s)):
             trace = cl.run(cell, reference, seconds)
             out += latched(row, trace)
-            late = trace.t_s >= 1.0
-            worst = max(worst, float(np.abs(trace.y_m[late] - trace.r_m[late]).max()))
-        out.append(Check(row, "steps, sine, demo: max |y − r|", worst * 1e3, math.inf, "mm"))
+            late = trace.t_s >= 1.0  # from the model: a step is 10 mm from r when it is set
+            worst = max(worst, float(np.abs(trace.y_m[late] - trace.ym_m[late]).max()))
+        out.append(Check(row, "steps, sine, demo: max |y − y_m|", worst * 1e3, math.inf, "mm"))
     return out
 
 

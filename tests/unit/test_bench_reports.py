@@ -118,3 +118,10 @@ def test_an_infeasible_robustness_check_is_reported_and_not_counted_as_met() -> 
     text = robustness.report("fuzzy_mrac", checks)
     assert "n/a " in text and "infeasible: leg 3: too fast" in text
     assert "1 of 1 floors met; 1 infeasible on their rig, not judged" in text
+
+
+def test_the_12_bit_row_runs_the_law_with_a_dead_zone_of_one_count(sim_config) -> None:
+    rig, _, _ = robustness.variants(sim_config)[robustness.QUANTISED_ROW]
+    lo, hi = rig.sensors.full_scale_v
+    count = (hi - lo) / 4095 * max(abs(g) for g in rig.sensors.gain_m_per_v)
+    assert rig.controller.fuzzy_mrac.adaptation_dead_zone_m == pytest.approx(count)

@@ -224,6 +224,31 @@ def test_what_one_direction_learns_moves_the_other_along_the_seeds_ratio() -> No
     assert coupled[1] == pytest.approx(alone[0] * 0.9 * seeds[0] * seeds[1] / norm2, rel=1e-9)
 
 
+def test_the_feedforward_gains_learn_only_from_the_error_beyond_the_dead_zone() -> None:
+    zone = {"adaptation_dead_zone_m": 4e-5, "gamma_friction": 1e4}
+    inside = ramp_lagging([3e-5] * 6, **zone)
+    g = FuzzyMracGains()
+    seeds = [g.kff_extend_v_s_per_m, g.kff_retract_v_s_per_m]
+    assert inside.theta[0][:2] == seeds and inside.theta[0][5:] == [
+        g.friction_extend_v,
+        g.friction_retract_v,
+    ]
+    beyond = feedforward_learnt(1e-4, **zone)
+    assert beyond[0] > 0.0
+    assert beyond[0] == pytest.approx(feedforward_learnt(6e-5, gamma_friction=1e4)[0], rel=1e-9)
+
+
+def test_the_bias_learns_from_an_error_inside_the_dead_zone() -> None:
+    law = channels(gamma_bias=1e4, sigma_per_s=0.0, adaptation_dead_zone_m=1e-4)
+    law.reset([0.0] * 6)
+    law.freeze(False)
+    u = [0.0] * 6
+    for _ in range(1000):
+        law.update([0.0] * 6, [-5e-5] * 6, u)  # held 50 µm below the model: inside the zone
+    assert law.theta[0][3] == pytest.approx(1e4 * 5e-5 * bias_memberships(-5e-5, 0.13)[1],
+                                            rel=1e-9)  # fmt: skip
+
+
 def test_the_friction_pair_is_coupled_along_its_own_seeds() -> None:
     law = ramp_lagging([1e-3] * 6, friction_direction_ratio=0.4, friction_extend_v=0.3,
                        friction_retract_v=0.6)  # fmt: skip

@@ -26,7 +26,7 @@
     X(r_model_m, N) X(w_m_s, N) X(a_m_s2, N) X(model_y, N) X(model_v, N) X(ym_m, N)        \
     X(kp, N) X(kp_far, N) X(inv_far, N) X(kd, N) X(alpha, N) X(alpha_p, N) X(near, N)      \
     X(e_m, N) X(edot_m_s, N) X(edot1_m_s, N) X(e_filtered_m, N) X(feedback_scale, N)       \
-    X(u_fb_v, N) X(gate_m, N)                                                              \
+    X(u_fb_v, N) X(gate_m, N) X(dead_zone_m, N)                                            \
     X(tau_c, N) X(inv_wc, N) X(alpha_c, N) X(c_filtered, N) X(hold_decay, N) X(inv_wb, N)  \
     X(moved_m_s, N) X(rho, N) X(stroke_ratio, N) X(limit, N) X(adapting, N)                \
     X(hp_a, N) X(margin_amp, N) X(margin_gap, N) X(margin_confirm, N) X(backoff, N)        \
@@ -183,10 +183,12 @@ static void adapt(Law *b) {
             continue;
         double *d = b->drive + n * P;
         double g = b->gate_m[n] * b->feedback_scale[n];
+        double gd = b->gate_m[n], dz = b->dead_zone_m[n];
+        double gz = (gd > dz ? gd - dz : (gd < -dz ? gd + dz : 0.0)) * b->feedback_scale[n];
         double w = b->w_m_s[n];
         double wp = w > 0.0 ? w : 0.0;
-        double x0 = g * wp;
-        double x1 = g * (w - wp);
+        double x0 = gz * wp;
+        double x1 = gz * (w - wp);
         const double *m = b->direction_ff + n * 3;
         sum[0] += d[0] = m[0] * x0 + m[1] * x1;
         sum[1] += d[1] = m[1] * x0 + m[2] * x1;
@@ -203,8 +205,8 @@ static void adapt(Law *b) {
         }
         double c = b->c_filtered[n];
         double cp = c > 0.0 ? c : 0.0;
-        x0 = g * cp;
-        x1 = g * (c - cp);
+        x0 = gz * cp;
+        x1 = gz * (c - cp);
         m = b->direction_c + n * 3;
         sum[5] += d[5] = m[0] * x0 + m[1] * x1;
         sum[6] += d[6] = m[1] * x0 + m[2] * x1;

@@ -200,6 +200,8 @@ class FuzzyMracChannels:
         self.gate_m = [0.0] * N_CHANNELS
         """Per leg, the adaptation's error signal s(e)·e of this tick (m), before the scale."""
         self.near = [g.adaptation_near_ratio for g in gains]
+        self.dead_zone_m = [g.adaptation_dead_zone_m for g in gains]
+        """Per leg, the dead zone on the k± and k_c± drive (m of s(e)·e)."""
         self.inv_wb = [1.0 / g.bias_speed_m_s for g in gains]
         self.hold_decay = [math.exp(-period_s / g.bias_hold_s) if g.bias_hold_s else 0.0
                            for g in gains]  # fmt: skip
@@ -292,6 +294,7 @@ class FuzzyMracChannels:
             self._drive, self._adapting, self.w_m_s, self.c_filtered, self.stroke_ratio,
             self.rho, self.gate_m, self.feedback_scale, self.direction_ff, self.direction_c,
             self.theta, self.lo, self.hi, self.keep, self.pull, self.gain_mean, self.gain_own,
+            self.dead_zone_m,
         )  # fmt: skip
 
     @classmethod
@@ -547,6 +550,7 @@ class FuzzyMracChannels:
             pull_all,
             gain_mean,
             gain_own,
+            dead_zone,
         ) = self._adapt_of
         s0 = s1 = s2 = s3 = s4 = s5 = s6 = 0.0  # the drives' sums over the legs, in leg order
         for n in _CHANNELS:
@@ -554,10 +558,12 @@ class FuzzyMracChannels:
                 continue
             d = drive[n]
             g = gate[n] * scale[n]
+            gd, dz = gate[n], dead_zone[n]
+            gz = (gd - dz if gd > dz else (gd + dz if gd < -dz else 0.0)) * scale[n]
             w = w_out[n]
             wp = w if w > 0.0 else 0.0
-            x0 = g * wp
-            x1 = g * (w - wp)
+            x0 = gz * wp
+            x1 = gz * (w - wp)
             m00, m01, m11 = dir_ff[n]
             v = d[0] = m00 * x0 + m01 * x1
             s0 += v
@@ -581,8 +587,8 @@ class FuzzyMracChannels:
                 s4 += v
             c = cf[n]
             cp = c if c > 0.0 else 0.0
-            x0 = g * cp
-            x1 = g * (c - cp)
+            x0 = gz * cp
+            x1 = gz * (c - cp)
             m00, m01, m11 = dir_c[n]
             v = d[5] = m00 * x0 + m01 * x1
             s5 += v

@@ -122,6 +122,10 @@ class FuzzyMracGains:
         doc="decay time of the model-speed memory that gates the bias (0: the speed itself)",
     )  # fmt: skip
     sigma_per_s: float = num(0.01, ge=0.0, le=10.0, unit="1/s", doc="σ-modification leakage")
+    adaptation_dead_zone_m: float = num(
+        0.0, ge=0.0, le=0.01, unit="m",
+        doc="k± and k_c± learn from e beyond ±this only (the bias from all of e; 0: no dead zone)",
+    )  # fmt: skip
     friction_extend_v: float = num(
         0.92, ge=0.0, le=10.0, unit="V",
         doc="seed of k_c⁺, the volts seal friction costs extending (~Kc·Fc/(Ap1·Ku))",
