@@ -13,7 +13,8 @@ share like everything else, and an e-stop behind it waited hundreds of ms (``ste
 estop``, recording beside CPU hogs: p99 474 ms).
 
 It runs at SCHED_FIFO (``SCHED_RESET_ON_FORK``) just below the loop where allowed, else at
-the highest nice it may take, and says which on its event pipe. Everything it does is
+the highest nice it may take, with its memory locked (``mlockall``) where allowed, and says
+which on its event pipe. Everything it does is
 bounded: accepting for :data:`ACCEPT_BUDGET_S` at most, then a rest of :data:`ACCEPT_REST_S`
 while more wait (a connection flood takes a quarter of a core, never the loop's share of the
 kernel's real-time budget), :data:`MAX_OPEN` connections waiting for
@@ -30,6 +31,7 @@ in about 60 ms of CPU. Not real-time itself, but never behind the companion.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import grp
 import json
 import mmap
@@ -66,6 +68,7 @@ TAKE_S = 0.05  # the longest wait for the loop to take the request before replyi
 STALE_S = 0.005  # the heartbeat unchanged this long after the request: no loop is ticking
 TICK_WAIT_S = 0.0005  # the select timeout while a reply waits for the loop
 SO_PEERGROUPS = getattr(socket, "SO_PEERGROUPS", 59)
+MCL_CURRENT, MCL_FUTURE = 1, 2
 _UCRED = struct.Struct("3i")
 
 
@@ -327,12 +330,23 @@ def _priority(priority: int) -> str:
     return f"nice {os.getpriority(os.PRIO_PROCESS, 0)} (SCHED_FIFO refused: {refused})"
 
 
+def _lock_memory() -> str:
+    """mlockall(MCL_CURRENT | MCL_FUTURE), as the loop does: no page fault on the e-stop's way."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            return "memory locked"
+        return f"memory not locked ({os.strerror(ctypes.get_errno())})"
+    except (OSError, AttributeError) as exc:
+        return f"memory not locked ({exc})"
+
+
 def main(argv: list[str]) -> int:
     """``python -m controller.companion.estop_listener ARGS_JSON`` (the companion starts it)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's ^C is the companion's to handle
     args = json.loads(argv[0])
-    setup = _priority(args["priority"])
-    listener = Listener(args)
+    listener = Listener(args)  # its buffers made before the memory is locked
+    setup = f"{_priority(args['priority'])}, {_lock_memory()}"
     listener.say(event="listening", setup=setup, pid=os.getpid())
     listener.run()
     return 0

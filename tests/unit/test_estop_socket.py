@@ -150,6 +150,28 @@ def test_an_estop_on_the_estop_socket_is_latched_by_the_loop_before_the_reply(se
     assert loop.latched == 1
 
 
+def test_an_estop_gets_through_500_connections_opened_just_before_it(served, region):
+    """Each waits for its line (at most 64 do; the oldest are dropped for new ones), and the
+    listener accepts a quarter of a core's worth at a time: the e-stop still comes through."""
+    hoard = []
+    loop = _Loop(region.name)
+    loop.start()
+    try:
+        for _ in range(500):
+            s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            s.connect(str(served.path))
+            hoard.append(s)
+        started = time.monotonic()
+        reply = _ask(served.path, ESTOP)
+        took = time.monotonic() - started
+    finally:
+        loop.stop()
+        for s in hoard:
+            s.close()
+    assert reply["ok"] and reply["result"]["state"] == "FAULT", reply
+    assert took < 1.0, f"{took:.3f} s"
+
+
 def test_the_companion_logs_each_estop_socket_request_with_its_peer(served):
     _ask(served.path, ESTOP)
     deadline = time.monotonic() + 10
