@@ -23,9 +23,11 @@ their line (the oldest of the user with the most is dropped for a new one), a li
 (its word ``H_ESTOP_TAKEN`` caught up, and one more tick published the state), or at once
 ``pending`` when no loop ticks (a ``set_gains`` restart: the next loop latches it at its
 first tick), and never waits more than :data:`TAKE_S`. What it did goes to the companion as
-JSON lines on a pipe that never blocks it (the companion logs them); it exits when the
-companion's end of its life pipe closes. Standard library and :mod:`.wire` only: it starts
-in about 60 ms of CPU. Not real-time itself, but never behind the companion.
+JSON lines on a pipe that never blocks it (the companion logs them; refusals at most once a
+second per code and user, with their count, so a flood of bad lines is not a flood of logs);
+it exits when the companion's end of its life pipe closes. Standard library and
+:mod:`.wire` only: it starts in about 60 ms of CPU. Not real-time itself, but never
+behind the companion.
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ LINE_S = 2.0  # a connection's time to send its line
 TAKE_S = 0.05  # the longest wait for the loop to take the request before replying
 STALE_S = 0.005  # the heartbeat unchanged this long after the request: no loop is ticking
 TICK_WAIT_S = 0.0005  # the select timeout while a reply waits for the loop
+REFUSALS_EVERY_S = 1.0  # refusals are told to the companion at once, then tallied for 1 s
 SO_PEERGROUPS = getattr(socket, "SO_PEERGROUPS", 59)
 MCL_CURRENT, MCL_FUTURE = 1, 2
 _UCRED = struct.Struct("3i")
@@ -188,6 +191,8 @@ class Listener:
         self.open: dict[int, _Conn] = {}
         self.waits: list[_Wait] = []
         self.dropped = 0  # event lines the companion's full pipe did not take
+        self.refusals: dict[tuple[str, int], list[int]] = {}  # (code, uid) -> [count, last pid]
+        self.refusals_said_at = -REFUSALS_EVERY_S
 
     def say(self, **event: Any) -> None:
         """One event line for the companion; never blocks (a full pipe: counted, dropped)."""
@@ -202,11 +207,13 @@ class Listener:
     def run(self) -> None:
         while True:
             readers = [self.sock, self.life, *(c.sock for c in self.open.values())]
-            timeout = TICK_WAIT_S if self.waits else (0.1 if self.open else None)
+            timeout = TICK_WAIT_S if self.waits else (0.1 if self.open or self.refusals else None)
             readable, _, _ = select.select(readers, [], [], timeout)
             if self.life in readable and not os.read(self.life, 64):
                 return  # the companion is gone
             now = time.monotonic()
+            if self.refusals and now - self.refusals_said_at >= REFUSALS_EVERY_S:
+                self._say_refusals(now)
             for conn in list(self.open.values()):
                 if conn.sock in readable:
                     self._read(conn, now)
@@ -308,8 +315,19 @@ class Listener:
     def _refuse(self, conn: _Conn, code: str, message: str, req_id: Any = None) -> None:
         with contextlib.suppress(OSError):
             conn.sock.send(encode(error_reply(req_id, code, message)))
-        self.say(event="refused", code=code, peer_pid=conn.pid, peer_uid=conn.uid)
+        tally = self.refusals.setdefault((code, conn.uid), [0, conn.pid])
+        tally[0], tally[1] = tally[0] + 1, conn.pid
         self._close(conn)
+        now = time.monotonic()
+        if now - self.refusals_said_at >= REFUSALS_EVERY_S:
+            self._say_refusals(now)
+
+    def _say_refusals(self, now: float) -> None:
+        """The refusals since the last time, one event per code and user with its count."""
+        for (code, uid), (count, pid) in self.refusals.items():
+            self.say(event="refused", code=code, peer_uid=uid, peer_pid=pid, count=count)
+        self.refusals.clear()
+        self.refusals_said_at = now
 
     def _close(self, conn: _Conn) -> None:
         self.open.pop(conn.sock.fileno(), None)

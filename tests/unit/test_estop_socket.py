@@ -212,6 +212,21 @@ def test_the_estop_socket_takes_nothing_but_an_estop_and_bumps_nothing_else(serv
     _nothing_to_take(region)
 
 
+def test_a_run_of_refused_lines_is_logged_as_a_count_not_line_by_line(served):
+    for _ in range(50):
+        _ask(served.path, b'{"v":1,"cmd":"status"}\n')
+    deadline = time.monotonic() + 10
+    counted = 0
+    while counted < 50:
+        assert time.monotonic() < deadline, served.log.records
+        served.poll()
+        refused = [f for _, event, f in served.log.records if event == "estop_socket_refused"]
+        counted = sum(f["count"] for f in refused)
+        time.sleep(0.02)
+    assert counted == 50 and len(refused) <= 3, refused
+    assert {f["code"] for f in refused} == {"bad_request"}
+
+
 def _nothing_to_take(region: Shared) -> None:
     loop = Shared.attach(region.name)
     try:
