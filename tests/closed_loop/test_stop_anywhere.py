@@ -1,0 +1,101 @@
+"""Built-in motions on the default rig, closed loop: what check-motion calls feasible plays
+without a fault, and ``stop`` anywhere in it blends home without one (issue 30 §1).
+
+The law and the simulated plant in lockstep, the loop as the daemon runs it. The reference's
+own limits at a stop (speed, acceleration, home exactly, at 20 instants of every motion) are
+tests/unit/test_states.py's; this is whether the rig follows. Short form: 2 random instants
+a motion; ``STEWARTD_SOAK=1``: 20. Two known failures are marked (strict: a fix shows).
+"""
+
+from __future__ import annotations
+
+import os
+import random
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controller.config.backend import rig_io
+from controller.config.load import load
+from controller.ipc.protocol import COL_R, BufferEnd, Command, EventCode, FaultCode, LoopState
+from controller.loop.clock import SimClock
+from controller.loop.cycle import Loop
+from controller.rig.motions import MOTION_NAMES, make_motion
+from hal.sim import SimBackend
+
+CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
+STOPS = 20 if os.environ.get("STEWARTD_SOAK") == "1" else 2
+YAW_FAST = pytest.param(
+    "yaw_20deg_0.5hz",
+    marks=pytest.mark.xfail(
+        strict=True,
+        reason="check-motion calls it feasible, yet it latches TRACKING_ERROR (leg 4) 1 s in: "
+        "stewartd run --lockstep --motion yaw_20deg_0.5hz exits 1",
+    ),
+)
+# What check-motion calls feasible on config/sim.yaml (`stewartd check-motion NAME`); the
+# single-leg motions and the 10 mm square are refused (tests/unit/test_feasibility.py).
+FEASIBLE = ["demo", YAW_FAST, "yaw_20deg_0.25hz", "sine_50mm_0.25hz", "step_10mm"]
+DEMO_STOPPED = pytest.param(
+    "demo",
+    marks=pytest.mark.xfail(
+        strict=True,
+        reason="a stop 4.2-6.9 s into the demo latches TRACKING_ERROR (leg 6) ~1.5 s later, "
+        "the valve saturated both ways: stewartd run --lockstep --motion demo --duration 4.243 "
+        "exits 1 (also at halt_decel_m_s2 0.3 and 0.1)",
+    ),
+)
+
+
+@pytest.fixture
+def loop() -> Iterator[Loop]:
+    loop = Loop(CONFIG, SimBackend(CONFIG.hal.params, rig_io(CONFIG)), SimClock(),
+                telemetry_rows=32768)  # fmt: skip
+    loop.request(Command.ENGAGE)
+    assert loop.run_until(lambda: loop.state == LoopState.ENGAGED, 20.0)
+    loop.run_for(1.0)
+    yield loop
+    loop.close()
+
+
+def _done(loop: Loop, done: list) -> bool:
+    done += [e for e in loop.events() if e[1] == EventCode.MOTION_DONE]
+    return bool(done) or loop.fault != FaultCode.NONE
+
+
+@pytest.mark.parametrize("name", FEASIBLE)
+def test_a_motion_check_motion_calls_feasible_plays_whole_without_a_fault(loop, name) -> None:
+    index, done = MOTION_NAMES.index(name), []
+    loop.events()
+    loop.request(Command.PLAY, index)
+    duration = make_motion(name, CONFIG).duration_s
+    assert loop.run_until(lambda: _done(loop, done), duration + 5.0)
+    assert loop.fault == FaultCode.NONE, f"{name}: fault {FaultCode(loop.fault).name}"
+    assert [(e[2], e[3]) for e in done] == [(index, BufferEnd.END)]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name", [DEMO_STOPPED, YAW_FAST, "yaw_20deg_0.25hz", "sine_50mm_0.25hz", "step_10mm"]
+)
+def test_stop_at_random_instants_of_a_motion_blends_home_and_never_faults(loop, name) -> None:
+    index = MOTION_NAMES.index(name)
+    duration = make_motion(name, CONFIG).duration_s
+    home = None
+    for at in random.Random(index).sample(range(1, int(duration * 1000) - 1), STOPS):
+        loop.events(), loop.telemetry()
+        loop.request(Command.PLAY, index)
+        loop.run_for(at / 1000)
+        loop.request(Command.STOP_MOTION)
+        done: list = []
+        assert loop.run_until(lambda: _done(loop, done), 20.0), f"{name} at {at} ms: not home"  # noqa: B023
+        assert loop.fault == FaultCode.NONE, (
+            f"{name} stopped at {at} ms: {FaultCode(loop.fault).name}"
+        )
+        assert [(e[2], e[3]) for e in done] == [(index, BufferEnd.STOPPED)]
+        r = loop.telemetry()[-1, COL_R : COL_R + 6]
+        home = r if home is None else home
+        assert np.allclose(r, home, atol=1e-9)  # the same home after every stop
+        loop.run_for(0.3)
