@@ -134,6 +134,8 @@ class _Shared:
 
     def push_event(self, *args: object) -> None: ...
 
+    def post_message(self, text: str) -> None: ...
+
 
 def test_an_ending_loop_process_nulls_in_real_time_then_leaves_it_before_its_teardown(
     monkeypatch,
@@ -151,6 +153,9 @@ def test_an_ending_loop_process_nulls_in_real_time_then_leaves_it_before_its_tea
 
         def run(self, parent_pid: int) -> None:
             calls.append("run")
+
+        def kernel_forms(self) -> dict[str, str]:
+            return {}
 
         def close(self) -> None:
             calls.append("close (valves null)")
