@@ -104,8 +104,12 @@ def _legs_step(amplitude_m: tuple[float, ...], hold_s: float, duration_s: float)
 
 
 def _demo(home: tuple[float, ...], duration_s: float) -> Sampler:
-    """Heave 30 mm at 0.25 Hz, roll 2° at 0.2 Hz and yaw 8° at 0.1 Hz, faded in and out."""
-    amp = (0.0, 0.0, 0.030, math.radians(2.0), 0.0, math.radians(8.0))
+    """Heave 20 mm at 0.25 Hz, roll 2° at 0.2 Hz and yaw 6° at 0.1 Hz, faded in and out.
+
+    Sized for the docking rig (config/sim.yaml): 0.081 m/s at most on a leg, 81 % of the
+    valve under the 1000 kg payload, so it plays with a margin (30 mm and 8° asked 0.105 m/s).
+    """
+    amp = (0.0, 0.0, 0.020, math.radians(2.0), 0.0, math.radians(6.0))
     freq = (0.0, 0.0, 0.25, 0.2, 0.0, 0.1)
 
     def sample(t: float, out: MutableSequence[float]) -> None:
@@ -130,7 +134,7 @@ def _catalogue(config: RigConfig) -> dict[str, Motion]:
     return {
         m.name: m
         for m in (
-            Motion("demo", "pose", 10.0, "heave 30 mm + roll 2° + yaw 8°", _demo(home, 10.0)),
+            Motion("demo", "pose", 10.0, "heave 20 mm + roll 2° + yaw 6°", _demo(home, 10.0)),
             Motion("yaw_20deg_0.5hz", "pose", 10.0, "yaw ±20° at 0.5 Hz (PAPER Figs 17-19)",
                    _pose_sine(home, yaw, 0.5, 10.0)),
             Motion("yaw_20deg_0.25hz", "pose", 12.0, "yaw ±20° at 0.25 Hz (within the valves)",

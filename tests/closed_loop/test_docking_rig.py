@@ -1,4 +1,4 @@
-"""The docking rig (config/sim-docking.yaml: docking geometry, nonlinear cylinders, dynamic
+"""The docking rig (config/sim.yaml, the default: docking geometry, nonlinear cylinders, dynamic
 pressure feedback): the default law holds and tracks the paper's heave sine (short forms)."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from controller.loop.clock import SimClock
 from controller.loop.cycle import Loop
 from controller.rig.motions import make_motion
 
-CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim-docking.yaml")
+CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
 
 
 def test_engaged_and_holding_the_closed_chambers_do_not_ring():

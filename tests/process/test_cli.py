@@ -104,13 +104,13 @@ def test_unknown_motion_is_a_usage_error(capsys) -> None:
 
 
 def test_check_config_prints_how_leg_errors_become_pose_errors(capsys) -> None:
-    assert main(["check-config", str(ROOT / "config" / "sim-docking.yaml")]) == 0
+    assert main(["check-config", str(ROOT / "config" / "sim.yaml")]) == 0
     out = capsys.readouterr().out
     assert "accuracy   1 mm leg error → ≤ 1.08 mm, 1.27 mrad at home" in out
 
 
 def test_workspace_prints_the_reach_about_and_along_each_axis(capsys) -> None:
-    assert main(["workspace", "--config", str(ROOT / "config" / "sim-docking.yaml")]) == 0
+    assert main(["workspace", "--config", str(ROOT / "config" / "sim.yaml")]) == 0
     out = capsys.readouterr().out.splitlines()
     assert any(line.strip().startswith("yaw (about z)    −  20.5 / +  20.5 °") for line in out)
     assert any(line.strip().startswith("x ") for line in out)

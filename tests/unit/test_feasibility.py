@@ -112,7 +112,7 @@ def with_payload(config, mass_kg: float):
 
 
 def test_the_docking_geometry_carries_the_papers_single_leg_sines() -> None:
-    config = load("config/sim-docking.yaml")
+    config = load("config/sim.yaml")
     for name in ("leg1_sine_30mm_0.5hz", "leg1_sine_10mm_2hz", "sine_50mm_0.25hz"):
         result = check_motion(config, make_motion(name, config))
         assert result.ok, result.report()
@@ -120,7 +120,7 @@ def test_the_docking_geometry_carries_the_papers_single_leg_sines() -> None:
 
 
 def test_the_load_check_names_the_valve_opening_a_fast_leg_needs_under_its_load() -> None:
-    config = load("config/sim-docking.yaml")
+    config = load("config/sim.yaml")
     result = check_motion(config, make_motion("leg1_square_10mm", config))
     config_fast = next(b for b in result.violations if b.kind == "speed")
     assert config_fast.leg == 1
@@ -140,7 +140,7 @@ def test_the_load_check_names_the_valve_opening_a_fast_leg_needs_under_its_load(
 
 
 def test_unloaded_leg_speed_costs_the_papers_volts_per_metre_per_second() -> None:
-    config = load("config/sim-docking.yaml")
+    config = load("config/sim.yaml")
     kin = Kinematics(config.geometry)
     model = LoadModel(mass_kg=1e-6, inertia_kg_m2=(1e-9,) * 3, gravity_m_s2=0.0, laminar_pa=1e-6)
     t = np.arange(0.0, 1.0, 5e-3)
@@ -153,7 +153,7 @@ def test_unloaded_leg_speed_costs_the_papers_volts_per_metre_per_second() -> Non
 
 
 def test_static_leg_forces_carry_the_weight() -> None:
-    config = load("config/sim-docking.yaml")
+    config = load("config/sim.yaml")
     kin = Kinematics(config.geometry)
     model = LoadModel.of(config)
     home = np.array(config.geometry.home.as_tuple())
@@ -180,7 +180,7 @@ def _stream(config, amplitude_m: float, seconds: float = 2.0) -> list[str]:
 
 
 def test_a_streamed_reference_the_valves_cannot_carry_is_refused_by_the_load_check() -> None:
-    config = load("config/sim-docking.yaml")
+    config = load("config/sim.yaml")
     assert _stream(config, 0.08) == []
     heavy = with_payload(config, 4000.0)
     reasons = _stream(heavy, 0.08)

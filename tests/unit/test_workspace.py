@@ -12,8 +12,8 @@ from controller.config.load import load
 from controller.rig.workspace import error_gains, reach, worst_error_gains
 from hal.kinematics import Kinematics
 
-DOCKING = load("config/sim-docking.yaml")
-UPRIGHT = load("config/sim.yaml")
+DOCKING = load("config/sim.yaml")
+UPRIGHT = load("config/sim-upright.yaml")
 
 
 def test_the_docking_geometry_is_well_conditioned_everywhere_in_its_soft_stroke():

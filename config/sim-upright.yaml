@@ -1,36 +1,34 @@
-# The docking simulator as physics (issue 27): a conventional hexapod geometry and the
-# nonlinear two-chamber cylinders (hal.sim.fidelity: nonlinear). It is to become the default
-# rig (config/sim.yaml, nearly upright legs, the linear eq-6 plant) once the law meets the
-# issue's floors on it; the gains below are still the default rig's (docs/control.md, "The
-# nonlinear cylinder", says what they do here).
+# Example rig: the earlier default (until issue 27): nearly upright legs on the paper's linear
+# small-signal plant (eq 6, Kc as a leak at every operating point). config/sim.yaml is the
+# default. Its figures (`stewartd check-config`): condition number 18.3 at home; 1 mm of leg
+# error moves the platform up to 7.49 mm and 8.82 mrad; a 10 mm 2 Hz sine of one leg needs more
+# than the stall force (the upright legs drag ~24 t of effective mass), so check-motion refuses
+# the single-leg sines here.
 # SI units throughout: m, s, V, N, rad, Hz. Channels are numbered 1-6.
-name: docking simulator, docking geometry, nonlinear hydraulics (simulated plant)
+name: docking simulator, upright legs, linear plant (simulated plant)
 
 geometry:
   # Base joints b_n (base frame) and platform joints a'_n (platform frame), metres.
-  # A conventional hexapod sized for the 1000 kg payload: base pairs at 0°, 120°, 240° ±10°
-  # on r = 1.0 m, platform joints at ±50° about the same angles on r = 0.6 m, 1.0 m high;
-  # legs 1.20 m at mid-stroke. `stewartd check-config` prints its figures: condition number
-  # 2.25 at home, ≤ 2.6 in the soft workspace; worst platform motion per unit of leg error
-  # 1.08 mm/mm and 1.27 mrad/mm (≤ 1.19 and 1.41 over the soft stroke). `stewartd workspace`
-  # gives its reach (docs/results.md). config/sim.yaml's upright legs: 18.3, 7.49 mm/mm, 8.82 mrad/mm.
+  # Pairs at 0°, 120°, 240°: base ±20° on r = 0.90 m, platform ±30° on r = 0.60 m, 2.0 m
+  # high. Long, nearly upright legs keep the paper's yaw ±20° at 0.5 Hz (PAPER §6, Figs
+  # 17-19) inside 31 mm of stroke and 0.087 m/s of leg speed; condition number 18 at home.
   base_joints_m:
-    - [ 0.984808, -0.173648,  0.000000]
-    - [ 0.984808,  0.173648,  0.000000]
-    - [-0.342020,  0.939693,  0.000000]
-    - [-0.642788,  0.766044,  0.000000]
-    - [-0.642788, -0.766044,  0.000000]
-    - [-0.342020, -0.939693,  0.000000]
+    - [ 0.845723, -0.307818,  0.000000]
+    - [ 0.845723,  0.307818,  0.000000]
+    - [-0.156283,  0.886327,  0.000000]
+    - [-0.689440,  0.578509,  0.000000]
+    - [-0.689440, -0.578509,  0.000000]
+    - [-0.156283, -0.886327,  0.000000]
   platform_joints_m:
-    - [ 0.385673, -0.459627,  0.000000]
-    - [ 0.385673,  0.459627,  0.000000]
-    - [ 0.205212,  0.563816,  0.000000]
-    - [-0.590885,  0.104189,  0.000000]
-    - [-0.590885, -0.104189,  0.000000]
-    - [ 0.205212, -0.563816,  0.000000]
-  mid_stroke_length_m: 1.200311    # l_n0: every leg at mid-stroke at the home pose
+    - [ 0.519615, -0.300000,  0.000000]
+    - [ 0.519615,  0.300000,  0.000000]
+    - [ 0.000000,  0.600000,  0.000000]
+    - [-0.519615,  0.300000,  0.000000]
+    - [-0.519615, -0.300000,  0.000000]
+    - [-0.000000, -0.600000,  0.000000]
+  mid_stroke_length_m: 2.026427    # l_n0: every leg at mid-stroke at the home pose
   home:
-    position_m: [0.0, 0.0, 1.0]
+    position_m: [0.0, 0.0, 2.0]
     orientation_rad: [0.0, 0.0, 0.0]
 
 stroke:
@@ -59,13 +57,6 @@ motion:                    # feasibility of a trajectory (PAPER §2-3)
   retract_speed_max_m_s: 0.190   # 0.21 m/s at -10 V
   condition_max: 60
   ramp_speed_m_s: 0.020          # engage / park ramps
-
-pressure:                  # chamber pressure transducers (controller/law/pressure_feedback.py)
-  transducers: true
-  cap_area_m2: 1.96e-3
-  rod_area_m2: 1.00e-3
-  feedback_v_per_n: 5.0e-4     # dynamic pressure feedback: damps the 59 Hz closed-chamber
-  feedback_highpass_hz: 1.0    # mode (docs/control.md); held loads pass by the high-pass
 
 safety:
   sensor_valid_v: [0.05, 9.95]   # outside: wire break or sensor fault
@@ -132,7 +123,7 @@ hal:
     # A rig as a real one is (docs/control.md, "The simulated rig"); config/paper.yaml is
     # the paper's ideal channel.
     seed: 0                # seeds the sensor noise: runs are reproducible
-    fidelity: nonlinear    # or linear: PAPER eq 6; nonlinear: two-chamber cylinders (hal/sim/hydraulics.py,
+    fidelity: linear       # or nonlinear: two-chamber cylinders (hal/sim/hydraulics.py,
                            # docs/control.md "The nonlinear cylinder"), the hydraulics below
     coupling: true         # false: six independent paper cylinders (single-channel studies)
     initial_stroke_m: 0.0  # legs at rest here on open()
