@@ -20,12 +20,12 @@ def test_home_pose_is_feasible(sim_config) -> None:
 
 def test_pose_beyond_soft_stroke_names_each_leg_and_the_excess(sim_config) -> None:
     pose = list(sim_config.geometry.home.as_tuple())
-    pose[2] += 0.135
+    pose[2] += 0.16
     result = check_pose(sim_config, pose)
     assert [v.leg for v in result.violations] == [1, 2, 3, 4, 5, 6]
     message = result.violations[0].message()
     assert message == (
-        "leg 1 at t = 0.000 s: stroke +133.3 mm is outside the soft limit ±130.0 mm by 3.3 mm"
+        "leg 1 at t = 0.000 s: stroke +136.2 mm is outside the soft limit ±130.0 mm by 6.2 mm"
     )
 
 
@@ -48,9 +48,16 @@ def test_retracting_may_go_faster_than_extending(sim_config) -> None:
     assert check_trajectory(sim_config, t, legs, "legs").ok
 
 
-def test_paper_yaw_motion_fits_the_default_rig(sim_config) -> None:
-    result = check_motion(sim_config, make_motion("yaw_20deg_0.5hz", sim_config))
+def test_paper_yaw_motion_fits_the_upright_legs() -> None:
+    upright = load("config/sim-upright.yaml")
+    result = check_motion(upright, make_motion("yaw_20deg_0.5hz", upright))
     assert result.ok, result.report()
+
+
+def test_paper_yaw_motion_is_too_fast_for_the_docking_legs(sim_config) -> None:
+    """±20° of yaw is 130 mm of a docking leg's stroke: at 0.5 Hz 0.35 m/s."""
+    result = check_motion(sim_config, make_motion("yaw_20deg_0.5hz", sim_config))
+    assert {v.kind for v in result.violations} == {"speed"}
 
 
 def test_paper_50mm_sine_on_all_legs_fits_the_default_rig(sim_config) -> None:
@@ -89,14 +96,15 @@ def test_unreachable_leg_outputs_are_reported(sim_config) -> None:
     assert any(v.kind == "unreachable" for v in result.violations)
 
 
-def test_one_upright_leg_alone_cannot_carry_the_platform_it_drags(sim_config) -> None:
-    """A retraction on leg 1 alone: the nearly upright legs make the platform's
-    effective mass on one leg tens of tonnes, whose acceleration needs more pull than the
-    rod side's 7 kN at 7 MPa."""
+def test_one_upright_leg_alone_cannot_carry_the_platform_it_drags() -> None:
+    """A retraction on leg 1 alone: the nearly upright legs (config/sim-upright.yaml) make
+    the platform's effective mass on one leg tens of tonnes, whose acceleration needs more
+    pull than the rod side's 7 kN at 7 MPa."""
+    upright = load("config/sim-upright.yaml")
     t = np.arange(0.0, 1.0, 1e-3)
     legs = np.zeros((len(t), 6))
     legs[:, 0] = -0.12 * t  # 0.12 m/s, within the rod side's 0.19 m/s
-    result = check_trajectory(sim_config, t, legs, "legs")
+    result = check_trajectory(upright, t, legs, "legs")
     assert not result.violations  # kinematically fine
     first = result.load.breaches[0]  # the start: accelerating the platform it drags
     assert (first.kind, first.leg) == ("supply", 1)

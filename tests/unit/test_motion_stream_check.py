@@ -11,6 +11,7 @@ import pytest
 
 import controller.rig.long_check as long_check
 import controller.rig.motion_file as motion_file
+from controller.config.load import load
 from controller.rig.motion_file import (
     LEG_COLUMNS,
     POSE_COLUMNS,
@@ -22,6 +23,8 @@ from controller.rig.motion_file import (
 
 DT = 0.001
 SIM_YAML = Path(__file__).resolve().parents[2] / "config" / "sim.yaml"
+UPRIGHT = load(SIM_YAML.with_name("sim-upright.yaml"))  # the legs that drag the platform
+HOME_Z_M = 1.0  # config/sim.yaml's home height
 
 
 def _text(header: tuple[str, ...], t: np.ndarray, columns: list[np.ndarray]) -> str:
@@ -46,9 +49,9 @@ FILES = {
     "uneven rows, two legs": _legs(UNEVEN, 0.012 * np.sin(2 * np.pi * 1.2 * UNEVEN),
                                    np.zeros_like(UNEVEN), 0.01 * np.sin(2 * np.pi * 0.7 * UNEVEN)),
     "pose, feasible": _text(POSE_COLUMNS, T, [0.01 * np.sin(2 * np.pi * 0.3 * T), 0 * T,
-                                              2.0 + 0.01 * np.sin(2 * np.pi * 0.2 * T),
+                                              HOME_Z_M + 0.01 * np.sin(2 * np.pi * 0.2 * T),
                                               0 * T, 0.02 * np.sin(2 * np.pi * 0.25 * T), 0 * T]),
-    "pose, too fast a yaw": _text(POSE_COLUMNS, T, [0 * T, 0 * T, 2.0 + 0 * T, 0 * T, 0 * T,
+    "pose, too fast a yaw": _text(POSE_COLUMNS, T, [0 * T, 0 * T, HOME_Z_M + 0 * T, 0 * T, 0 * T,
                                                     0.3 * np.sin(2 * np.pi * 1.0 * T)]),
 }  # fmt: skip
 
@@ -78,10 +81,8 @@ def test_the_streaming_check_refuses_exactly_what_the_whole_file_check_refuses(
     assert problems == "\n".join(whole.problems[: motion_file.MAX_PROBLEMS])
 
 
-def test_a_file_the_valves_cannot_carry_under_the_load_is_refused_by_the_stream_check(
-    sim_config,
-):
-    ok, problems = _stream_verdict(sim_config, FILES["valve opening (one leg, 30 mm at 0.5 Hz)"])
+def test_a_file_the_valves_cannot_carry_under_the_load_is_refused_by_the_stream_check():
+    ok, problems = _stream_verdict(UPRIGHT, FILES["valve opening (one leg, 30 mm at 0.5 Hz)"])
     assert not ok
     assert problems.startswith("m.csv: row 83 (t = 0.081 s): leg 1 at t = 0.080 s: ")
     assert "V of valve opening, over the 10 V limit by" in problems
