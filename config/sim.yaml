@@ -65,6 +65,7 @@ pressure:                  # chamber pressure transducers (controller/law/pressu
   rod_area_m2: 1.00e-3
   feedback_v_per_n: 5.0e-4     # dynamic pressure feedback: damps the 59 Hz closed-chamber
   feedback_highpass_hz: 1.0    # mode (docs/control.md); held loads pass by the high-pass
+  feedback_dead_volume_m3: 3.0e-5  # the gain scheduled with stroke by the oil stiffness
 
 safety:
   sensor_valid_v: [0.05, 9.95]   # outside: wire break or sensor fault

@@ -16,7 +16,8 @@ import zlib
 from pathlib import Path
 
 host, port = (sys.argv[1:2] or ["127.0.0.1"])[0], int((sys.argv[2:3] or ["7410"])[0])
-seconds, rate_hz, home = float((sys.argv[3:4] or ["10"])[0]), 250.0, (0.0, 0.0, 2.0, 0.0, 0.0, 0.0)
+seconds, rate_hz = float((sys.argv[3:4] or ["10"])[0]), 250.0
+home = (0.0, 0.0, 1.0, 0.0, 0.0, 0.0)  # config/sim.yaml's geometry.home: edit for your rig
 key = bytes.fromhex(Path(sys.argv[4]).read_text().strip()) if sys.argv[4:5] else None
 sock, t0 = socket.socket(socket.AF_INET, socket.SOCK_DGRAM), time.monotonic()
 for seq in range(int(seconds * rate_hz)):

@@ -504,6 +504,11 @@ class PressureSensors:
     feedback_highpass_hz: float = num(
         1.0, gt=0.0, le=100.0, unit="Hz", doc="the feedback's high-pass: static loads pass by"
     )
+    feedback_dead_volume_m3: float = num(
+        0.0, ge=0.0, le=0.1, unit="m³",
+        doc="each chamber's volume at its stop: > 0 schedules the feedback gain with stroke "
+        "by the oil stiffness, k(0)/k(y) (0: one gain everywhere)",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         if self.feedback_v_per_n > 0.0 and not self.transducers:

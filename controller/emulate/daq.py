@@ -19,15 +19,15 @@ and ``--break-wire LEG:SECONDS`` cuts leg LEG's (1–6) wire that long after the
 rig file's ``probe_channel`` is tied to AIGND (0 V); :meth:`EmulatedRig.break_probe` cuts that
 tie.
 
-In real time the plant is the realistic simulated rig of ``config/sim.yaml`` (``--sim-config``
-names another) and steps :data:`PLANT_SUBSTEPS` times a loop period. A card samples a
-continuous plant whenever the loop reads it; a plant stepped once a period on a clock of its
-own is read 0 or 2 steps apart when the two clocks' phases meet, so the loop saw its legs stop
-and jump by a tick's motion at random. With the once-a-period plant the demo and the hold
-after it went into a ±10 V sway oscillation on the coupled platform and latched a tracking
-fault (lockstep, which steps once a read, does not show it); four substeps a period leave a
-read at most a quarter period stale, and the run stays quiet. The sim file's
-``delay_ticks`` then counts substeps.
+In real time the plant is the realistic simulated rig of ``config/sim-upright.yaml`` (the
+upright legs of config/daq-emulated.yaml; ``--sim-config`` names another) and steps
+:data:`PLANT_SUBSTEPS` times a loop period. A card samples a continuous plant whenever the
+loop reads it; a plant stepped once a period on a clock of its own is read 0 or 2 steps
+apart when the two clocks' phases meet, so the loop saw its legs stop and jump by a tick's
+motion at random. With the once-a-period plant the demo and the hold after it went into a
+±10 V sway oscillation on the coupled platform and latched a tracking fault (lockstep, which
+steps once a read, does not show it); four substeps a period leave a read at most a quarter
+period stale, and the run stays quiet. The sim file's ``delay_ticks`` then counts substeps.
 """
 
 from __future__ import annotations
@@ -52,7 +52,9 @@ from hal.daq.emulator import BOARD_MULTI, BOARD_PCI1710, BOARD_PCI1723, CardFile
 from hal.sim import SimBackend, SimParams
 
 DEFAULT_CONFIG = "config/daq-emulated.yaml"
-DEFAULT_PLANT = Path(__file__).resolve().parents[2] / "config" / "sim.yaml"
+# config/daq-emulated.yaml is the upright rig: its plant is the upright rig's (the linear eq-6
+# cylinders; config/sim.yaml is the docking rig, whose chambers the DAQ rig maps no transducers of)
+DEFAULT_PLANT = Path(__file__).resolve().parents[2] / "config" / "sim-upright.yaml"
 PLANT_SUBSTEPS = 4
 WATCHDOG_S = 0.020
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -247,8 +249,8 @@ def run(config_path: str, argv: Sequence[str]) -> int:
         "--sim-config",
         default=None,
         metavar="FILE",
-        help="take the plant (hal.sim) from this rig file (default: config/sim.yaml, the "
-        "realistic rig)",
+        help="take the plant (hal.sim) from this rig file (default: config/sim-upright.yaml, "
+        "the upright rig of config/daq-emulated.yaml)",
     )
     parser.add_argument("--floating", action="store_true",
                         help="open inputs float (read the previous channel plus noise), as on a "

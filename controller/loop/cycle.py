@@ -338,7 +338,7 @@ class Loop:
             elif self._may_hold:
                 self._u_fresh[:] = u
             if self.pressure_feedback is not None:
-                self.pressure_feedback.apply(self.pressures_f, u)
+                self.pressure_feedback.apply(self.pressures_f, u, y)
         self._was_active = active
         st[6] = now()
         if active:

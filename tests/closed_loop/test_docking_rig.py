@@ -49,3 +49,31 @@ def test_six_legs_follow_the_50mm_sine_within_half_a_millimetre():
     motion = make_motion("sine_50mm_0.25hz", CONFIG)
     trace = harness.run(CONFIG, harness.motion_reference(motion), 4.0)
     assert float(np.max(np.abs(trace.y_m - trace.r_m))) < 0.5e-3
+
+
+def _to_park(speed_m_s: float) -> harness.Reference:
+    park = CONFIG.stroke.park_m
+
+    def ref(t_s: float, out: list[float]) -> None:
+        for n in range(6):
+            out[n] = max(park, -speed_m_s * t_s)
+
+    return ref
+
+
+def test_the_legs_ramp_down_to_park_and_hold_there_without_a_limit_cycle():
+    """Near the retracted end the cap chamber is a fifth of its mid-stroke volume and the oil
+    three times as stiff: the pressure feedback's gain, scheduled by k(0)/k(y), keeps its own
+    loop (valve lag, ~40 Hz) stable there (one gain everywhere latched OSCILLATION)."""
+    seconds = -CONFIG.stroke.park_m / 0.05 + 0.6
+    trace = harness.run(CONFIG, _to_park(0.05), seconds)
+    assert not trace.fault
+    holding = trace.t_s > seconds - 0.4
+    assert float(np.max(np.std(trace.u_v[holding], axis=0))) < 0.3  # V: no ringing
+
+
+def test_one_feedback_gain_everywhere_rings_on_the_parking_ramp():
+    """The park ramp's 0.02 m/s (stroke.ramp_speed_m_s) down from mid-stroke."""
+    config = replace(CONFIG, pressure=replace(CONFIG.pressure, feedback_dead_volume_m3=0.0))
+    trace = harness.run(config, _to_park(0.02), 2.0)
+    assert trace.fault.startswith(("OSCILLATION", "LEG_FORCE"))

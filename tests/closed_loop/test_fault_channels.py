@@ -26,7 +26,8 @@ DEMO = MOTION_NAMES.index("demo")
 
 # kind → (value, fault codes it may latch)
 KINDS = {
-    "leg_jam": (None, {FaultCode.TRACKING_ERROR}),
+    # a jammed leg the law pushes on: its force (the transducers), or r − y without them
+    "leg_jam": (None, {FaultCode.TRACKING_ERROR, FaultCode.LEG_FORCE}),
     "sensor_break": (None, {FaultCode.SENSOR_RANGE}),
     "sensor_stuck": (None, {FaultCode.TRACKING_ERROR}),
     "valve_stuck": (4.0, {FaultCode.TRACKING_ERROR, FaultCode.HARD_LIMIT}),
@@ -62,4 +63,5 @@ def test_the_reported_leg_is_the_faulty_one(kind: str, channel: int) -> None:
 
 @pytest.mark.parametrize("channel", [2, 5])  # issue 12's probe: leg 2 was reported as leg 5
 def test_a_leg_jammed_later_in_the_motion_is_reported_on_its_leg(channel: int) -> None:
-    assert first_fault("leg_jam", channel, at_s=8.0) == (FaultCode.TRACKING_ERROR, channel)
+    code, leg = first_fault("leg_jam", channel, at_s=8.0)
+    assert leg == channel and code in KINDS["leg_jam"][1], FaultCode(code).name

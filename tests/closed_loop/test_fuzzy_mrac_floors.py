@@ -1,6 +1,6 @@
 """The adaptive law (``fuzzy_mrac``) on the realistic rig: the floors of issue 9 §3, short form.
 
-Lockstep, coupled platform, config/sim.yaml as shipped (spool 40 Hz, one tick of delay,
+Lockstep, coupled platform, config/sim-upright.yaml as shipped (spool 40 Hz, one tick of delay,
 0.5 mV noise, 16-bit A/D, friction), worst of six legs, every run through
 :mod:`controller.bench.robustness` (``stewartd bench robustness`` prints the whole matrix).
 Deterministic, so these are correctness tests.
@@ -18,7 +18,10 @@ from controller.config.load import load
 from controller.law.fuzzy_mrac.params import adaptive_bounds
 
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
-CONFIG = cl.with_gains(load(Path(__file__).parents[2] / "config" / "sim.yaml"), "fuzzy_mrac")
+# issue 9's and 28's floors as tuned: on the upright linear rig (config/sim-upright.yaml, the
+# default before issue 27); `stewartd bench robustness` runs them on the default rig
+UPRIGHT = Path(__file__).parents[2] / "config" / "sim-upright.yaml"
+CONFIG = cl.with_gains(load(UPRIGHT), "fuzzy_mrac")
 
 
 def _by_name(checks: list[rb.Check]) -> dict[str, rb.Check]:

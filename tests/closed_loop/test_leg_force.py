@@ -18,7 +18,7 @@ from hal.base import Status
 from simrig import sim_backend
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = load(ROOT / "config" / "sim.yaml")
+CONFIG = load(ROOT / "config" / "sim-upright.yaml")  # no transducers
 
 
 def with_transducers(config, fidelity: str = "linear"):

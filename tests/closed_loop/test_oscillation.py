@@ -25,7 +25,7 @@ from controller.loop.cycle import Loop
 
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 
-CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
+CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim-upright.yaml")  # as tuned
 
 
 def slow_valve(config=CONFIG):

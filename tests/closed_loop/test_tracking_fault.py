@@ -19,7 +19,8 @@ from controller.loop.cycle import Loop
 from controller.rig.motions import MOTION_NAMES
 from hal.sim.faults import FaultSpec
 
-CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
+# the upright linear rig (config/sim-upright.yaml): r − y, not a leg force, is what these judge
+CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim-upright.yaml")
 LIMIT_M = 0.005
 
 

@@ -89,7 +89,7 @@ def test_bad_config_from_the_shell_has_no_traceback(tmp_path: Path) -> None:
 
 
 def test_check_motion_accepts_a_feasible_motion(capsys) -> None:
-    assert main(["check-motion", "yaw_20deg_0.5hz", "--config", SIM]) == 0
+    assert main(["check-motion", "demo", "--config", SIM]) == 0
     assert "feasible: peak stroke" in capsys.readouterr().out
 
 

@@ -249,7 +249,9 @@ def test_a_jammed_leg_latches_tracking_error_on_its_leg_not_sensor_follows(locks
     rig.ai_card.float_inputs()
     _engage(loop)
     rig.sim.faults.leg_jam(leg)
-    _follow_run(loop, "demo", 3.0)
+    # 50 mm on every leg: the jammed leg is 10 mm off r within 0.7 s (the demo, heave 20 mm +
+    # roll 2° + yaw 6° since issue 27, gives leg 2 under 10 mm in 3 s: SENSOR_FOLLOWS on leg 5)
+    _follow_run(loop, "sine_50mm_0.25hz", 3.0)
     assert (loop.fault, loop.supervisor.channel) == (FaultCode.TRACKING_ERROR, leg)
     assert loop.supervisor.follow.closest < 0.5
 

@@ -100,7 +100,9 @@ def test_the_closed_loop_runs_the_installed_law_to_the_step(installed: Path, tmp
     done = _python(installed, code)
     assert done.returncode == 0, done.stderr
     error_m, kick_v = map(float, done.stdout.split())
-    assert kick_v == 10.0  # the step reaches every valve through Kp: 3000 V/m · 5 mm, clipped
+    # the step reaches every valve through Kp: 3000 V/m · 5 mm, clipped at 10 V (less the
+    # pressure feedback config/sim.yaml adds after any law: under 0.1 V at that tick)
+    assert 9.9 < kick_v <= 10.0
     assert error_m < 0.0005  # a P law leaves a steady error: under 0.5 mm on this rig
 
 

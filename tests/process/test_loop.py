@@ -486,8 +486,9 @@ class PlantElsewhere(Backend):
 
 
 def test_the_truth_columns_come_from_the_backends_truth_capability(make_loop):
-    backend = PlantElsewhere(CONFIG)
-    loop = make_loop(config=replace(CONFIG, hal=replace(CONFIG.hal, backend="daq")),
+    config = load(SIM_YAML.with_name("sim-upright.yaml"))  # no transducers: a daq backend's rig
+    backend = PlantElsewhere(config)
+    loop = make_loop(config=replace(config, hal=replace(config.hal, backend="daq")),
                      backend=backend)  # fmt: skip
     _play(loop, SINE, 0.3)
     last = loop.telemetry()[-1]

@@ -219,7 +219,7 @@ def test_status_shows_each_leg_the_pose_and_the_loop(rig: Rig):
     for leg in status["legs"]:
         assert leg["y_minus_r_m"] == pytest.approx(leg["y_m"] - leg["r_m"])
         assert abs(leg["y_m"]) < 0.005
-    assert status["pose"][2] == pytest.approx(2.0, abs=0.005)
+    assert status["pose"][2] == pytest.approx(1.0, abs=0.005)  # config/sim.yaml's home
     assert status["loop"]["ticks"] > 0 and status["since_engage_s"] is not None
     assert len(status["true_stroke_m"]) == 6
 
@@ -364,7 +364,7 @@ def test_streaming_is_enabled_by_the_socket_counts_frames_and_times_out(tmp_path
         host, port = status["stream"]["address"].rsplit(":", 1)
         assert rig.ok("stream", enable=True)["enabled"] is True
         udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        home = [0.0, 0.0, 2.0, 0.0, 0.0, 0.0]
+        home = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # config/sim.yaml's home
         for seq in range(1, 51):
             udp.sendto(encode_frame(seq, time.monotonic(), home), (host, int(port)))
             time.sleep(0.005)

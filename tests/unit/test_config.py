@@ -124,10 +124,10 @@ def test_every_problem_is_reported_at_once(sim_data) -> None:
 
 
 def test_leg_not_at_mid_stroke_at_home_is_an_error_naming_the_leg(sim_data) -> None:
-    _set(sim_data, "geometry.mid_stroke_length_m", [2.026427] * 5 + [2.026427 + 0.002])
+    _set(sim_data, "geometry.mid_stroke_length_m", [1.200311] * 5 + [1.200311 + 0.002])
     (line,) = _errors(sim_data)
     assert "geometry.mid_stroke_length_m[5]" in line
-    assert "got 2.028427; leg 6 is -2.000 mm" in line and "mm from mid-stroke" in line
+    assert "got 1.202311; leg 6 is -2.000 mm" in line and "mm from mid-stroke" in line
 
 
 def test_duplicate_joints_are_an_error(sim_data) -> None:

@@ -13,7 +13,7 @@ from controller.config.load import load
 from hal import kinematics
 from hal.kinematics import Kinematics
 
-CONFIGS = ("sim.yaml", "sim-docking.yaml", "paper.yaml")
+CONFIGS = ("sim.yaml", "sim-upright.yaml", "paper.yaml")
 ROOT = Path(__file__).parents[2] / "config"
 
 needs_gcc = pytest.mark.skipif(kinematics.load_kernel() is None, reason="no C compiler")

@@ -112,7 +112,7 @@ def test_a_pose_near_a_singularity_is_refused(sim_config):
 def test_a_feasible_file_passes_and_load_checked_returns_it(sim_config, tmp_path):
     path = tmp_path / "ok.csv"
     t = np.linspace(0.0, 4.0, 81)
-    z = 2.0 + 0.01 * np.sin(np.pi * t / 2) ** 2
+    z = sim_config.geometry.home.position_m[2] + 0.01 * np.sin(np.pi * t / 2) ** 2
     path.write_text(
         POSE_HEADER + "\n" + "\n".join(f"{a},0,0,{b},0,0,0" for a, b in zip(t, z, strict=True))
     )

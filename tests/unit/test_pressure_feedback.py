@@ -37,6 +37,15 @@ def test_a_held_load_fades_out_of_the_feedback():
 
 
 def test_pressure_feedback_without_transducers_is_a_config_error():
-    text = Path("config/sim.yaml").read_text() + "\npressure:\n  feedback_v_per_n: 0.0005\n"
+    text = Path("config/sim-upright.yaml").read_text() + "\npressure:\n  feedback_v_per_n: 0.0005\n"
     with pytest.raises(ConfigError, match="pressure feedback needs transducers"):
         load_text(text)
+
+
+def test_the_feedback_gain_falls_with_the_oil_stiffness_towards_the_retracted_end():
+    """k(y)/k(0) at y = −120 mm of ±140 mm with 30 cm³ dead volumes: 3.2."""
+    scheduled = PressureFeedback(A1, A2, 5e-4, 1.0, 1e-3, 0.14, 3.0e-5)
+    scheduled.apply(pressures(2.4e6, 4.6e6), [0.0] * 6, [0.0, -0.12, 0.0, 0.0, 0.0, 0.0])
+    u = [0.0] * 6
+    scheduled.apply(pressures(3.4e6, 4.6e6), u, [0.0, -0.12, 0.0, 0.0, 0.0, 0.0])
+    assert u[1] / u[0] == pytest.approx(1 / 3.187, rel=1e-3)
