@@ -460,6 +460,11 @@ def render_status(s: dict[str, Any]) -> str:
         xyz = " ".join(f"{v * 1e3:+.2f}" for v in pose[:3])
         rpy = " ".join(f"{math.degrees(v):+.3f}" for v in pose[3:])
         lines.append(f"pose      x y z {xyz} mm   roll pitch yaw {rpy}°")
+    error = s.get("pose_error")
+    if error:
+        lines.append(
+            f"pose err  {error['mm']:.3f} mm, {error['mrad']:.3f} mrad from the commanded pose"
+        )
     loop = s["loop"]
     timing = (
         f"wake p50/p99 {_us(loop['wake_p50_us'])}/{_us(loop['wake_p99_us'])} µs, "

@@ -48,8 +48,10 @@ from controller.bench import closed_loop as harness
 from controller.config.load import derive, load
 from controller.config.records import ConfigError, RigConfig
 from controller.law.registry import law_names
+from controller.rig.dynamics import forward_each
 from controller.rig.feasibility import check_motion
 from controller.rig.motions import TWO_PI, Motion, envelope
+from hal.kinematics import Kinematics
 from hal.schema import N_CHANNELS
 
 RIGS = ("paper", "realistic")
@@ -64,15 +66,23 @@ FIELDS = (
     "rms_model_error_mm",
     "max_ref_error_mm",
     "rms_ref_error_mm",
+    "max_pose_error_mm",
+    "max_pose_error_mrad",
+    "max_locked_mm",
+    "peak_load_error_mm",
+    "saturated_pct",
     "fault",
 )
 STEP_AT_S = 0.1
 STEP_M = 0.010
 LOAD_N = 2000.0
 LOAD_STEP_AT_S = 1.0
+HOLD_LOAD_AT_S = 1.0  # hold_load_2000n: the load arrives here, the legs at +10 mm since STEP_AT_S
+HOLD_RECOVER_S = 0.5  # ... and is judged from this long after it
 YAW_HZ = 0.5
-YAW_AMPLITUDES_DEG = (20.0, 15.0, 12.0, 10.0, 8.0, 6.0, 5.0, 4.0, 3.0, 2.0, 1.0)
-SATURATED_FRACTION_MAX = 0.01
+YAW_MAX_DEG = 20.0  # the paper's yaw (Figs 17-19); smaller where check-motion refuses it
+YAW_RESOLUTION_DEG = 0.1
+POSE_EVERY = 10  # ticks between two forward-kinematics samples of the pose error
 PLOT_EVERY = 5
 Reference = Callable[[float, list[float]], None]
 
@@ -147,6 +157,13 @@ def _scenarios() -> tuple[Scenario, ...]:
             )
         )
     out += [
+        Scenario(
+            "hold_load_2000n",
+            "2000 N applied to every leg while holding +10 mm (issue 27 §4)",
+            "peak ≤ 0.5 mm, ≤ 0.02 % off 0.5 s after (closed chambers hold a load)",
+            2.5,
+            "hold",
+        ),
         Scenario(
             "load_step_2000n",
             "10 mm step under a constant 2000 N load (Fig 16)",
@@ -240,6 +257,8 @@ def reference(scenario: Scenario, config: RigConfig, yaw_deg: float) -> Referenc
         return _square(STEP_AT_S, 2.0, STEP_M, seconds)
     if name == "load_step_2000n":
         return harness.step_reference(LOAD_STEP_AT_S, 0.0, STEP_M)
+    if name == "hold_load_2000n":
+        return harness.step_reference(STEP_AT_S, 0.0, STEP_M)
     if name == "yaw_0.5hz":
         return _yaw_motion(config, yaw_deg, seconds)
     if name.startswith(("leg1_sine_", "six_sine_")):
@@ -301,7 +320,17 @@ def metrics(trace: harness.Trace, scenario: Scenario) -> dict[str, Any]:
         "max_ref_error_mm": float(np.max(ref)) * 1e3,
         "rms_ref_error_mm": float(np.max(np.sqrt(np.mean(ref**2, axis=0)))) * 1e3,
         "_leg_model_error_mm": [float(x) * 1e3 for x in np.max(model, axis=0)],
+        "max_locked_mm": None,
+        "peak_load_error_mm": None,
     }
+    if scenario.name.startswith("leg1_"):  # the other five legs are locked at r = 0
+        out["max_locked_mm"] = float(np.max(ref[:, 1:])) * 1e3
+    if scenario.kind == "hold":
+        loaded = trace.t_s >= HOLD_LOAD_AT_S
+        held = trace.t_s >= HOLD_LOAD_AT_S + HOLD_RECOVER_S
+        off = np.abs(np.mean(trace.y_m[held] - trace.r_m[held], axis=0))
+        out["peak_load_error_mm"] = float(np.max(ref[loaded])) * 1e3
+        out["steady_state_error_pct"] = float(np.max(off)) / STEP_M * 100.0
     if scenario.kind in ("step", "square", "load"):
         settle: dict[str, list[float]] = {"up": [0.0] * N_CHANNELS, "down": [0.0] * N_CHANNELS}
         worst = [0.0, 0.0, 0.0]
@@ -349,12 +378,16 @@ def run_job(job: Job) -> dict[str, Any]:
     config = with_law(load(job.config_path), job.law)
     seconds = scenario.seconds if scenario.kind != "track" else scenario.seconds * job.seconds_scale
     scenario = replace(scenario, seconds=seconds)
-    force = LOAD_N if scenario.kind == "load" else 0.0
-    trace = harness.run(config, reference(scenario, config, job.yaw_deg), seconds, force_n=force)
+    force = LOAD_N if scenario.kind in ("load", "hold") else 0.0
+    force_from = HOLD_LOAD_AT_S if scenario.kind == "hold" else 0.0
+    trace = harness.run(config, reference(scenario, config, job.yaw_deg), seconds, force_n=force,
+                        force_from_s=force_from)  # fmt: skip
     trace = replace(trace, y_m=trace.stroke_m)  # judge the leg, not its noisy 12-bit reading
     limit = config.valves.limit_v[0]
     row = metrics(trace, scenario)
     row["_saturated"] = float(np.mean(np.any(np.abs(trace.u_v) >= 0.999 * limit, axis=1)))
+    row["saturated_pct"] = row["_saturated"] * 100.0
+    row["max_pose_error_mm"], row["max_pose_error_mrad"] = pose_error(config, trace)
     n, k = scenario.channel, PLOT_EVERY
     row["_plot"] = {
         "t_s": trace.t_s[::k].tolist(),
@@ -366,37 +399,53 @@ def run_job(job: Job) -> dict[str, Any]:
     return {"scenario": job.scenario, "law": job.law, "rig": job.rig, **row}
 
 
+def pose_error(config: RigConfig, trace: harness.Trace) -> tuple[float, float]:
+    """Worst platform pose error of a run: |Δ position| (mm) and |Δ Euler angles| (mrad)
+    between the forward kinematics of the true legs and of the leg references, every
+    :data:`POSE_EVERY` ticks (NaN where forward kinematics does not converge)."""
+    kin = Kinematics(config.geometry)
+    home = np.asarray(config.geometry.home.as_tuple())
+    legs = np.concatenate((trace.y_m[::POSE_EVERY], trace.r_m[::POSE_EVERY]))
+    poses, converged = forward_each(kin, legs, home)
+    if not converged.all():
+        return math.nan, math.nan
+    measured, commanded = np.split(poses, 2)
+    delta = measured - commanded
+    translation = float(np.max(np.linalg.norm(delta[:, :3], axis=1))) * 1e3
+    rotation = float(np.max(np.linalg.norm(delta[:, 3:], axis=1))) * 1e3
+    return translation, rotation
+
+
 def _fault_text(trace: harness.Trace) -> str:
     """The fault the loop's supervisor latched during ``trace``, short: code, leg, time."""
     return f"{trace.fault.split(':')[0]} at {trace.fault_at_s:.3f} s"
 
 
 def yaw_amplitude(config_path: str, seconds: float) -> tuple[float, str]:
-    """The largest of :data:`YAW_AMPLITUDES_DEG` the rig allows at 0.5 Hz, and why.
+    """The largest yaw amplitude (°, to :data:`YAW_RESOLUTION_DEG`, at most
+    :data:`YAW_MAX_DEG`) at 0.5 Hz that ``check-motion`` passes on the rig, and why not more.
 
-    Allowed: ``check-motion`` passes (stroke, leg speed, conditioning through the reference
-    model) and ``fuzzy_mrac`` in lockstep keeps every valve off its limit on ≥ 99 % of the
-    ticks (the valves have the flow the motion and its inertial load need).
+    ``check-motion`` judges stroke, leg speed, conditioning and the load (inverse dynamics of
+    platform and payload: forces, chamber pressures, valve openings), issue 27 §4. Feasibility
+    grows monotonically smaller with the amplitude, so a bisection finds the edge.
     """
     config = with_law(load(config_path), "fuzzy_mrac")
-    limit = config.valves.limit_v[0]
-    reasons = []
-    for deg in YAW_AMPLITUDES_DEG:
-        feasible = check_motion(config, _yaw_motion(config, deg, seconds))
-        if not feasible.ok:
-            reasons.append(f"{deg:g}°: {feasible.report()}")
-            continue
-        trace = harness.run(config, _yaw_motion(config, deg, seconds), seconds)
-        saturated = float(np.mean(np.any(np.abs(trace.u_v) >= 0.999 * limit, axis=1)))
-        if saturated <= SATURATED_FRACTION_MAX and not trace.fault:
-            why = "; ".join(reasons) or "within the valves"
-            return deg, why
-        reasons.append(
-            f"{deg:g}°: {_fault_text(trace)}"
-            if trace.fault
-            else f"{deg:g}°: a valve at its limit on {saturated * 100:.1f} % of ticks"
-        )
-    return YAW_AMPLITUDES_DEG[-1], "; ".join(reasons)
+
+    def check(deg: float) -> Any:
+        return check_motion(config, _yaw_motion(config, deg, seconds))
+
+    top = check(YAW_MAX_DEG)
+    if top.ok:
+        return YAW_MAX_DEG, "within check-motion"
+    lo, hi = 0, round(YAW_MAX_DEG / YAW_RESOLUTION_DEG)  # in steps: lo passes, hi does not
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if check(mid * YAW_RESOLUTION_DEG).ok else (lo, mid)
+    deg, refused = lo * YAW_RESOLUTION_DEG, check(hi * YAW_RESOLUTION_DEG)
+    lines = refused.report().splitlines()
+    return round(
+        deg, 6
+    ), f"{hi * YAW_RESOLUTION_DEG:.1f}° refused: {lines[min(1, len(lines) - 1)].strip()}"
 
 
 def _yaw_job(args: tuple[str, str, float]) -> tuple[str, float, str]:

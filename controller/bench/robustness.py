@@ -11,10 +11,12 @@ Deterministic, so the floors are correctness checks, not timings. Rows:
   leg while holding (steady error after 1 s, in % of 10 mm as the issue counts it, and peak
   deviation), 0.2 V valve null offset (the step's steady error);
 - robustness, default gains, each change alone: valve gain ×0.6 and ×1.5, leakage Kc ×3,
-  bulk modulus ×0.5, payload ×1.5, noise ×5, 2 ticks of delay, valve bandwidth halved,
-  12-bit sensors: valve ripple while holding (u RMS about its mean), step settling and
-  steady error (< 0.1 %; on the 12-bit row within one A/D count, 68 µm, of both the reading
-  and the true stroke, as the issue counts it), sine max |y − r| (30 mm with valve gain ×0.6);
+  bulk modulus ×0.5 (on the nonlinear cylinder a lower, less damped resonance), payload
+  ×1.5, noise ×5, 2 ticks of delay, valve bandwidth halved, 12-bit sensors, supply pressure
+  −30 % and internal leakage ×10 (issue 27 §4): valve ripple while holding (u RMS about its
+  mean), step settling and steady error (< 0.1 %; on the 12-bit row within one A/D count,
+  68 µm, of both the reading and the true stroke, as the issue counts it), sine max |y − r|
+  (30 mm with valve gain ×0.6);
 - perturbations (issue 28: mild, realistic differences the floors must hold), each alone:
   per-leg valve gains ×0.85–1.15, per-leg null offsets ±0.3 V, the payload's centre of mass
   0.18 m off the axis, payload ×2, friction ×3, the slow valve (16 Hz, 3 ticks): step
@@ -125,11 +127,15 @@ def _cylinder(config: RigConfig, **changes: float) -> RigConfig:
     return _sim(config, cylinder=replace(p.cylinder, **changes))
 
 
+def _hydraulics(config: RigConfig, **changes: float) -> RigConfig:
+    return _sim(config, hydraulics=replace(config.hal.params.hydraulics, **changes))
+
+
 def variants(config: RigConfig) -> dict[str, tuple[RigConfig, cl.Schedule | None, float]]:
     """The robustness rows: (config, the faults the harness schedules or None, sine amplitude
     in m)."""
     p = config.hal.params
-    c = p.cylinder
+    c, h = p.cylinder, p.hydraulics
 
     def gain(factor: float) -> cl.Schedule:
         def setup(sim: SimBackend, t0_s: float) -> None:  # the rig as it is, engage included
@@ -162,6 +168,13 @@ def variants(config: RigConfig) -> dict[str, tuple[RigConfig, cl.Schedule | None
             0.05,
         ),
         QUANTISED_ROW: (_quantised(config), None, 0.05),
+        # issue 27 §4, the nonlinear cylinder's own (no effect on fidelity: linear)
+        "supply pressure −30 %": (_hydraulics(config, supply_pa=0.7 * h.supply_pa), None, 0.05),
+        "internal leakage ×10": (
+            _hydraulics(config, internal_leakage_m3_per_pa_s=10 * h.internal_leakage_m3_per_pa_s),
+            None,
+            0.05,
+        ),
     }
 
 

@@ -78,6 +78,7 @@ from controller.ipc.protocol import LoopState
 from controller.ipc.region import RegionFullError, Shared, remove_stale
 from controller.rig.motion_file import MotionFileError, is_motion_file
 from controller.rig.motions import MOTION_NAMES
+from hal.kinematics import Kinematics
 
 __all__ = [
     "EXIT_CONFIG",
@@ -257,7 +258,8 @@ class Companion:
         self.feeder = MotionFeeder(config, shared, self.commands.send)
         self.hal = HalLog(config, log)
         self.view = LoopView(self.feeder, self.hal, log, config.loop.period_s)
-        self.summary = TelemetrySummary()
+        geometry = config.geometry
+        self.summary = TelemetrySummary(Kinematics(geometry), geometry.home.as_tuple())
         self.gains_editor = GainsEditor(config)
         self.recordings = Recordings(log, roots.record_dir, self._recording_preamble)
         self.subscribers = Subscribers(config)

@@ -39,6 +39,7 @@ from controller.companion.status import (
     fault_info,
     hydraulics_info,
     legs_info,
+    pose_error,
 )
 from controller.config.records import ConfigError
 from controller.ipc.protocol import COL_R, COL_TRUE_STROKE, COL_Y, Command, LoopState, Reject
@@ -144,16 +145,17 @@ class Operator:
             name, _, duration = v.motion
             motion = {"name": name, "t_s": v.motion_progress_s(row), "duration_s": duration}
         recording = self.recordings.current
+        pose = self._pose.update(row[COL_Y : COL_Y + 6]) if row is not None else None
+        commanded = self._commanded.update(row[COL_R : COL_R + 6]) if row is not None else None
         return {
             "state": enum_name(LoopState, v.state),
             "fault": fault_info(v.fault, v.fault_leg, v.fault_value, v.fault_detail),
             "fault_text": v.fault_text,
             "since_engage_s": v.since_engage_s(),
             "legs": legs_info(row, config),
-            "pose": self._pose.update(row[COL_Y : COL_Y + 6]) if row is not None else None,
-            "pose_commanded": None
-            if row is None
-            else self._commanded.update(row[COL_R : COL_R + 6]),
+            "pose": pose,
+            "pose_commanded": commanded,
+            "pose_error": pose_error(pose, commanded),
             "workspace": self.workspace(),
             "true_stroke_m": None if row is None else row[COL_TRUE_STROKE : COL_TRUE_STROKE + 6],
             "loop": {

@@ -5,6 +5,9 @@ running sums and 1 µs histograms as they are drained, so memory stays bounded h
 daemon runs. Tracking error is taken only in ENGAGED (the engage and park ramps are not tracking
 tasks): e = r − y, the leg reference minus the measured leg output, and the
 model-following error y_m − y that the supervisor limits (``safety.tracking_error_max_m``).
+The platform's pose error (issue 27 §4) is the forward kinematics of the measured legs
+against that of the leg references, every :data:`POSE_EVERY` engaged rows, warm-started
+(where the summary is given the rig's :class:`~hal.kinematics.Kinematics`).
 The adaptive parameters of ``fuzzy_mrac`` are taken from the last row drained (zeros for the
 other laws). Not real-time: companion process only.
 """
@@ -19,11 +22,13 @@ import numpy as np
 
 from controller.ipc import protocol as shm
 from controller.ipc.stats import percentile_us
+from hal.kinematics import Kinematics
 from hal.schema import N_CHANNELS
 
 __all__ = ["ChannelError", "TelemetrySummary", "format_report"]
 
 HIST_BINS = 20001  # 0…20 ms in 1 µs bins, then overflow
+POSE_EVERY = 10  # engaged rows between two forward-kinematics samples of the pose error
 
 
 @dataclass(frozen=True)
@@ -40,7 +45,12 @@ class ChannelError:
 class TelemetrySummary:
     """Running statistics over every drained telemetry row."""
 
-    def __init__(self) -> None:
+    def __init__(self, kin: Kinematics | None = None, home: tuple[float, ...] = ()) -> None:
+        self.kin, self._home = kin, list(home)
+        self._measured, self._commanded = list(home), list(home)
+        self._pose_skip = 0
+        self.pose_samples = 0
+        self.pose_error_max = (0.0, 0.0)  # |Δ position| m, |Δ angles| rad
         self.rows = 0
         self.tracked_rows = 0
         self._sum_sq = np.zeros(N_CHANNELS)
@@ -71,6 +81,25 @@ class TelemetrySummary:
         self._model_sum_sq += np.sum(e_model * e_model, axis=0)
         self._max = np.maximum(self._max, np.max(np.abs(e), axis=0))
         self._model_max = np.maximum(self._model_max, np.max(np.abs(e_model), axis=0))
+        if self.kin is not None:
+            self._pose_error(tracked)
+
+    def _pose_error(self, tracked: np.ndarray) -> None:
+        """Fold FK(y) − FK(r) of every :data:`POSE_EVERY`-th engaged row into the maximum."""
+        kin, first = self.kin, (-self._pose_skip) % POSE_EVERY
+        assert kin is not None
+        worst_m, worst_rad = self.pose_error_max
+        for row in tracked[first::POSE_EVERY]:
+            y = _forward(kin, row[shm.COL_Y : shm.COL_Y + N_CHANNELS], self._measured, self._home)
+            r = _forward(kin, row[shm.COL_R : shm.COL_R + N_CHANNELS], self._commanded, self._home)
+            if y is None or r is None:
+                continue
+            d = [a - b for a, b in zip(y, r, strict=True)]
+            worst_m = max(worst_m, math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2))
+            worst_rad = max(worst_rad, math.sqrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2))
+            self.pose_samples += 1
+        self._pose_skip += len(tracked)
+        self.pose_error_max = (worst_m, worst_rad)
 
     def tracking(self) -> list[ChannelError]:
         """Per-channel RMS and max of r − y and of y_m − y (mm); empty if never engaged."""
@@ -94,6 +123,20 @@ class TelemetrySummary:
             "compute_p50_us": percentile_us(self._compute, 50),
             "compute_p99_us": percentile_us(self._compute, 99),
         }
+
+
+def _forward(
+    kin: Kinematics, legs_m: Any, pose: list[float], home: list[float]
+) -> list[float] | None:
+    """The pose of ``legs_m`` warm-started from ``pose`` (updated), else from ``home``; None
+    where neither converges."""
+    legs = [float(v) for v in legs_m]
+    for start, iterations in ((pose, 20), (home, 50)):
+        guess = list(start)
+        if kin.forward(legs, guess, max_iterations=iterations).converged:
+            pose[:] = guess
+            return guess
+    return None
 
 
 def _histogram_into(hist: np.ndarray, seconds: np.ndarray) -> None:
@@ -125,6 +168,12 @@ def format_report(
             f"         {e.rms_mm:>9.3f} {e.max_mm:>9.3f}"
             for e in errors
         ]
+        if summary.pose_samples:
+            m, rad = summary.pose_error_max
+            lines.append(
+                f"  pose error (FK of y − FK of r, every {POSE_EVERY} ticks): "
+                f"max {m * 1e3:.3f} mm, {rad * 1e3:.3f} mrad"
+            )
     else:
         lines.append("tracking error: never engaged")
     if np.any(summary.adaptation):

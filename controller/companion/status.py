@@ -171,6 +171,18 @@ def axis_limits(config: RigConfig, steps: int = 40) -> dict[str, list[float]]:
     return limits
 
 
+def pose_error(pose: Any, commanded: Any) -> dict[str, float] | None:
+    """|Δ position| (mm) and |Δ roll, pitch, yaw| (mrad) of the measured pose from the
+    commanded one (both from forward kinematics of the legs), or None without both."""
+    if pose is None or commanded is None:
+        return None
+    d = [a - b for a, b in zip(pose, commanded, strict=True)]
+    return {
+        "mm": math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2) * 1e3,
+        "mrad": math.sqrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2) * 1e3,
+    }
+
+
 class PoseTracker:
     """Platform pose (x, y, z m; roll, pitch, yaw rad) from measured legs, warm-started."""
 

@@ -339,3 +339,8 @@ def test_stream_on_with_a_new_clock_asks_the_daemon_to_forget_the_host_clock():
     assert on == {"cmd": "stream", "enable": True, "new_clock": True}
     assert ctl._request_of(ctl._parser().parse_args(["stream", "on"])) == {
         "cmd": "stream", "enable": True}  # fmt: skip
+
+
+def test_the_status_screen_shows_the_pose_error_in_mm_and_mrad():
+    screen = ctl.render_status(status_reply(pose_error={"mm": 0.123, "mrad": 0.456}))
+    assert "pose err  0.123 mm, 0.456 mrad from the commanded pose" in screen
