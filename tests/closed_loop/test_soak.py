@@ -23,8 +23,8 @@ from hal.schema import N_CHANNELS
 
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 ROOT = Path(__file__).resolve().parents[2]
-CONFIG = load(ROOT / "config" / "sim.yaml")
-DOCKING = load(ROOT / "config" / "sim-docking.yaml")
+CONFIG = load(ROOT / "config" / "sim-upright.yaml")  # the rig its soaks were measured on
+DOCKING = load(ROOT / "config" / "sim.yaml")
 
 
 def test_the_unloaded_nonlinear_leg_moves_at_the_papers_speed_per_volt() -> None:

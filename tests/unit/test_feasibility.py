@@ -203,7 +203,7 @@ def with_valve_gains(config, gains: tuple[float, ...]):
 
 
 def test_the_load_check_judges_a_motion_by_the_weakest_legs_valve() -> None:
-    config = load("config/sim-docking.yaml")
+    config = load("config/sim.yaml")
     motion = make_motion("sine_50mm_0.25hz", config)
     assert check_motion(config, motion).ok
     weak = with_valve_gains(config, (1.0, 1.0, 0.6, 1.0, 1.0, 1.0))
