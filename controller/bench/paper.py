@@ -481,6 +481,9 @@ def verdict(results: list[dict], scenario: Scenario, rig: str) -> tuple[bool | N
         return ok, "settle < 0.8 s, overshoot < 2 %, steady < 0.1 %, asymmetry ≤ 10 %"
     if scenario.kind == "square":
         return f["asymmetry_pct"] <= 10.0, "up/down settling within 10 %"
+    if scenario.kind == "hold":
+        ok = f["peak_load_error_mm"] <= 0.5 and f["steady_state_error_pct"] <= 0.02
+        return ok, "peak ≤ 0.5 mm, ≤ 0.02 % off from 0.5 s after the load (issue 27)"
     if scenario.kind == "load":
         if p is None:
             return None, "pid not run"
@@ -594,7 +597,9 @@ def markdown(results: list[dict], meta: dict) -> str:
         + ".",
         "",
         "Each cell: settling s / overshoot % / steady error % for steps; max \\|y − r\\| / max "
-        "\\|y − y_m\\| (mm) for motions. Pass/fail judges `fuzzy_mrac` against the claim.",
+        "\\|y − y_m\\| (mm) for motions, then the platform's worst pose error (forward kinematics "
+        "of the legs against that of r: mm, mrad), the locked legs' max \\|y\\| (mm) and the share "
+        "of ticks with a valve at its limit. Pass/fail judges `fuzzy_mrac` against the claim.",
         "",
     ]
     lines += [f"- {note}" for note in meta["notes"]]
@@ -649,7 +654,20 @@ def _cell(row: dict | None, s: Scenario) -> str:
         if "asymmetry_pct" in row:
             text += f" (asym {_num(row['asymmetry_pct'])} %)"
         return text
-    return f"{_num(row['max_ref_error_mm'])} / {_num(row['max_model_error_mm'])}"
+    if s.kind == "hold":
+        return (
+            f"peak {_num(row['peak_load_error_mm'])} mm / {_num(row['steady_state_error_pct'])} % "
+            f"from {HOLD_RECOVER_S:g} s after"
+        )
+    text = f"{_num(row['max_ref_error_mm'])} / {_num(row['max_model_error_mm'])}"
+    if row.get("max_pose_error_mm") is not None:
+        mm, mrad = _num(row["max_pose_error_mm"]), _num(row["max_pose_error_mrad"])
+        text += f"; pose {mm} mm {mrad} mrad"
+    if row.get("max_locked_mm") is not None:
+        text += f"; locked {_num(row['max_locked_mm'])}"
+    if row.get("saturated_pct"):
+        text += f"; {_num(row['saturated_pct'])} % at the limit"
+    return text
 
 
 COLOURS = {"paper": "tab:orange", "fuzzy_mrac": "tab:blue", "pid": "tab:green"}

@@ -99,7 +99,7 @@ def test_the_square_wave_is_judged_on_both_its_up_and_its_down_steps() -> None:
 def test_every_motion_scenario_runs_in_short_form_on_the_realistic_rig(name, law) -> None:
     row = _run(name, law, REALISTIC, scale=0.25)
     hard_mm = load(REALISTIC).stroke.hard_limit_m * 1e3
-    values = [row[k] for k in paper.FIELDS if k.endswith("_mm")]
+    values = [row[k] for k in paper.FIELDS if k.endswith("_mm") and row[k] is not None]
     assert all(np.isfinite(values))
     assert max(abs(y) for y in row["_plot"]["y_mm"]) <= hard_mm + 1.0
 
@@ -115,3 +115,21 @@ def test_the_report_writes_exactly_the_issue_fields_and_a_table_with_pass_fail(t
     text = (tmp_path / "paper.md").read_text()
     assert "settles < 0.8 s" in text and "| step_down_10mm | realistic |" in text
     assert "pass" in text or "FAIL" in text
+
+
+def test_the_yaw_runs_at_the_largest_amplitude_check_motion_passes_to_a_tenth_of_a_degree():
+    deg, why = paper.yaw_amplitude(str(REALISTIC), 10.0)
+    config = load(REALISTIC)
+    assert paper.check_motion(config, paper._yaw_motion(config, deg, 10.0)).ok
+    assert not paper.check_motion(config, paper._yaw_motion(config, deg + 0.1, 10.0)).ok
+    assert deg == pytest.approx(5.8) and why.startswith("5.9° refused: leg ")
+
+
+def test_the_held_load_is_judged_on_its_peak_and_its_error_half_a_second_later() -> None:
+    hold = SCENARIOS["hold_load_2000n"]
+    row = {"scenario": hold.name, "law": "fuzzy_mrac", "rig": "realistic", "fault": None,
+           "peak_load_error_mm": 0.23, "steady_state_error_pct": 0.039}  # fmt: skip
+    assert paper.verdict([row], hold, "realistic")[0] is False
+    row["steady_state_error_pct"] = 0.015
+    assert paper.verdict([row], hold, "realistic")[0] is True
+    assert paper._cell(row, hold) == "peak 0.23 mm / 0.015 % from 0.5 s after"
