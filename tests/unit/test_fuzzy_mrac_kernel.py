@@ -36,7 +36,7 @@ def gains_per_leg() -> list[FuzzyMracGains]:
         replace(g, kp_v_per_m=3000.0 + 300.0 * n, kd_v_s_per_m=30.0 + 4.0 * n,
                 kff_extend_v_s_per_m=90.0 + n, gamma_bias=800.0 + 50.0 * n,
                 prefilter=n != 4, margin_amplitude_v=1.0 + 0.1 * n,
-                adaptation_dead_zone_m=2e-5 * n)
+                adaptation_dead_zone_m=2e-5 * n, margin_period_ratio=0.2 + 0.2 * n)
         for n in range(6)
     ]  # fmt: skip
 
@@ -133,7 +133,7 @@ def test_the_kernels_layout_names_only_lists_the_law_has(cc: str) -> None:
     lib = kernel.load_library(cc)
     assert lib is not None
     fields = kernel.layout(lib)
-    assert [n for _, _, n in fields if n not in (1, 6)] == [36, 18, 18] + [42] * 7
+    assert [n for _, _, n in fields if n not in (1, 6)] == [42, 18, 18] + [42] * 7
     law, _ = pair()
     skip = {"r_in", "y_in", "u_out", *CompiledChannels._scalars(law)}
     for name, _, _ in fields:

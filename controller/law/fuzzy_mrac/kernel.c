@@ -30,7 +30,7 @@
     X(tau_c, N) X(inv_wc, N) X(alpha_c, N) X(c_filtered, N) X(hold_decay, N) X(inv_wb, N)  \
     X(moved_m_s, N) X(rho, N) X(stroke_ratio, N) X(limit, N) X(adapting, N)                \
     X(hp_a, N) X(margin_amp, N) X(margin_gap, N) X(margin_confirm, N) X(backoff, N)        \
-    X(scale_min, N) X(band, N * 6)                                                         \
+    X(scale_min, N) X(period_lo, N) X(period_hi, N) X(band, N * 7)                         \
     X(direction_ff, N * 3) X(direction_c, N * 3) X(keep, N)                                \
     X(theta, N * P) X(lo, N * P) X(hi, N * P) X(pull, N * P) X(gain_mean, N * P)           \
     X(gain_own, N * P) X(drive, N * P)
@@ -151,7 +151,7 @@ static void feedforward(Law *b) {
             b->adapting[n] = 1.0;
         }
         b->u_out[n] = u;
-        double *x = b->band + n * 6;
+        double *x = b->band + n * 7;
         double a = b->hp_a[n];
         double h1 = a * (x[1] + u - x[0]);
         double h = a * (x[2] + h1 - x[1]);
@@ -162,7 +162,10 @@ static void feedforward(Law *b) {
         double amp = b->margin_amp[n];
         if ((h > amp && x[3] <= 0.0) || (h < -amp && x[3] >= 0.0)) {
             x[3] = h > 0.0 ? 1.0 : -1.0;
-            if (since <= b->margin_gap[n]) {
+            double last = x[6];
+            if (since <= b->margin_gap[n]
+                && (x[5] < 2.0
+                    || (since >= b->period_lo[n] * last && since <= b->period_hi[n] * last))) {
                 x[5] += 1.0;
                 if (x[5] >= b->margin_confirm[n]) {
                     double sc = b->feedback_scale[n] * b->backoff[n];
@@ -171,6 +174,7 @@ static void feedforward(Law *b) {
             } else {
                 x[5] = 1.0;
             }
+            x[6] = since;
             x[4] = 0.0;
         }
     }

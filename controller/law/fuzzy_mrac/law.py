@@ -82,7 +82,7 @@ larger jump is a step, not a motion, and only that much of it leads the model (t
 then stays within a millimetre of the leg through a 10 mm step)."""
 _PER_LEG = len(ADAPTIVE_NAMES)
 _SIXTH = 1.0 / N_CHANNELS
-_BAND_STATE = 6
+_BAND_STATE = 7
 
 
 def adaptation_rates(g: FuzzyMracGains, period_s: float) -> list[float]:
@@ -232,15 +232,18 @@ class FuzzyMracChannels:
                            for g in gains]  # fmt: skip
         self.margin_gap = [0.75 / g.margin_band_hz / period_s for g in gains]
         self.margin_confirm = [float(g.margin_confirm_swings) for g in gains]
+        self.period_lo = [1.0 - g.margin_period_ratio for g in gains]
+        self.period_hi = [1.0 + g.margin_period_ratio for g in gains]
         self.backoff = [g.margin_backoff_ratio for g in gains]
         self.scale_min = [g.margin_min_ratio for g in gains]
         self.feedback_scale = [1.0] * N_CHANNELS
         """Per leg, the margin watch's factor on Kp, Kp_far, Kd and the bias rate (1: as
         configured). It only falls, and :meth:`reset` keeps it: what this rig's valve and
         delay allow, measured (docs/control.md, "Margins that survive real valves")."""
-        self._band = [[0.0, 0.0, 0.0, 0.0, 1e9, 0.0] for _ in _CHANNELS]
+        self._band = [[0.0, 0.0, 0.0, 0.0, 1e9, 0.0, 0.0] for _ in _CHANNELS]
         """Per leg: the last command, the high-pass's two stages, the sign of the last swing at
-        amplitude, ticks since it, swings in the chain it ends."""
+        amplitude, ticks since it, swings in the chain it ends, ticks between it and the one
+        before."""
         self.limit = [float(v) for v in limit_v]
         self.ym_m = [0.0] * N_CHANNELS
         self.tracked_m = self.ym_m
@@ -288,7 +291,7 @@ class FuzzyMracChannels:
             self.hold_decay, self.inv_wb, self.inv_wc, self.c_filtered, self.alpha_c,
             self.tau_c, self.u_fb_v, self.stroke_ratio, self.rho, self._adapting,
             self.feedback_scale, self._band, self.hp_a, self.margin_amp, self.margin_gap,
-            self.margin_confirm, self.backoff, self.scale_min,
+            self.margin_confirm, self.backoff, self.scale_min, self.period_lo, self.period_hi,
         )  # fmt: skip
         self._adapt_of = (
             self._drive, self._adapting, self.w_m_s, self.c_filtered, self.stroke_ratio,
@@ -468,6 +471,8 @@ class FuzzyMracChannels:
             confirm,
             backoff,
             scale_min,
+            period_lo,
+            period_hi,
         ) = self._feedforward_of
         for n in _CHANNELS:
             w = w_out[n]
@@ -514,13 +519,17 @@ class FuzzyMracChannels:
             since = x[4] = x[4] + 1.0
             if (h > amp_all[n] and x[3] <= 0.0) or (h < -amp_all[n] and x[3] >= 0.0):
                 x[3] = 1.0 if h > 0.0 else -1.0
-                if since <= gap_all[n]:
+                last = x[6]
+                if since <= gap_all[n] and (
+                    x[5] < 2.0 or (since >= period_lo[n] * last and since <= period_hi[n] * last)
+                ):
                     x[5] += 1.0
                     if x[5] >= confirm[n]:
                         sc = scale[n] * backoff[n]
                         scale[n] = sc if sc > scale_min[n] else scale_min[n]
                 else:
                     x[5] = 1.0
+                x[6] = since
                 x[4] = 0.0
 
     def _adapt(self) -> None:

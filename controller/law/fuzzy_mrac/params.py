@@ -162,6 +162,11 @@ class FuzzyMracGains:
         doc="swings at amplitude in a row, each within 0.75/band s of the last, that confirm a "
         "limit cycle (a 10 mm step's ring on config/sim.yaml is up to six)",
     )  # fmt: skip
+    margin_period_ratio: float = num(
+        0.4, gt=0.0, le=10.0,
+        doc="a chain's swings count only while each interval is within ±this share of the one "
+        "before: a limit cycle keeps its period, noise and motion transients do not",
+    )  # fmt: skip
     margin_backoff_ratio: float = num(
         0.9, gt=0.0, lt=1.0,
         doc="each swing of a confirmed limit cycle multiplies the feedback scale by this",
