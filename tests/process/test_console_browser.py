@@ -77,6 +77,21 @@ def fake_console(_fake_console):
     return daemon, url
 
 
+@pytest.fixture(scope="module")
+def _read_only_page(browser, _fake_console):
+    page = new_page(browser)
+    page.goto(_fake_console[1])
+    yield page
+    page.close()
+
+
+@pytest.fixture
+def read_only_page(fake_console, _read_only_page):
+    """One page, opened once, for the checks that only read it (a page load is ~1-2 CPU-s of
+    chromium); the fake daemon is reset to READY before each, as for any test."""
+    return _read_only_page
+
+
 def wait_text(page, selector: str, text: str, timeout_s: float = 60.0) -> None:
     page.wait_for_function(
         "([s, t]) => document.querySelector(s).textContent.includes(t)",
@@ -250,10 +265,9 @@ def test_an_all_zero_chart_is_not_scaled_0_to_100_and_negative_labels_fit(
 
 
 def test_the_panels_show_pose_tracking_stream_safety_adaptive_and_the_rig(
-    fake_console, page, tmp_path
+    read_only_page, tmp_path
 ) -> None:
-    _, url = fake_console
-    page.goto(url)
+    page = read_only_page
     wait_text(page, "#state", "READY")
     assert "rig fake rig · backend sim · law fuzzy_mrac" in page.inner_text("#rig")
     pose = page.inner_text("#pose")
@@ -348,10 +362,9 @@ def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
 
 
 def test_adaptive_parameters_that_arrive_get_a_chart_with_one_series_per_leg(
-    fake_console, page
+    read_only_page,
 ) -> None:
-    _, url = fake_console
-    page.goto(url)
+    page = read_only_page
     page.wait_for_selector("#chart-adaptive-kc_v", timeout=60_000)
     labels = page.evaluate(
         "window.stewartConsole.buffers['adaptive-kc_v'].spec.series.map(s => s[0])"
