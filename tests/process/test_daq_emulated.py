@@ -451,9 +451,11 @@ class StallingRig:
 
 
 def test_after_a_stall_the_real_time_emulator_skips_the_missed_periods_instead_of_bursting():
+    start = time.monotonic()
     steps, skipped = run_realtime(StallingRig(), 0.001, seconds=0.1)
+    periods = (time.monotonic() - start) / 0.001  # 100 on a quiet machine; more when late
     assert skipped >= 24
-    assert steps + skipped <= 101
+    assert steps + skipped <= periods + 1  # each period stepped or skipped once, none twice
 
 
 class StallOnTenth:
