@@ -79,6 +79,14 @@ class EmulatedRig:
         same = p.output_device == p.device
         self.ai_card = CardFile.create(p.device, BOARD_MULTI if same else BOARD_PCI1710)
         self.ao_card = self.ai_card if same else CardFile.create(p.output_device, BOARD_PCI1723)
+        self.pressure_card: CardFile | None = None  # the transducers' (hal.daq.pressure_*)
+        if p.pressure_channels is not None:
+            self.pressure_card = (
+                self.ai_card
+                if p.pressure_card == p.device
+                else CardFile.create(p.pressure_card, BOARD_PCI1710)
+            )
+        self._pressures = np.zeros(12)
         self._ai = list(p.ai_channels)
         self._ao = list(p.ao_channels)
         self._broken = [False] * 6
@@ -151,10 +159,19 @@ class EmulatedRig:
             ai[ch] = np.nan if broken[n] else self.volts[n]
         if self._probe is not None:
             ai[self._probe] = np.nan if self._probe_broken else 0.0
+        p, card = self.params, self.pressure_card
+        if card is not None and p.pressure_channels is not None:
+            self.sim.read_pressures(self._pressures)
+            lo, hi = p.pressure_range_v
+            volts = (self._pressures - p.pressure_offset_pa) / p.pressure_pa_per_v
+            for n, ch in enumerate(p.pressure_channels):
+                card.ai_v[ch] = min(max(float(volts[n]), lo), hi)
 
     def close(self) -> None:
         """Unplug and remove the card file(s)."""
         self.sim.close()
+        if self.pressure_card not in (None, self.ai_card):
+            self.pressure_card.close(remove=True)
         if self.ao_card is not self.ai_card:
             self.ao_card.close(remove=True)
         self.ai_card.close(remove=True)

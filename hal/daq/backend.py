@@ -219,6 +219,7 @@ class DaqBackend(Backend):
         self._queue = [0] * (4 * QUEUE_EVENTS)
         self._queued = 0
         self._probe = False
+        self._p_list: tuple[ctypes._Pointer, int] | None = None
 
     # ---- lifecycle (not real-time) -------------------------------------------------------
 
@@ -236,6 +237,7 @@ class DaqBackend(Backend):
                 ao_dev = Device(lib, p.output_device)
                 self._devices.append(ao_dev)
             self._build(lib, ai_dev, ao_dev)
+            self._build_pressures(lib, ai_dev)
             self._opened = True
             self._lines_low()
             if self.write_null():
@@ -296,6 +298,36 @@ class DaqBackend(Backend):
         self._ai_h = ai_dev.handle
         self._out_array = self._out_view = self._in_array = self._in_view = None
         self._pending = False
+
+    def _build_pressures(self, lib: Comedilib, ai_dev: Device) -> None:
+        """The transducers' instruction list (``pressure_channels``), or none; refuses a rig
+        file that says it has transducers (``pressure.transducers``) but names no channels."""
+        p: DaqParams = self.params
+        self._p_list = None
+        if p.pressure_channels is None:
+            if self.rig.pressure_transducers:
+                raise HalInitializationError(
+                    "pressure.transducers is true but hal.daq.pressure_channels names none: "
+                    "name the twelve A/D channels (cap sides of legs 1-6, then rod sides) and "
+                    "hal.daq.pressure_device, or set pressure.transducers: false"
+                )
+            return
+        dev = ai_dev
+        if p.pressure_card != p.device:
+            dev = Device(lib, p.pressure_card)
+            self._devices.append(dev)
+        role = "pressure transducers"
+        chans = self._analog(dev, p.pressure_subdevice, SUBD_AI, p.pressure_channels,
+                             p.pressure_range_v, role)  # fmt: skip
+        dev.require_reference(p.pressure_subdevice, p.aref, p.pressure_channels)
+        self._p_raw = (lsampl_t * len(chans))()
+        self._p_counts = _counts_view(self._p_raw)
+        scale, offset = p.pressure_pa_per_v, p.pressure_offset_pa
+        self._p_lo = [offset + c.lo_v * scale for c in chans]
+        self._p_lsb = [(c.hi_v - c.lo_v) / c.maxdata * scale for c in chans]
+        insns = _insns(INSN_READ, self._p_raw, p.pressure_subdevice, chans, AREF[p.aref])
+        self._p_list, self._p_h = _list(insns), dev.handle
+        self._notes.append(Note("info", _found(role, dev, p.pressure_subdevice, chans)))
 
     def _build_probe(self, dev: Device, ai: list[AnalogChannel], at: int) -> list[list[ComediInsn]]:
         """Per leg, the probe's two instructions (the ground, then the leg, two samples each)
@@ -543,6 +575,19 @@ class DaqBackend(Backend):
         if self._probe and self._judge_probe(raw, out):
             status = Status.SENSOR_FAULT
         return status
+
+    def read_pressures(self, out_pa: np.ndarray) -> Status:
+        """The twelve chamber pressures (Pa, gauge; cap sides, then rod sides) from the
+        transducers of ``pressure_channels``, converted now (one instruction list). RT."""
+        if not self._opened or self._p_list is None:
+            return Status.READ_FAILED
+        chain, count = self._p_list
+        if self._do_list(self._p_h, chain) != count:
+            return Status.READ_FAILED
+        raw, lo, lsb = self._p_counts, self._p_lo, self._p_lsb
+        for n in range(12):
+            out_pa[n] = lo[n] + raw[n] * lsb[n]
+        return Status.OK
 
     def _judge_probe(self, raw: memoryview, out: object) -> bool:
         """This read's probe of one leg, then the next leg's turn; True while a wire is open

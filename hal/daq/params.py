@@ -22,6 +22,7 @@ from typing import Literal
 from hal.schema import CrossFieldError, num
 
 Channels = tuple[int, int, int, int, int, int]
+PressureChannels = tuple[int, int, int, int, int, int, int, int, int, int, int, int]
 
 
 @dataclass(frozen=True)
@@ -78,6 +79,19 @@ class DaqParams:
     watchdog: Literal["heartbeat", "none"] = "heartbeat"
     """none: this rig has no external watchdog relay, said on purpose (nothing then cuts the
     valves if the host dies or hangs with the D/A at its last value)."""
+    pressure_channels: PressureChannels | None = None
+    """The chamber pressure transducers' A/D channels (``pressure.transducers: true``): the cap
+    sides of legs 1–6, then the rod sides; null: none. A PCI-1710 has 16 inputs, so the twelve
+    go on a card of their own (``pressure_device``)."""
+    pressure_device: str | None = None
+    """The card the transducers are wired to (a second PCI-1710); null: ``device``."""
+    pressure_subdevice: int = num(0, ge=0, le=31)
+    pressure_range_v: tuple[float, float] = (0.0, 10.0)
+    """A/D range wanted for the transducers (V)."""
+    pressure_pa_per_v: float = num(
+        1.5e6, gt=0.0, le=1e8, unit="Pa/V", doc="transducer scale (0–10 V = 0–150 bar)"
+    )
+    pressure_offset_pa: float = num(0.0, ge=-1e7, le=1e7, unit="Pa", doc="pressure at 0 V (gauge)")
 
     def __post_init__(self) -> None:
         problems = []
@@ -99,7 +113,7 @@ class DaqParams:
             allowed = "expected a different line from safety_output"
             problems.append(("heartbeat_output", vars(lines[1]), allowed))
         problems += self._reference_problems() + self._probe_problems()
-        problems += self._watchdog_problems()
+        problems += self._watchdog_problems() + self._pressure_problems()
         if problems:
             raise CrossFieldError(*problems)
 
@@ -133,6 +147,27 @@ class DaqParams:
             why = "odd: with aref diff the probe is an even channel (a pair n/n+1, both grounded)"
             return [("probe_channel", probe, why)]
         return []
+
+    def _pressure_problems(self) -> list[tuple[str, object, str]]:
+        chans = self.pressure_channels
+        if chans is None:
+            return []
+        if any(c < 0 or c > 0xFFFF for c in chans) or len(set(chans)) != len(chans):
+            return [("pressure_channels", list(chans), "expected twelve different channels")]
+        lo, hi = self.pressure_range_v
+        if not lo < hi:
+            return [("pressure_range_v", [lo, hi], "expected [low, high] volts, low < high")]
+        if self.pressure_card in (self.device,):
+            taken = set(self.ai_channels) | {self.probe_channel}
+            if taken & set(chans):
+                why = f"channel {sorted(taken & set(chans))[0]} is a sensor's or the probe's"
+                return [("pressure_channels", list(chans), why + " on the same card")]
+        return []
+
+    @property
+    def pressure_card(self) -> str:
+        """The path of the transducers' card."""
+        return self.pressure_device if self.pressure_device is not None else self.device
 
     def _watchdog_problems(self) -> list[tuple[str, object, str]]:
         if self.watchdog == "heartbeat" and self.heartbeat_output is None:
