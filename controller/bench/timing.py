@@ -23,9 +23,9 @@ mean ≤ 2× (issue 26 §7). Its last line says MET or NOT MET; exit status 1 if
 Where the law's time goes, in the same run: fuzzy_mrac's Python passes one by one beside its
 compiled tick on the demo's inputs (:mod:`controller.bench.law_passes`), and
 ``--reference-seconds`` (10 s; 0 skips) of the real-time loop again with every kernel's
-Python form (law.py's passes, the supervisor's checks, the kinematics, the telemetry row and
-statistics), whose two ratios and stage means are the before of the compiled kernels
-(printed, not judged).
+Python form (law.py's passes, the supervisor's checks, the kinematics, the shapers, the
+telemetry row and statistics), whose two ratios and stage means are the before of the
+compiled kernels (printed, not judged).
 
 ``--sweep`` then runs the loop and the machine alone at 1, 2, 4 and 8 kHz (20 s each, spin
 scaled to 0.3 of the period, as the 300 µs of the 1 kHz default) and gives the highest rate
@@ -124,7 +124,8 @@ def _child(
     """Loop process of one run: engage, repeat the demo, stop after ``seconds`` (with
     ``at_rest``, only demos that end :data:`REST_S` before then: the rig is home and still;
     with ``reference_law``, every kernel of the tick runs its Python form: fuzzy_mrac
-    law.py's passes, not its compiled tick, and the checks, kinematics and telemetry theirs)."""
+    law.py's passes, not its compiled tick, and the checks, kinematics, shapers and telemetry
+    theirs)."""
 
     shared = Shared.attach(shared_name)
     config = at_rate(load(config_path), rate_hz, spin_s)
@@ -356,7 +357,7 @@ def print_reference(reference: dict, real: dict, fis_us: float, seconds: float) 
     tick, law = reference["compute_us"]["p50"], reference["stages"]["law"]["mean_us"]
     print(
         f"  the same loop {seconds:g} s with the Python forms (law.py's passes, the checks, the "
-        f"kinematics, the telemetry; before the compiled kernels): tick compute p50 "
+        f"kinematics, the shapers, the telemetry; before the compiled kernels): tick compute p50 "
         f"{tick:.1f} µs = {tick / fis_us:.2f}x, law stage mean {law:.1f} µs = "
         f"{law / fis_us:.2f}x the compiled FIS"
     )
@@ -709,7 +710,8 @@ def run(config_path: str, argv: list[str]) -> int:
         type=float,
         default=10.0,
         help="the real-time run again with every kernel's Python form (fuzzy_mrac's passes, "
-        "the checks, kinematics, telemetry), the before of the compiled kernels (s; 0: skip)",
+        "the checks, kinematics, shapers, telemetry), the before of the compiled kernels "
+        "(s; 0: skip)",
     )
     parser.add_argument("--sweep", action="store_true", help="also sweep 1, 2, 4 and 8 kHz")
     parser.add_argument("--sweep-seconds", type=float, default=SWEEP_SECONDS)

@@ -226,6 +226,79 @@ static PyObject *limit_reference(PyObject *self, PyObject *const *args, Py_ssize
     return Py_BuildValue("(id)", bad, value);
 }
 
+/* reference(hard, r): Supervisor.check_reference's loop; the first leg (0-5) whose reference
+ * is not finite or beyond the hard stroke, or -1. */
+static PyObject *reference(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(2, "reference(hard, r)");
+    double hard = PyFloat_AsDouble(args[0]), r[N];
+    if ((hard == -1.0 && PyErr_Occurred()) || read_doubles(args[1], r, N) < 0)
+        return NULL;
+    for (int n = 0; n < N; n++)
+        if (!(fabs(r[n]) <= hard))
+            return PyLong_FromLong(n);
+    return PyLong_FromLong(-1);
+}
+
+/* hold_bias(consts, engaged, held, r, u, prev, mean, warned): HoldBias.update after the
+ * Python side counted this tick into ``held`` (its _held_ticks + 1). consts: still_m, alpha,
+ * limit (V), settle ticks. -1: not holding still (the count restarts); else its return. */
+static PyObject *hold_bias(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(8, "hold_bias(consts, engaged, held, r, u, prev, mean, warned)");
+    const double *c = constants(args[0], 4);
+    int still = PyObject_IsTrue(args[1]);
+    long held = PyLong_AsLong(args[2]);
+    double r[N], prev[N];
+    if (c == NULL || still < 0 || (held == -1 && PyErr_Occurred())
+        || read_doubles(args[3], r, N) < 0 || read_doubles(args[5], prev, N) < 0)
+        return NULL;
+    const double still_m = c[0], alpha = c[1], limit = c[2], settle = c[3];
+    for (int n = 0; n < N; n++) {
+        if (still && fabs(r[n] - prev[n]) > still_m)
+            still = 0;
+        prev[n] = r[n];
+    }
+    if (write_doubles(args[5], prev, N) < 0)
+        return NULL;
+    if (!still)
+        return PyLong_FromLong(-1);
+    double u[N], mean[N];
+    if (read_doubles(args[4], u, N) < 0)
+        return NULL;
+    if (held == 1) {
+        if (write_doubles(args[6], u, N) < 0)
+            return NULL;
+        return PyLong_FromLong(0);
+    }
+    if (read_doubles(args[6], mean, N) < 0)
+        return NULL;
+    for (int n = 0; n < N; n++)
+        mean[n] += (u[n] - mean[n]) * alpha;
+    if (write_doubles(args[6], mean, N) < 0)
+        return NULL;
+    if ((double)held < settle)
+        return PyLong_FromLong(0);
+    PyObject *warned = args[7];
+    for (int n = 0; n < N; n++) {
+        double a = fabs(mean[n]);
+        PyObject *item = PySequence_GetItem(warned, n);
+        int was = item == NULL ? -1 : PyObject_IsTrue(item);
+        Py_XDECREF(item);
+        if (was < 0)
+            return NULL;
+        if (!was && a > limit) {
+            if (PySequence_SetItem(warned, n, Py_True) < 0)
+                return NULL;
+            return PyLong_FromLong(2 * (n + 1) + 1);
+        }
+        if (was && a < 0.5 * limit) {
+            if (PySequence_SetItem(warned, n, Py_False) < 0)
+                return NULL;
+            return PyLong_FromLong(2 * (n + 1));
+        }
+    }
+    return PyLong_FromLong(0);
+}
+
 #define METHOD(name, doc) {#name, (PyCFunction)(void (*)(void))name, METH_FASTCALL, doc}
 
 static PyMethodDef methods[] = {
@@ -234,6 +307,8 @@ static PyMethodDef methods[] = {
     METHOD(clamp, "Supervisor.clamp_command, not faulted"),
     METHOD(oscillation, "one tick of Supervisor.check_oscillation, state in place"),
     METHOD(limit_reference, "Supervisor.limit_reference's clamp"),
+    METHOD(reference, "Supervisor.check_reference's loop"),
+    METHOD(hold_bias, "HoldBias.update after the tick count"),
     {NULL, NULL, 0, NULL},
 };
 

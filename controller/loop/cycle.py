@@ -55,7 +55,7 @@ from controller.loop.safety import HoldBias, Supervisor
 from controller.loop.sequencer import ENGAGED as S_ENGAGED
 from controller.loop.sequencer import FAULT as S_FAULT
 from controller.loop.sequencer import OFF as S_OFF
-from controller.loop.sequencer import POSE, RATE_LIMITED, Sequencer
+from controller.loop.sequencer import POSE, RATE_LIMITED, Sequencer, slot_shaper
 from controller.rig.calibration import SensorCalibrator, ValveCalibrator
 from controller.rig.motions import all_motions
 from hal.base import EVENT_WORDS, NEVER_HELD
@@ -85,8 +85,9 @@ class Loop:
     :meth:`close`. Without ``shared`` a private region is created (``request``/``events``/
     ``telemetry`` then talk to it). ``channels`` defaults to ``law.make_channels(config)``,
     ``motions`` to every motion of ``controller.rig.motions`` (index = MOTION_NAMES order).
-    ``compiled=False``: the supervisor's checks, the kinematics and the telemetry run their
-    Python forms even where gcc builds their C (``channels`` chooses the law's).
+    ``compiled=False``: the supervisor's checks, the kinematics, the reference shapers and the
+    telemetry run their Python forms even where gcc builds their C (``channels`` chooses the
+    law's).
     Everything is allocated here; :meth:`tick` is real-time safe.
     """
 
@@ -114,13 +115,16 @@ class Loop:
         self.kin = Kinematics(config.geometry, compiled=compiled)
         self.channels = channels if channels is not None else make_channels(config)
         self.supervisor = Supervisor(config, compiled=compiled)
-        self.hold_bias = HoldBias(config)
+        self.hold_bias = HoldBias(config, compiled=compiled)
         self.sensors = SensorCalibrator(config)
         self.valves = ValveCalibrator(config)
         self.motions = tuple(motions) if motions is not None else all_motions(config)
         self.seq = Sequencer(
             config, self.kin, self.supervisor, self.motions, self._event, ring=self.shared
         )
+        if not compiled:
+            self.seq.shaper.set_compiled(False)
+            self.seq.homer.set_compiled(False)
         self.period_ns = round(config.loop.period_s * 1e9)
         self.overrun_fault_ns = round(config.loop.overrun_fault_ms * 1e6)
         self._behind_since_ns = 0
@@ -178,8 +182,11 @@ class Loop:
         """Which form each kernel of the tick runs: ``compiled`` (its C, from the private
         cache) or ``python`` (the reference: no gcc, no private cache, or asked for). The
         law is named only if it has a C form (``fuzzy_mrac``)."""
-        return forms(getattr(self.channels, "compiled", None), self.supervisor.compiled,
-                     self.kin.compiled, self.shared.compiled and self.stats.compiled)  # fmt: skip
+        seq = self.seq
+        return forms(getattr(self.channels, "compiled", None),
+                     self.supervisor.compiled and self.hold_bias.compiled, self.kin.compiled,
+                     seq.shaper.compiled and seq.homer.compiled,
+                     self.shared.compiled and self.stats.compiled)  # fmt: skip
 
     # ---- in-process conveniences (not real-time) ---------------------------------------
 
@@ -522,9 +529,12 @@ class Loop:
         )  # fmt: skip
 
 
-def forms(law: bool | None, checks: bool, kinematics: bool, telemetry: bool) -> dict[str, str]:
+def forms(
+    law: bool | None, checks: bool, kinematics: bool, shaper: bool, telemetry: bool
+) -> dict[str, str]:
     """Each kernel's form by name (``law`` None: the law has no C form, not listed)."""
-    named = {"law": law, "checks": checks, "kinematics": kinematics, "telemetry": telemetry}
+    named = {"law": law, "checks": checks, "kinematics": kinematics, "shaper": shaper,
+             "telemetry": telemetry}  # fmt: skip
     return {n: "compiled" if c else "python" for n, c in named.items() if c is not None}
 
 
@@ -534,8 +544,10 @@ def kernel_forms(config: RigConfig) -> dict[str, str]:
     then finds them there). Not RT."""
     channels = make_channels(config)
     law = getattr(channels, "compiled", None)
+    checks = Supervisor(config).compiled and HoldBias(config).compiled
     telemetry = row_kernel() is not None and Stats().compiled
-    return forms(law, Supervisor(config).compiled, Kinematics(config.geometry).compiled, telemetry)
+    shaper = slot_shaper(config).compiled
+    return forms(law, checks, Kinematics(config.geometry).compiled, shaper, telemetry)
 
 
 __all__ = ["COMMANDS_PER_TICK", "Loop", "kernel_forms"]

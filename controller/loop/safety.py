@@ -30,9 +30,10 @@ follows the channel converted before it while the two legs are commanded apart l
 ``SENSOR_FOLLOWS`` on it (a broken wire read through the multiplexer).
 
 Every method on the cyclic path is real-time safe: plain floats, no allocation, no raise.
-The input, tracking, clamp, oscillation and reference-limit loops run checks.c when gcc can
-build it (:mod:`hal.native`): the same statements in C on the same lists, bit-identical
-(tests/unit/test_checks_kernel.py); the methods here stay the reference and the fallback.
+The input, tracking, clamp, oscillation and reference checks and :class:`HoldBias` run
+checks.c when gcc can build it (:mod:`hal.native`): the same statements in C on the same
+lists, bit-identical (tests/unit/test_checks_kernel.py); the methods here stay the reference
+and the fallback.
 """
 
 from __future__ import annotations
@@ -158,6 +159,7 @@ class Supervisor:
         self.clamp_command = self._clamp_command_c  # type: ignore[method-assign]
         self.check_oscillation = self._check_oscillation_c  # type: ignore[method-assign]
         self.limit_reference = self._limit_reference_c  # type: ignore[method-assign]
+        self.check_reference = self._check_reference_c  # type: ignore[method-assign]
 
     # ---- latch ---------------------------------------------------------------------------
 
@@ -506,6 +508,14 @@ class Supervisor:
             return False
         return self.trip(FaultCode.OSCILLATION, n + 1, math.sqrt(self._o_power[n]))
 
+    def _check_reference_c(self, r_m: Sequence[float]) -> bool:
+        """:meth:`check_reference` by checks.c. RT safe."""
+        n = self._k.reference(self.hard_m, r_m)
+        if n < 0:
+            return False
+        r = r_m[n]
+        return self.trip(FaultCode.KINEMATICS, n + 1, r if math.isfinite(r) else 0.0)
+
     def _limit_reference_c(self, r_m: MutableSequence[float]) -> bool:
         """:meth:`limit_reference` by checks.c. RT safe."""
         bad = self._k.limit_reference(self.soft_m, self.hard_m, r_m)
@@ -526,7 +536,7 @@ class HoldBias:
     SETTLE_TAUS = 3.0
     STILL_M = 1e-7  # a reference moving less than this per tick is holding
 
-    def __init__(self, config: RigConfig) -> None:
+    def __init__(self, config: RigConfig, *, compiled: bool = True) -> None:
         self.limit_v = float(config.safety.hold_bias_max_v)
         tau_s = float(config.safety.hold_bias_time_s)
         self.alpha = config.loop.period_s / tau_s
@@ -535,6 +545,24 @@ class HoldBias:
         self.warned = [False] * N_CHANNELS
         self._prev_r = [0.0] * N_CHANNELS
         self._held_ticks = 0
+        kernel = load_kernel() if compiled else None
+        self.compiled = kernel is not None
+        """:meth:`update` runs checks.c (False: the Python method of this class)."""
+        if kernel is not None:
+            self._k = kernel.hold_bias
+            self._k_consts = struct.pack("4d", self.STILL_M, self.alpha, self.limit_v,
+                                         float(self.settle_ticks))  # fmt: skip
+            self.update = self._update_c  # type: ignore[method-assign]
+
+    def _update_c(self, engaged: bool, r_m: Sequence[float], u_v: Sequence[float]) -> int:
+        """:meth:`update` by checks.c. RT safe."""
+        out = self._k(self._k_consts, engaged, self._held_ticks + 1, r_m, u_v, self._prev_r,
+                      self.mean_v, self.warned)  # fmt: skip
+        if out < 0:
+            self._held_ticks = 0
+            return 0
+        self._held_ticks += 1
+        return out
 
     def update(self, engaged: bool, r_m: Sequence[float], u_v: Sequence[float]) -> int:
         """One tick; returns 0, or leg·2 + raised (1) / cleared (0) of one change (+2)."""

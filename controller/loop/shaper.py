@@ -39,9 +39,14 @@ Units SI: m, m/s, m/s². Signs: positive speed extends the leg.
 
 from __future__ import annotations
 
+import functools
 import math
+import struct
 from collections.abc import MutableSequence, Sequence
+from pathlib import Path
+from types import ModuleType
 
+from hal import native
 from hal.schema import N_CHANNELS
 
 __all__ = ["ARRIVE_M", "ReferenceShaper"]
@@ -49,6 +54,15 @@ __all__ = ["ARRIVE_M", "ReferenceShaper"]
 ARRIVE_M = 1e-6
 """Within this of the goal the exponential tail gives way to the time-optimal rule, which lands
 on the goal exactly (1 µm: a fiftieth of a 12-bit A/D count over 280 mm)."""
+
+
+SOURCE = Path(__file__).with_name("shaper.c")
+
+
+@functools.cache
+def load_kernel(cc: str = "gcc") -> ModuleType | None:
+    """shaper.c built on first use (:func:`hal.native.build_module`); None without gcc."""
+    return native.build_module(SOURCE, "shaper_kernel", cc)
 
 
 class ReferenceShaper:
@@ -61,6 +75,8 @@ class ReferenceShaper:
         retract_m_s: float,
         accel_m_s2: float,
         approach_s: float = 0.0,
+        *,
+        compiled: bool = True,
     ) -> None:
         if not (period_s > 0.0 and extend_m_s > 0.0 and retract_m_s > 0.0 and accel_m_s2 > 0.0):
             raise ValueError("ReferenceShaper: period, speeds and acceleration must be > 0")
@@ -75,6 +91,26 @@ class ReferenceShaper:
         self.x = [0.0] * N_CHANNELS
         self.v = [0.0] * N_CHANNELS
         self.goal = [0.0] * N_CHANNELS
+        self.compiled = False
+        """:meth:`step` runs shaper.c (False: the Python statements below, the reference)."""
+        self.set_compiled(compiled)
+
+    def set_compiled(self, on: bool) -> None:
+        """shaper.c's step where gcc builds it (``on``), else the Python one. Not RT."""
+        kernel = load_kernel() if on else None
+        self.compiled = kernel is not None
+        if kernel is None:
+            self.__dict__.pop("step", None)
+            return
+        consts = struct.pack("6d", self.dt, self._dv, self._k, self.extend_m_s,
+                             -self.retract_m_s, self._inv_tau)  # fmt: skip
+        c_step, x, v, goal = kernel.step, self.x, self.v, self.goal
+
+        def step(out_m: MutableSequence[float]) -> None:
+            c_step(consts, x, v, goal, out_m)
+
+        step.__doc__ = "The step below, by shaper.c. RT safe."
+        self.step = step  # type: ignore[method-assign]
 
     def reset(self, r_m: Sequence[float], v_m_s: Sequence[float] | None = None) -> None:
         """Start from positions ``r_m`` (m) and speeds ``v_m_s`` (m/s, default at rest); the

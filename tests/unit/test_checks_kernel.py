@@ -8,6 +8,7 @@ import random
 import struct
 import tracemalloc
 from collections import Counter
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,7 @@ import pytest
 from controller.config.load import load
 from controller.ipc.protocol import FaultCode
 from controller.loop import safety
-from controller.loop.safety import Supervisor
+from controller.loop.safety import HoldBias, Supervisor
 from hal.base import NEVER_HELD, Status
 
 CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
@@ -91,6 +92,7 @@ def one_tick(sup: Supervisor, k: dict) -> tuple:
     sup.periods_since_read = k["periods"]
     got = [sup.check_inputs(k["status"], k["volts"], k["y"], k["held"])]
     r, u = list(k["r"]), list(k["u"])
+    got.append(sup.check_reference(r))
     got.append(sup.limit_reference(r))
     got.append(sup.check_tracking(k["tracked"], k["y"], k["held"]))
     sup.clamp_command(k["y"], u)
@@ -149,3 +151,24 @@ def test_compiled_checks_allocate_nothing_that_outlives_a_tick() -> None:
     grown = sum(s.size_diff for s in after.compare_to(before, "filename")
                 if s.size_diff > 0 and s.traceback[0].filename == here)  # fmt: skip
     assert grown == 0
+
+
+@needs_gcc
+def test_the_compiled_hold_bias_equals_the_python_update_bit_for_bit() -> None:
+    config = replace(CONFIG, safety=replace(CONFIG.safety, hold_bias_time_s=0.01))  # settles
+    compiled, reference = HoldBias(config), HoldBias(config, compiled=False)
+    assert compiled.compiled and not reference.compiled
+    rnd, r, limit = random.Random(4), [0.0] * 6, config.safety.hold_bias_max_v
+    seen = Counter()
+    for tick in range(20000):
+        engaged = rnd.random() > 0.002
+        if rnd.random() < 0.003:  # a move: the hold restarts
+            r = [x + rnd.gauss(0.0, 1e-3) for x in r]
+        bias = 2.5 * limit if (tick // 400) % 2 else 0.1 * limit  # raised, then cleared
+        u = [rnd.gauss(0.0, 0.05) + bias * (n == (tick // 800) % 6) for n in range(6)]
+        got = compiled.update(engaged, list(r), u)
+        assert got == reference.update(engaged, list(r), u), tick
+        seen[got & 1 if got else -1] += 1
+        for name in ("mean_v", "warned", "_prev_r", "_held_ticks"):
+            assert bits(getattr(compiled, name)) == bits(getattr(reference, name)), (tick, name)
+    assert seen[1] > 0 and seen[0] > 0  # warnings raised and cleared

@@ -7,10 +7,19 @@ import tracemalloc
 
 import pytest
 
+from controller.loop import shaper as shaper_mod
 from controller.loop.shaper import ReferenceShaper
 
 DT = 1e-3
 UP, DOWN, ACCEL = 0.100, 0.190, 1.0
+
+
+@pytest.fixture(autouse=True, params=["shaper.c", "python"])
+def form(request, monkeypatch) -> None:
+    """Each behaviour on both forms of the step: shaper.c (where gcc builds it) and the
+    Python statements, the reference and the fallback."""
+    if request.param == "python":
+        monkeypatch.setattr(shaper_mod, "load_kernel", lambda cc="gcc": None)
 
 
 def _run(shaper: ReferenceShaper, goals, ticks: int) -> list[list[float]]:
