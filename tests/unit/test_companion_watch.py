@@ -124,3 +124,17 @@ def test_without_a_compiled_pulse_the_word_stays_zero_and_start_says_why(shared,
     warning = pulse.start()
     assert warning is not None and "no compiled pulse" in warning and "hal/native.py" in warning
     assert not pulse.running and shared.pulse_ns() == 0
+
+
+@pytest.mark.skipif(shutil.which("gcc") is None, reason="the pulse is compiled with gcc")
+def test_a_pulse_library_in_a_cache_others_may_write_is_never_loaded(shared, tmp_path, monkeypatch):
+    """Compiled code runs in the companion: hal/native.py's private cache rules hold for the
+    pulse too (a group- or world-writable cache could hold a planted library)."""
+    cache = tmp_path / "shared-cache"
+    cache.mkdir(mode=0o777)
+    cache.chmod(0o777)
+    monkeypatch.setenv("STEWARTD_CACHE_DIR", str(cache))
+    pulse = CompanionPulse(shared, SIM)
+    warning = pulse.start()
+    assert warning is not None and "no compiled pulse" in warning
+    assert not pulse.running and shared.pulse_ns() == 0
