@@ -3,8 +3,11 @@ without a fault, and ``stop`` anywhere in it blends home without one (issue 30 Â
 
 The law and the simulated plant in lockstep, the loop as the daemon runs it. The reference's
 own limits at a stop (speed, acceleration, home exactly, at 20 instants of every motion) are
-tests/unit/test_states.py's; this is whether the rig follows. Short form: 2 random instants
-a motion; ``STEWARTD_SOAK=1``: 20. Two known failures are marked (strict: a fix shows).
+tests/unit/test_states.py's; this is whether the rig follows. A motion check-motion refuses
+is skipped, saying why. Short form: 2 random instants a motion; ``STEWARTD_SOAK=1``: 20. (On
+the upright rig sim.yaml was before d9825ee, a stop 4.2-6.9 s into the demo latched
+TRACKING_ERROR and yaw_20deg_0.5hz passed check-motion yet faulted; on the docking rig both
+hold.)
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from controller.companion.verdicts import MotionVerdicts
 from controller.config.backend import rig_io
 from controller.config.load import load
 from controller.ipc.protocol import COL_R, BufferEnd, Command, EventCode, FaultCode, LoopState
@@ -27,26 +31,21 @@ from hal.sim import SimBackend
 
 CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
 STOPS = 20 if os.environ.get("STEWARTD_SOAK") == "1" else 2
-YAW_FAST = pytest.param(
-    "yaw_20deg_0.5hz",
-    marks=pytest.mark.xfail(
-        strict=True,
-        reason="check-motion calls it feasible, yet it latches TRACKING_ERROR (leg 4) 1 s in: "
-        "stewartd run --lockstep --motion yaw_20deg_0.5hz exits 1",
-    ),
-)
-# What check-motion calls feasible on config/sim.yaml (`stewartd check-motion NAME`); the
-# single-leg motions and the 10 mm square are refused (tests/unit/test_feasibility.py).
-FEASIBLE = ["demo", YAW_FAST, "yaw_20deg_0.25hz", "sine_50mm_0.25hz", "step_10mm"]
-DEMO_STOPPED = pytest.param(
-    "demo",
-    marks=pytest.mark.xfail(
-        strict=True,
-        reason="a stop 4.2-6.9 s into the demo latches TRACKING_ERROR (leg 6) ~1.5 s later, "
-        "the valve saturated both ways: stewartd run --lockstep --motion demo --duration 4.243 "
-        "exits 1 (also at halt_decel_m_s2 0.3 and 0.1)",
-    ),
-)
+
+
+@pytest.fixture(scope="module")
+def verdicts() -> MotionVerdicts:
+    """check-motion's verdict of every built-in motion on the rig, as ``motions`` gives them
+    (computed in a child once, or read from the verdict cache)."""
+    found = MotionVerdicts(CONFIG)
+    assert found.wait(600.0)
+    return found
+
+
+def _feasible(verdicts: MotionVerdicts, name: str) -> None:
+    feasible, verdict = verdicts.get(name)
+    if not feasible:
+        pytest.skip(f"check-motion refuses {name} on this rig: {' '.join(verdict.split())[:160]}")
 
 
 @pytest.fixture
@@ -65,8 +64,11 @@ def _done(loop: Loop, done: list) -> bool:
     return bool(done) or loop.fault != FaultCode.NONE
 
 
-@pytest.mark.parametrize("name", FEASIBLE)
-def test_a_motion_check_motion_calls_feasible_plays_whole_without_a_fault(loop, name) -> None:
+@pytest.mark.parametrize("name", MOTION_NAMES)
+def test_a_motion_check_motion_calls_feasible_plays_whole_without_a_fault(
+    verdicts, loop, name
+) -> None:
+    _feasible(verdicts, name)
     index, done = MOTION_NAMES.index(name), []
     loop.events()
     loop.request(Command.PLAY, index)
@@ -77,10 +79,11 @@ def test_a_motion_check_motion_calls_feasible_plays_whole_without_a_fault(loop, 
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "name", [DEMO_STOPPED, YAW_FAST, "yaw_20deg_0.25hz", "sine_50mm_0.25hz", "step_10mm"]
-)
-def test_stop_at_random_instants_of_a_motion_blends_home_and_never_faults(loop, name) -> None:
+@pytest.mark.parametrize("name", MOTION_NAMES)
+def test_stop_at_random_instants_of_a_motion_blends_home_and_never_faults(
+    verdicts, loop, name
+) -> None:
+    _feasible(verdicts, name)
     index = MOTION_NAMES.index(name)
     duration = make_motion(name, CONFIG).duration_s
     home = None
