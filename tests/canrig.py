@@ -55,14 +55,17 @@ class CanRig:
 
 
 def can_params(**changes: Any) -> CanParams:
-    """``config/can.yaml``'s ``hal.can`` on a fresh virtual channel, with ``changes``."""
+    """``config/can.yaml``'s ``hal.can`` on a fresh virtual channel, with ``changes``. The SDO
+    timeout is the longest allowed (5 s, not 0.2): the emulated nodes answer from a thread of
+    this process, which a loaded machine can starve for longer than 0.2 s (seen in a whole
+    suite at load 15: "node 2 ... did not answer the SDO read 0x1018:04 within 0.2 s")."""
     base = {
         k: v
         for k, v in CONFIG.hal.params.__dict__.items()
         if k in ("bitrate", "sync_cob_id", "heartbeat_period_s", "heartbeat_timeout_s",
                  "stale_ticks", "preset")
     }  # fmt: skip
-    base.update(interface="virtual", channel=f"test-{uuid.uuid4().hex}")
+    base.update(interface="virtual", channel=f"test-{uuid.uuid4().hex}", sdo_timeout_s=5.0)
     base.update(changes)
     return CanParams(**base)
 

@@ -87,7 +87,7 @@ def test_an_unknown_interface_is_an_initialisation_error_naming_it():
 
 
 def test_open_names_the_node_that_does_not_answer_its_sdo():
-    params = can_params()
+    params = can_params(sdo_timeout_s=0.2)
     peer = VirtualPeer(params, plant_for(CONFIG))
     peer.emulator.silence(OUTPUT_NODE)
     backend = CanBackend(params, RIG)
