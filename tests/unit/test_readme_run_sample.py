@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from controller.companion.plan import Plan, run_report
-from controller.companion.report import ChannelError
+from controller.companion.report import ChannelError, TelemetrySummary
 
 README = (Path(__file__).resolve().parents[2] / "README.md").read_text()
 
@@ -26,12 +26,13 @@ def test_the_readmes_make_run_sample_is_what_run_prints_line_for_line(sim_config
     sample = re.search(r"```\n(stewartd run: .*?)\n```", README, re.S)
     assert sample, "the README has no sample of make run's summary"
     leg = ChannelError(1, 0.186, 0.762, 0.686, 0.174)
-    summary = SimpleNamespace(
-        tracked_rows=10033, rows=19420, adaptation=np.full((6, 7), 0.5),
-        tracking=lambda: [leg] * 6,
-        timing_us=lambda: {"wake_p50_us": 2, "wake_p99_us": 25, "compute_p50_us": 134,
-                           "compute_p99_us": 322},
-    )  # fmt: skip
+    summary = TelemetrySummary()  # what run sums, with a run's figures in place of rows
+    summary.tracked_rows, summary.rows, summary.pose_samples = 10033, 19420, 1003
+    summary.pose_error_max = (0.000237, 0.000403)
+    summary.adaptation = np.full_like(summary.adaptation, 0.5)
+    summary.tracking = lambda: [leg] * 6
+    summary.timing_us = lambda: {"wake_p50_us": 2, "wake_p99_us": 25, "compute_p50_us": 134,
+                                 "compute_p99_us": 322}  # fmt: skip
     stats = {"ticks": 19420, "overruns": 82, "misses": 90, "telemetry_dropped": 0}
     view = SimpleNamespace(fault_text=None, fault=0)
     printed = run_report(Plan("demo", None), sim_config, view, summary, stats,
