@@ -22,7 +22,8 @@ their line (the oldest of the user with the most is dropped for a new one), a li
 :data:`LINE_BYTES` within :data:`LINE_S`. It replies once the loop has taken the request
 (its word ``H_ESTOP_TAKEN`` caught up, and one more tick published the state), or at once
 ``pending`` when no loop ticks (a ``set_gains`` restart: the next loop latches it at its
-first tick), and never waits more than :data:`TAKE_S`. What it did goes to the companion as
+first tick), and never waits more than :data:`TAKE_S` (in lockstep, where the loop ticks
+when the companion's gate lets it, :data:`LOCKSTEP_TAKE_S`). What it did goes to the companion as
 JSON lines on a pipe that never blocks it (the companion logs them; refusals at most once a
 second per code and user, with their count, so a flood of bad lines is not a flood of logs);
 it exits when the companion's end of its life pipe closes. Standard library and
@@ -68,6 +69,7 @@ LINE_BYTES = 4096
 LINE_S = 2.0  # a connection's time to send its line
 TAKE_S = 0.05  # the longest wait for the loop to take the request before replying
 STALE_S = 0.005  # the heartbeat unchanged this long after the request: no loop is ticking
+LOCKSTEP_TAKE_S = 5.0  # in lockstep the loop ticks when the companion's gate lets it: wait
 TICK_WAIT_S = 0.0005  # the select timeout while a reply waits for the loop
 REFUSALS_EVERY_S = 1.0  # refusals are told to the companion at once, then tallied for 1 s
 SO_PEERGROUPS = getattr(socket, "SO_PEERGROUPS", 59)
@@ -186,6 +188,7 @@ class Listener:
         os.set_blocking(self.events, False)
         self.region = _Region(args["region"], args["words"])
         self.states: dict[str, str] = args["states"]
+        self.flag_lockstep, self.flag_exited = args["flag_lockstep"], args["flag_exited"]
         self.gid: int | None = args["gid"]
         self.own_uid: int = args["own_uid"]
         self.open: dict[int, _Conn] = {}
@@ -300,8 +303,10 @@ class Listener:
             if wait.taken_beat is None and region.word("estop_taken") >= wait.word:
                 wait.taken_beat = beat
             latched = wait.taken_beat is not None and beat != wait.taken_beat  # state published
-            stale = now - wait.beat_at > STALE_S
-            if not (latched or stale or now - wait.at > TAKE_S):
+            flags = region.word("flags")
+            gated = flags & self.flag_lockstep and not flags & self.flag_exited
+            stale_s, take_s = (LOCKSTEP_TAKE_S, LOCKSTEP_TAKE_S) if gated else (STALE_S, TAKE_S)
+            if not (latched or now - wait.beat_at > stale_s or now - wait.at > take_s):
                 continue
             state = self.states.get(str(region.word("state")), str(region.word("state")))
             result: dict[str, Any] = {"state": state, "command": "estop", "socket": "estop"}

@@ -23,7 +23,15 @@ from typing import TYPE_CHECKING, Any
 
 from controller.companion.server import group_id, open_listener
 from controller.ipc.protocol import LoopState
-from controller.ipc.region import H_ESTOP_SOCKET, H_ESTOP_TAKEN, H_HEARTBEAT, H_STATE
+from controller.ipc.region import (
+    FLAG_EXITED,
+    FLAG_LOCKSTEP,
+    H_ESTOP_SOCKET,
+    H_ESTOP_TAKEN,
+    H_FLAGS,
+    H_HEARTBEAT,
+    H_STATE,
+)
 
 if TYPE_CHECKING:
     import socket
@@ -73,7 +81,8 @@ class EstopSocket:
             "region": self.shared.name, "priority": self.priority, "gid": self.gid,
             "own_uid": os.getuid(),
             "words": {"estop_socket": H_ESTOP_SOCKET, "estop_taken": H_ESTOP_TAKEN,
-                      "heartbeat": H_HEARTBEAT, "state": H_STATE},
+                      "heartbeat": H_HEARTBEAT, "state": H_STATE, "flags": H_FLAGS},
+            "flag_lockstep": FLAG_LOCKSTEP, "flag_exited": FLAG_EXITED,
             "states": {str(int(s)): s.name for s in LoopState},
         }  # fmt: skip
         try:

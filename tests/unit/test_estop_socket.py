@@ -197,6 +197,21 @@ def test_a_request_while_no_loop_ticks_is_answered_pending_and_the_next_loop_tak
         new_loop.close()
 
 
+def test_in_lockstep_the_reply_waits_for_the_gated_loop_to_take_it_not_pending(served, region):
+    """A lockstep loop ticks when the companion's gate lets it: a pause is not a restart."""
+    region.mark_started(realtime=False, lockstep=True)
+    loop = _Loop(region.name)
+    timer = threading.Timer(0.3, loop.start)  # the gate opens 0.3 s later
+    timer.start()
+    try:
+        reply = _ask(served.path, ESTOP)
+    finally:
+        timer.join()
+        loop.stop()
+    assert reply["ok"] and "pending" not in reply["result"], reply
+    assert reply["result"]["state"] == "FAULT" and loop.latched == 1
+
+
 @pytest.mark.parametrize(
     "line",
     [
