@@ -4,8 +4,8 @@ Each rig is the rig file with issue 31's per-leg differences (valve gains ×0.7�
 offsets ±0.3 V, two sensors 2 % off in gain and one 0.5 mm in offset, friction ×0.5…×2;
 :func:`~controller.commission.truth.perturbed`, seeds 1…N); every identified figure is
 printed against the simulated rig's truth with its floor, and the six-leg 50 mm / 0.25 Hz
-sine's worst |y − r| (the true stroke) on the rig with the shipped file and with the proposed
-patch applied. Exit 1 if any floor is not met.
+sine's worst |y − r| and a six-leg 10 mm step's settling times (the true stroke) on the rig
+with the shipped file and with the proposed patch applied. Exit 1 if any floor is not met.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ import numpy as np
 import yaml
 
 from controller.bench.closed_loop import run as closed_loop
+from controller.bench.closed_loop import step_reference
 from controller.commission.args import parse_legs, parse_tests
 from controller.commission.lockstep import CommissionAbortedError, LockstepSession
 from controller.commission.patch import PATCH_KEY, patch_text
@@ -31,6 +32,11 @@ from controller.config.records import RigConfig
 SINE_M, SINE_HZ, SINE_S = 0.050, 0.25, 4.0
 SINE_FLOOR = 0.30
 """Issue 31: with the applied patch the six-leg sine's worst |y − r| at least 30 % lower."""
+STEP_M, STEP_AT_S, STEP_S, STEP_BAND = 0.010, 0.2, 3.0, 0.02
+STEP_FLOOR = 0.01
+"""Issue 31: with the applied patch "the legs are within 1 % of each other in step
+settling": read here as the six legs' settling times (into ±2 % of a 10 mm six-leg step, on
+the true stroke) spread by at most 1 % of their mean."""
 
 
 def _sine(t_s: float, out: list[float]) -> None:
@@ -45,11 +51,32 @@ def worst_error_m(config: RigConfig) -> float:
     return float(np.max(np.abs(trace.stroke_m - trace.r_m)))
 
 
+def settling_s(config: RigConfig) -> np.ndarray:
+    """Each leg's settling time (s) into ±2 % of a 10 mm step of every leg, true stroke."""
+    trace = closed_loop(config, step_reference(STEP_AT_S, 0.0, STEP_M), STEP_S)
+    after = trace.t_s >= STEP_AT_S
+    t, y = trace.t_s[after] - STEP_AT_S, trace.stroke_m[after]
+    out = np.zeros(6)
+    for n in range(6):
+        outside = np.nonzero(np.abs(y[:, n] - STEP_M) > STEP_BAND * STEP_M)[0]
+        out[n] = t[outside[-1]] + (t[1] - t[0]) if len(outside) else 0.0
+    return out
+
+
+def spread(times: np.ndarray) -> float:
+    """(max − min) / mean."""
+    return float((times.max() - times.min()) / times.mean()) if times.mean() > 0 else math.nan
+
+
 def patched(config: RigConfig, result) -> RigConfig:
     """``config`` with the patch commissioning proposes merged (as ``commission apply``)."""
     data = yaml.safe_load(patch_text(config, result, "bench"))
     data.pop(PATCH_KEY)
     return derive(config, data)
+
+
+def _ms(times: np.ndarray) -> str:
+    return "/".join(f"{x * 1e3:.0f}" for x in times) + " ms"
 
 
 def run(config_path: str, argv: Sequence[str]) -> int:
@@ -90,6 +117,14 @@ def run(config_path: str, argv: Sequence[str]) -> int:
                   f"shipped file {shipped * 1e3:.3f} mm, patched {mended * 1e3:.3f} mm, "
                   f"{cut * 100:.0f} % lower (floor {SINE_FLOOR * 100:g} %) "
                   f"{'MET' if ok_sine else 'NOT MET'}")  # fmt: skip
+            a, b = settling_s(config), settling_s(patched(config, result))
+            ok_step = spread(b) <= STEP_FLOOR
+            met += ok_step
+            total += 1
+            print(f"step {STEP_M * 1e3:g} mm, six legs, settling into ±{STEP_BAND * 100:g} % "
+                  f"(true stroke): shipped file {_ms(a)} (spread {spread(a) * 100:.1f} %), "
+                  f"patched {_ms(b)} (spread {spread(b) * 100:.1f} %; floor "
+                  f"{STEP_FLOOR * 100:g} %) {'MET' if ok_step else 'NOT MET'}")  # fmt: skip
         print()
     ok = met == total
     print(f"bench commission: {met} of {total} figures within their floors over {args.rigs} "

@@ -6,10 +6,12 @@ no loop, no rig: the same code judges a lockstep run and a real one. Every resul
 
 - :func:`hold_command`: the mean command while the leg holds still and unloaded, the valve's
   null as the loop sees it (u = 0 flows nothing once it is added to ``valves.null_offset_v``).
-- :func:`velocity_line`: the leg's speed against the command over one direction's ramps
-  (up and down, so the lag of the valve and the acceleration force cancel): the velocity
-  gain (m/(V·s)), the friction as the command it costs (V), the breakaway and the
-  non-linearity.
+- :func:`steady_speed` and :func:`velocity_levels`: the leg's speed at constant commands,
+  by least squares on the stroke over the same late part of every level's run (so a
+  transient that scales with the speed cancels), and the line through them: the velocity
+  gain (m/(V·s)) and the friction as the command it costs (V).
+- :func:`velocity_line`: the same from ramps of the command (kept for a fast rig; on one
+  whose leg drags the platform through the leakage its lag makes ramps useless).
 - :func:`response`: a multisine's transfer function at its own frequencies (projection of
   whole periods, trends removed).
 - :func:`plant_fit`: K·e^(−jωτ)·S(jω)/(jω·(1 + jω/p)) fitted to the open-loop response, S
@@ -36,6 +38,8 @@ __all__ = [
     "plant_fit",
     "response",
     "speeds",
+    "steady_speed",
+    "velocity_levels",
     "velocity_line",
 ]
 
@@ -188,6 +192,51 @@ def velocity_line(
         u,
         v,
         lag,
+    )
+
+
+def steady_speed(t_s: np.ndarray, y_m: np.ndarray, from_s: float) -> Estimate:
+    """The slope of ``y_m`` (m/s) by least squares over the samples ``from_s`` after the
+    first and later, with its standard error from the residual (white noise assumed: a lower
+    bound when the residual is the leg's own ripple)."""
+    t = np.asarray(t_s, dtype=float)
+    keep = t - t[0] >= from_s
+    t, y = t[keep], np.asarray(y_m, dtype=float)[keep]
+    if len(t) < 10:
+        return Estimate(math.nan, math.nan)
+    tc = t - t.mean()
+    slope = float(np.dot(tc, y - y.mean()) / np.dot(tc, tc))
+    res = y - y.mean() - slope * tc
+    sigma = float(np.sqrt(np.dot(res, res) / (len(t) - 2) / np.dot(tc, tc)))
+    return Estimate(slope, sigma)
+
+
+def velocity_levels(u_v: Sequence[float], v: Sequence[Estimate], sign: float) -> VelocityLine:
+    """One direction's line v = gain·(u − sign·friction) through its levels (constant
+    commands ``u_v`` relative to the hold command, their steady speeds ``v``): the gain from
+    a weighted least-squares line, the friction its command intercept, σ from the speeds'."""
+    u = np.asarray(u_v, dtype=float)
+    vs = np.array([e.value for e in v])
+    sv = np.array([max(e.sigma, 1e-9) for e in v])
+    nan = Estimate(math.nan, math.nan)
+    if len(u) < 2 or not np.all(np.isfinite(vs)) or np.ptp(u) <= 0.0:
+        return VelocityLine(nan, nan, math.nan, math.nan, len(u), u, vs, math.nan)
+    w = 1.0 / sv**2
+    A = np.vstack([u, np.ones_like(u)]).T
+    cov = np.linalg.inv(A.T @ (A * w[:, None]))
+    a, b = cov @ (A.T @ (w * vs))
+    friction = -b / a * sign
+    sf = math.sqrt(max(cov[1, 1], 0.0)) / abs(a)
+    worst = float(np.max(np.abs(vs - (a * u + b)))) if len(u) > 2 else math.nan
+    return VelocityLine(
+        Estimate(float(a), math.sqrt(max(cov[0, 0], 0.0))),
+        Estimate(float(friction), sf),
+        math.nan,
+        worst / float(np.max(np.abs(vs))) if len(u) > 2 else math.nan,
+        len(u),
+        u,
+        vs,
+        math.nan,
     )
 
 

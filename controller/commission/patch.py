@@ -11,6 +11,7 @@ beside the old one and never over any file.
 from __future__ import annotations
 
 import datetime as dt
+import math
 import os
 from pathlib import Path
 
@@ -61,7 +62,51 @@ def patch_text(config: RigConfig, result, when: str) -> str:
             else:
                 lines.append(f"    - {est.value:.4f}   # leg {n + 1}: mean hold command ± "
                              f"{est.sigma:.2g} V (1σ); the file had {old[n]:.4f}")  # fmt: skip
+    lines += _law_lines(config, result)
     return "\n".join(lines) + "\n"
+
+
+FRICTION_SEED_RATIO = 1.5
+"""The law's friction seeds are this multiple of the friction's command (config/sim.yaml's
+convention, ``controller.fuzzy_mrac.friction_*_v``)."""
+
+
+def _law_lines(config: RigConfig, result) -> list[str]:
+    """Per tested leg with both velocity lines: the law's feedforward seeds k± = 1/gain and
+    friction seeds, as ``controller.channel_overrides`` (only for a law that has them)."""
+    law = config.controller.law
+    gains = config.controller.channel_gains.get(law)
+    if not gains or not hasattr(gains[0], "kff_extend_v_s_per_m"):
+        return []
+    out = []
+    for r in result.legs:
+        ext, ret = r.extend, r.retract
+        if ext is None or ret is None:
+            continue
+        ge, gr = ext.gain.value, ret.gain.value
+        if not (math.isfinite(ge) and math.isfinite(gr) and ge > 0.0 and gr > 0.0):
+            continue
+        old = gains[r.leg]
+        out += [f"    {r.leg + 1}:   # leg {r.leg + 1}: the gain test's two levels each way",
+                f"      {law}:   # controller.law"]  # fmt: skip
+        out.append(f"        kff_extend_v_s_per_m: {1.0 / ge:.4g}   # 1/gain ⁺ "
+                   f"({ge * 1e3:.4g} ± {ext.gain.sigma * 1e3:.2g} mm/(V·s)); "
+                   f"the file had {old.kff_extend_v_s_per_m:.4g}")  # fmt: skip
+        out.append(f"        kff_retract_v_s_per_m: {1.0 / gr:.4g}   # 1/gain ⁻ "
+                   f"({gr * 1e3:.4g} ± {ret.gain.sigma * 1e3:.2g} mm/(V·s)); "
+                   f"the file had {old.kff_retract_v_s_per_m:.4g}")  # fmt: skip
+        for key, line in (("friction_extend_v", ext), ("friction_retract_v", ret)):
+            f = line.friction_v.value
+            if hasattr(old, key) and math.isfinite(f) and f > 0.0:
+                out.append(f"        {key}: {FRICTION_SEED_RATIO * f:.4g}   # "
+                           f"{FRICTION_SEED_RATIO:g} × the Coulomb friction's command "
+                           f"{f:.3g} ± {line.friction_v.sigma:.2g} V; the file had "
+                           f"{getattr(old, key):.4g}")  # fmt: skip
+    if not out:
+        return []
+    head = ["controller:   # the law's seeds per leg from the gain test",
+            "  channel_overrides:   # per leg 1-6; a leg not listed keeps the file's"]  # fmt: skip
+    return head + out
 
 
 def _read(path: Path) -> dict:

@@ -51,12 +51,15 @@ def write_plots(out: Path, result: Result) -> list[str]:
             for label, v in lines:
                 if not v.samples:
                     continue
-                ax.plot(v.u_v, v.v_m_s * 1e3, ".", ms=2, label=f"{label} (lag {v.lag_s:.3f} s)")
+                lag = f" (lag {v.lag_s:.3f} s)" if math.isfinite(v.lag_s) else ""
+                few = v.samples < 10  # the levels, not a ramp's samples
+                ax.plot(v.u_v, v.v_m_s * 1e3, "o" if few else ".", ms=5 if few else 2,
+                        label=f"{label}{lag}")  # fmt: skip
                 u = np.linspace(float(v.u_v.min()), float(v.u_v.max()), 2)
                 sign = 1.0 if label == "extend" else -1.0
                 fit = v.gain.value * (u - sign * v.friction_v.value) * 1e3
                 ax.plot(u, fit, "-", lw=1)
-            ax.set_xlabel("valve command, lagged (V from the hold command)")
+            ax.set_xlabel("valve command (V from the hold command)")
             ax.set_ylabel("speed (mm/s)")
             ax.set_title(f"leg {r.leg + 1}: gain test")
             ax.legend()

@@ -10,9 +10,12 @@ turn while the others hold at home:
 2. ``null`` (all legs at once): holding still at true mid-stroke, the platform at its true
    home and so unloaded, the law adapting until it has converged: the mean command is the
    valve's null as the loop sees it;
-3. ``gain``: a slow ramp of the valve command from the null outwards until the leg reaches
-   the test speed, and back (open loop), each way: velocity gain per direction, friction,
-   breakaway, non-linearity;
+3. ``gain`` (open loop, each way): a probe (the command stepped from the hold command until
+   the leg moves: the breakaway), then two constant commands, each run from rest at the
+   same end of the window for the same time, their speeds from the stroke's least-squares
+   slope over the same late part of the run: velocity gain per direction (the null
+   removed: the commands are relative to the hold command) and the Coulomb friction as
+   the command intercept;
 4. ``delay``: a multisine of valve command on top of a steady extension (open loop, so the
    leg never stops and its friction is constant): the open loop's response, fitted with the
    valve's data-sheet dynamics: the I/O delay, the flow lag's pole;
@@ -57,6 +60,11 @@ class Plan:
     sensor_hold_s: float
     bandwidth_window_s: float
     bandwidth_freqs_hz: tuple[float, ...]
+    gain_extend_s: float = 10.0
+    gain_retract_s: float = 16.0
+    """The gain test's level runs, the same in the quick form: 4 s and 10 s read +4.5 % and
+    +4.0 % on rig seed 3's leg 4, 6 s extending +2.8 % on rig seed 1's leg 5 (10 s: +0.5 %),
+    the transients of the heavy platform not spent."""
 
     @staticmethod
     def of(quick: bool) -> Plan:
@@ -138,30 +146,13 @@ def commission(
             res.null_v = idf.Estimate(res.hold_v.value + config.valves.null_offset_v[n],
                                       res.hold_v.sigma)  # fmt: skip
     v_top = min(0.8 * c.speed_max_m_s, 0.04)
-    reach = 0.45 * c.stroke_window_m
     for res in results:
         n, centre, home = res.leg, res.hold_v.value, res.home_m
         if "gain" in tests:
-            lines = []
-            for sign in (1.0, -1.0):
-                test = Test(
-                    "gain", n, OPEN, c.valve_limit_v / plan.ramp_v_s * 2.0 + 1.0,
-                    _ramp(sign * plan.ramp_v_s), centre_v=centre,
-                    turn=_turn(sign, v_top, reach, c.valve_limit_v - abs(centre) - 0.2,
-                               plan.ramp_v_s),
-                )  # fmt: skip
-                rows, why = session.run(test)
-                t, y, u = _leg_rows(rows, n)
-                u = u - centre
-                k = int(np.argmax(sign * u))
-                ramps = [(t[: k + 1], y[: k + 1], u[: k + 1]), (t[k:], y[k:], u[k:])]
-                line = idf.velocity_line(ramps, sign, MOVING_M_S)
-                lines.append(_scaled_line(line, res.scale))
-                if why == "window":
-                    res.notes.append(f"gain ({'extend' if sign > 0 else 'retract'}): the leg "
-                                     "reached the stroke window's end")  # fmt: skip
-                session.move(n, home, settle_s=0.1)
-            res.extend, res.retract = lines
+            res.extend, res.retract = (
+                _gain(session, res, config, plan, centre, sign) for sign in (1.0, -1.0)
+            )
+            session.move(n, home, settle_s=0.1)
         if "delay" in tests and res.extend is not None and math.isfinite(res.extend.gain.value):
             _delay(session, res, config, plan, centre, v_top, home)
         if "bandwidth" in tests:
@@ -185,36 +176,180 @@ def _null_hold(session, plan: Plan, legs: Sequence[int]) -> np.ndarray:
     return rows[-1]
 
 
-def _ramp(rate_v_s: float):
+START_MARGIN_M = 0.013
+"""Open-loop levels start this far inside the window: the supervisor's guard-zone taper
+(limit_v over :data:`~excite.GUARD_M`, 400 V/m) cuts a few volts ~10 mm from its end."""
+VELOCITY_SEED_M_V_S = (0.0107, 0.021)
+PROBE_STEP_V, PROBE_DWELL_S, PROBE_SPEED_M_S = 0.1, 0.3, 0.003
+PROBE_FROM = 0.25
+"""The probe starts at this share of the law's friction seed (1.5 × the nominal friction's
+command): below any leg's with friction ×0.5 and valve gain ×1.3."""
+BREAKAWAY_M_S = 0.0005
+LEVEL_SPEED_M_S = (0.004, 0.009)
+"""The levels' speeds: above the friction's smoothing (tanh(4) = 0.9993), within the window."""
+LEVEL_RETRIES = 2
+BRAKE_V, BRAKE_S = 2.0, 1.0
+"""After a level the command is this much the other way (relative to the hold command)
+until the leg stops: a leg handed to the law at 9 mm/s with a 3 s lag overshoots by
+over the tracking limit."""
+LEVEL_FROM = 0.6
+"""Each level's speed is fitted over the last 40 % of its run (the same for every level)."""
+
+
+def _probe_stop(sign: float):
+    """Stop a probe once the leg moved ``PROBE_SPEED_M_S`` over a whole dwell."""
+    state = [0.0, -1.0]
+
+    def stop(t_s: float, y_m: float, speed_m_s: float) -> bool:
+        k = float(int(t_s / PROBE_DWELL_S))
+        if k == state[1]:
+            return False
+        moved = sign * (y_m - state[0])
+        state[0], state[1] = y_m, k
+        return k >= 2.0 and moved >= PROBE_SPEED_M_S * PROBE_DWELL_S
+
+    return stop
+
+
+def _gain(session, res: LegResult, config: RigConfig, plan: Plan, centre: float, sign: float):
+    """One direction's velocity line from two constant commands, each run from rest at the
+    same end of the window for the same time (see :func:`~identify.velocity_levels`): a
+    probe first (the command stepped until the leg moves), then the levels chosen from it
+    and the law's velocity seed."""
+    n, c, h = res.leg, config.commission, config.loop.period_s
+    reach = c.stroke_window_m - START_MARGIN_M
+    start = -sign * reach
+    limit = c.valve_limit_v - abs(centre) - 0.3
+    direction = "extend" if sign > 0 else "retract"
+    _travel(session, n, start, centre, limit, c.speed_max_m_s)
+    first = PROBE_FROM * _friction_seed(config, n, sign)
+    probe = Test("gain probe", n, OPEN, (limit - first) / PROBE_STEP_V * PROBE_DWELL_S + 1.0,
+                 lambda t: sign * min(first + PROBE_STEP_V * (1.0 + int(t / PROBE_DWELL_S)),
+                                      limit),
+                 stop=_probe_stop(sign), centre_v=centre)  # fmt: skip
+    rows, why = session.run(probe)
+    _, y, u = _leg_rows(rows, n)
+    if why != "stop":
+        res.notes.append(f"gain ({direction}): the leg did not move up to {limit:.2f} V")
+        return None
+    dwell = round(PROBE_DWELL_S / h)
+    breakaway = math.nan
+    for k in range(dwell, len(y), dwell):
+        if sign * (y[k] - y[k - dwell]) >= BREAKAWAY_M_S * PROBE_DWELL_S:
+            breakaway = float(abs(u[k - 1] - centre))
+            break
+    seed = _velocity_seed(config, n, sign)
+    duration = plan.gain_extend_s if sign > 0 else plan.gain_retract_s
+    lo, hi = LEVEL_SPEED_M_S
+    mid = 0.5 * (lo + hi)
+
+    def level(u_rel: float):
+        _travel(session, n, start, centre, limit, c.speed_max_m_s)
+        signal, stop, watch, braked = _level(sign * u_rel, duration, sign, reach)
+        rows, _ = session.run(Test("gain", n, OPEN, duration + BRAKE_S, signal, stop=stop,
+                                   centre_v=centre, turn=watch))  # fmt: skip
+        t, y, _ = _leg_rows(rows, n)
+        span = min(duration, braked[0] if braked[0] >= 0.0 else t[-1] - t[0])
+        keep = t - t[0] <= span
+        t, y = t[keep], y[keep] * res.scale
+        return u_rel, (t, y, span), sign * idf.steady_speed(t, y, LEVEL_FROM * span).value
+
+    u1, run1, v1 = level(min(abs(u[-1] - centre), limit))
+    for _ in range(LEVEL_RETRIES):  # the probe sees the lagged speed: bring level 1 inside
+        if lo * 0.95 <= v1 <= hi * 1.1 or not math.isfinite(v1):
+            break
+        u1, run1, v1 = level(min(max(u1 + (mid - v1) / seed, 0.0), limit))
+    target = hi if v1 < mid else lo
+    u2, run2, _ = level(min(max(u1 + (target - v1) / seed, 0.0), limit))
+    levels, runs = [u1, u2], [run1, run2]
+    common = min(r[2] for r in runs)
+    speeds = [idf.steady_speed(t[t - t[0] <= common], y[t - t[0] <= common],
+                               LEVEL_FROM * common) for t, y, _ in runs]  # fmt: skip
+    if common < 0.95 * duration:
+        res.notes.append(f"gain ({direction}): a level reached the window after {common:.1f} s"
+                         f" of {duration:g}")  # fmt: skip
+    line = idf.velocity_levels([sign * x for x in levels], speeds, sign)
+    return idf.VelocityLine(line.gain, line.friction_v, breakaway, line.nonlinearity,
+                            line.samples, line.u_v, line.v_m_s, line.lag_s)  # fmt: skip
+
+
+def _level(value_v: float, duration_s: float, sign: float, reach_m: float):
+    """A constant command for ``duration_s`` or until the leg is ``reach_m`` out, then the
+    brake (:data:`BRAKE_V` the other way) until the leg stops (the law then holds it);
+    returns (the test's signal, stop and turn, and a list whose item is when it braked)."""
+    brake = -sign * BRAKE_V
+    braked = [-1.0]
+
+    def watch(t_s: float, y_m: float, speed_m_s: float) -> bool:
+        if braked[0] < 0.0 and (t_s >= duration_s or sign * y_m >= reach_m):
+            braked[0] = t_s
+        return False
+
     def signal(t_s: float) -> float:
-        return rate_v_s * t_s
+        return value_v if braked[0] < 0.0 else brake
 
-    return signal
+    def stop(t_s: float, y_m: float, speed_m_s: float) -> bool:
+        return braked[0] >= 0.0 and sign * speed_m_s <= 0.0
 
-
-def _turn(sign: float, v_top: float, reach_m: float, limit_v: float, rate_v_s: float):
-    """Turn a ramp back at the test speed, at ``reach_m`` from mid-stroke, or at the limit."""
-
-    def turn(t_s: float, y_m: float, speed_m_s: float) -> bool:
-        return sign * speed_m_s >= v_top or sign * y_m >= reach_m or rate_v_s * t_s >= limit_v
-
-    return turn
+    return signal, stop, watch, braked
 
 
-def _scaled_line(line: idf.VelocityLine, scale: float) -> idf.VelocityLine:
-    return idf.VelocityLine(
-        line.gain.scaled(scale), line.friction_v, line.breakaway_v, line.nonlinearity,
-        line.samples, line.u_v, line.v_m_s * scale, line.lag_s,
-    )  # fmt: skip
+TRAVEL_V, TRAVEL_MIN_M, BRAKE_LEAD_S, BRAKE_MARGIN_M = 3.5, 0.015, 0.5, 0.005
+"""Between the gain test's runs the leg travels back open loop at :data:`TRAVEL_V` from the
+hold command and brakes (:data:`BRAKE_V`) when the distance left is what ``BRAKE_LEAD_S`` at
+its speed and ``BRAKE_MARGIN_M`` cover; the law then moves it the last millimetres. A move
+under the law at the commissioning speed takes 13 s for the 130 mm."""
 
 
-def _shifted(line: idf.VelocityLine, by_v: float) -> idf.VelocityLine:
-    """The line's friction measured from the null, ``by_v`` from the ramps' start."""
-    f = idf.Estimate(line.friction_v.value + by_v, line.friction_v.sigma)
-    return idf.VelocityLine(
-        line.gain, f, line.breakaway_v, line.nonlinearity, line.samples, line.u_v, line.v_m_s,
-        line.lag_s,
-    )  # fmt: skip
+def _travel(
+    session, leg: int, target_m: float, centre: float, limit_v: float, speed_max_m_s: float
+) -> None:
+    """Take ``leg`` to ``target_m`` quickly (see :data:`TRAVEL_V`); it brakes early rather than
+    pass ``speed_max_m_s``."""
+    y0 = float(session.loop.y[leg])
+    window = session.channels.window_m
+    if abs(y0) > window - BRAKE_MARGIN_M:  # at the window's end (a test stopped there)
+        session.move(leg, math.copysign(window - 2.0 * BRAKE_MARGIN_M, y0), settle_s=0.0)
+    d = target_m - float(session.loop.y[leg])
+    if abs(d) > TRAVEL_MIN_M:
+        sign = 1.0 if d > 0 else -1.0
+        drive, brake = sign * min(TRAVEL_V, limit_v), -sign * BRAKE_V
+        state = [0.0]
+
+        def watch(t_s: float, y_m: float, speed_m_s: float) -> bool:
+            left = sign * (target_m - y_m)
+            v = sign * speed_m_s
+            if state[0] == 0.0 and (left <= v * BRAKE_LEAD_S + BRAKE_MARGIN_M
+                                    or v > speed_max_m_s):  # fmt: skip
+                state[0] = 1.0
+            return False
+
+        def signal(t_s: float) -> float:
+            return brake if state[0] else drive
+
+        def stop(t_s: float, y_m: float, speed_m_s: float) -> bool:
+            stuck = t_s > 3.0 and abs(speed_m_s) < 0.001 and not state[0]
+            return stuck or (state[0] == 1.0 and sign * speed_m_s <= 0.0)
+
+        session.run(Test("travel", leg, OPEN, 30.0, signal, stop=stop, centre_v=centre,
+                         turn=watch))  # fmt: skip
+    session.move(leg, target_m, settle_s=0.2)
+
+
+def _friction_seed(config: RigConfig, leg: int, sign: float) -> float:
+    """The law's friction seed k_c± (V) where it has one, else 0."""
+    gains = config.controller.channel_gains.get(config.controller.law)
+    key = "friction_extend_v" if sign > 0 else "friction_retract_v"
+    return float(getattr(gains[leg], key, 0.0) or 0.0) if gains else 0.0
+
+
+def _velocity_seed(config: RigConfig, leg: int, sign: float) -> float:
+    """The rig file's idea of the leg's velocity gain (m/(V·s)): the inverse of the law's
+    feedforward seed k± where the law has one, else :data:`VELOCITY_SEED_M_V_S`."""
+    gains = config.controller.channel_gains.get(config.controller.law)
+    key = "kff_extend_v_s_per_m" if sign > 0 else "kff_retract_v_s_per_m"
+    k = getattr(gains[leg], key, None) if gains else None
+    return 1.0 / k if k else VELOCITY_SEED_M_V_S[0 if sign > 0 else 1]
 
 
 def _sensor(session, res: LegResult, config: RigConfig, plan: Plan, gf: float, of: float) -> None:

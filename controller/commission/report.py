@@ -94,7 +94,9 @@ def leg_json(r: LegResult) -> dict[str, Any]:
             return None
         return {"gain_m_v_s": v.gain.as_dict(), "friction_v": v.friction_v.as_dict(),
                 "breakaway_v": v.breakaway_v, "nonlinearity": v.nonlinearity,
-                "lag_s": v.lag_s, "samples": v.samples}  # fmt: skip
+                "lag_s": v.lag_s, "samples": v.samples,
+                "levels_v": [float(x) for x in v.u_v],
+                "levels_m_s": [float(x) for x in v.v_m_s]}  # fmt: skip
 
     return {
         "leg": r.leg + 1,

@@ -537,8 +537,11 @@ class CommissionConfig:
         "polarity stays slow",
     )  # fmt: skip
     stroke_window_m: float = num(
-        0.060, gt=0.0, le=1.0, unit="m", doc="±stroke about mid-stroke a test may use"
-    )
+        0.100, gt=0.0, le=1.0, unit="m", doc="±stroke about mid-stroke a test may use",
+        why="the gain test's levels run from rest at one end for 16 s at 4-9 mm/s: on a leg "
+        "that drags the platform through its leakage (a 3 s lag retracting) the speed is "
+        "steady to 1 % only after ~10 s",
+    )  # fmt: skip
     speed_max_m_s: float = num(0.060, gt=0.0, le=1.0, unit="m/s", doc="fastest test motion")
     move_speed_m_s: float = num(
         0.010, gt=0.0, le=0.1, unit="m/s", doc="moves between tests, under the law"

@@ -1,6 +1,6 @@
-"""The lockstep commissioning's short form on one perturbed rig: the sensor, null and
+"""The lockstep commissioning's short form on one perturbed rig: the sensor, null, gain and
 bandwidth tests against issue 31's floors (``stewartd bench commission`` runs them on ten
-rigs; the gain and delay tests do not meet their floors yet, docs/commissioning.md)."""
+rigs; the delay test does not meet its floor yet, docs/commissioning.md)."""
 
 from __future__ import annotations
 
@@ -40,6 +40,26 @@ def null_run():
     with LockstepSession(config) as session:
         result = commission(session, config, tuple(range(6)), ("null",), quick=True)
     return config, result
+
+
+@pytest.fixture(scope="module")
+def gain_run():
+    """The gain test on leg 4 (valve gain ×1.02, friction 92 N, null -0.16 V): its levels
+    are relative to the null hold's command, so the null test runs first (exact sensors)."""
+    config = perturbed(load(SIM_YAML), SEED, sensors=False)
+    with LockstepSession(config) as session:
+        result = commission(session, config, (3,), ("null", "gain"), quick=True)
+    return config, result
+
+
+def test_the_velocity_gain_meets_its_floor_each_way_from_steady_levels(gain_run):
+    config, result = gain_run
+    rows = [r for r in judge(result, truth(config)) if r.name.startswith("gain")]
+    assert [r.name for r in rows] == ["gain_extend", "gain_retract"]
+    assert all(r.met for r in rows), rows
+    leg = result.legs[0]
+    assert all(line.samples == 2 and min(abs(line.v_m_s)) >= 0.0035
+               for line in (leg.extend, leg.retract))  # fmt: skip
 
 
 def test_the_perturbed_rig_has_the_sensor_errors_the_test_is_for(sensor_run):

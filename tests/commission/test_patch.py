@@ -3,13 +3,15 @@ beside the old one and never over a file, and a patch that breaks the rig change
 
 from __future__ import annotations
 
+import math
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from controller.cli import main
-from controller.commission.identify import Estimate
+from controller.commission.identify import Estimate, VelocityLine
 from controller.commission.patch import apply, patch_text
 from controller.commission.procedure import LegResult, Result
 from controller.config.load import load
@@ -66,3 +68,26 @@ def test_a_patch_that_breaks_the_rig_is_refused_and_writes_nothing(tmp_path, cap
     assert main(["commission", "apply", str(patch)]) == 2
     assert "configuration refused" in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rig.patch.yaml", "rig.yaml"]
+
+
+def test_the_patch_seeds_the_law_with_each_legs_identified_velocity_gains(tmp_path):
+    rig = tmp_path / "rig.yaml"
+    shutil.copy(SIM_YAML, rig)
+    config = load(rig)
+    u = np.array([0.8, 1.2])
+
+    def line(gain: float, friction: float) -> VelocityLine:
+        return VelocityLine(Estimate(gain, 1e-5), Estimate(friction, 0.01), 0.5, math.nan, 2,
+                            u, gain * (u - friction), math.nan)  # fmt: skip
+
+    leg = LegResult(1, extend=line(0.0125, 0.4), retract=line(0.016, 0.9))
+    text = patch_text(config, Result(config, False, ("gain",), [leg]), "a test")
+    assert all("#" in x for x in text.splitlines())
+    path = tmp_path / "rig.patch.yaml"
+    path.write_text(text)
+    patched = load(apply(path))
+    mine, other = patched.controller.channel_gains["fuzzy_mrac"][1:3]
+    assert mine.kff_extend_v_s_per_m == pytest.approx(80.0)
+    assert mine.kff_retract_v_s_per_m == pytest.approx(62.5)
+    assert mine.friction_retract_v == pytest.approx(1.35)
+    assert other == config.controller.channel_gains["fuzzy_mrac"][2]

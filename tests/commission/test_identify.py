@@ -1,0 +1,32 @@
+"""The commissioning fits on synthetic samples: the gain test's steady speeds and line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from controller.commission.identify import Estimate, steady_speed, velocity_levels
+
+
+def test_the_steady_speed_is_the_slope_after_the_transient_not_the_mean_speed():
+    t = np.arange(0.0, 10.0, 0.001)
+    y = 0.006 * (t - 2.0 * (1.0 - np.exp(-t / 2.0)))  # 6 mm/s behind a 2 s lag
+    y += np.random.default_rng(1).normal(0.0, 14e-6, len(t))
+    v = steady_speed(t, y, 6.0)
+    assert v.value == pytest.approx(0.006, rel=0.03)
+    assert (y[-1] - y[0]) / 10.0 < 0.9 * v.value  # the run's mean speed is far lower
+    assert 0.0 < v.sigma < 1e-5
+
+
+def test_two_levels_give_the_gain_and_the_friction_command_each_way():
+    for sign in (1.0, -1.0):
+        u = [sign * 0.8, sign * 1.2]
+        v = [Estimate(0.012 * (x - sign * 0.5), 1e-6) for x in u]
+        line = velocity_levels(u, v, sign)
+        assert line.gain.value == pytest.approx(0.012)
+        assert line.friction_v.value == pytest.approx(0.5)
+
+
+def test_levels_at_one_command_identify_nothing():
+    line = velocity_levels([1.0, 1.0], [Estimate(0.004, 1e-6)] * 2, 1.0)
+    assert np.isnan(line.gain.value)
