@@ -23,9 +23,9 @@ mean ≤ 2× (issue 26 §7). Its last line says MET or NOT MET; exit status 1 if
 Where the law's time goes, in the same run: fuzzy_mrac's Python passes one by one beside its
 compiled tick on the demo's inputs (:mod:`controller.bench.law_passes`), and
 ``--reference-seconds`` (10 s; 0 skips) of the real-time loop again with every kernel's
-Python form (law.py's passes, the supervisor's checks, the kinematics, the shapers, the
-telemetry row and statistics), whose two ratios and stage means are the before of the
-compiled kernels (printed, not judged).
+Python form (law.py's passes, the pressure feedback, the supervisor's checks, the kinematics,
+the shapers, the telemetry row and statistics), whose two ratios and stage means are the
+before of the compiled kernels (printed, not judged).
 
 ``--sweep`` then runs the loop and the machine alone at 1, 2, 4 and 8 kHz (20 s each, spin
 scaled to 0.3 of the period, as the 300 µs of the 1 kHz default) and gives the highest rate
@@ -356,8 +356,9 @@ def print_reference(reference: dict, real: dict, fis_us: float, seconds: float) 
     tick) and its stage means beside the real-time run's."""
     tick, law = reference["compute_us"]["p50"], reference["stages"]["law"]["mean_us"]
     print(
-        f"  the same loop {seconds:g} s with the Python forms (law.py's passes, the checks, the "
-        f"kinematics, the shapers, the telemetry; before the compiled kernels): tick compute p50 "
+        f"  the same loop {seconds:g} s with the Python forms (law.py's passes, the feedback, "
+        f"the checks, the kinematics, the shapers, the telemetry; before the compiled "
+        f"kernels): tick compute p50 "
         f"{tick:.1f} µs = {tick / fis_us:.2f}x, law stage mean {law:.1f} µs = "
         f"{law / fis_us:.2f}x the compiled FIS"
     )

@@ -14,15 +14,33 @@ chamber empties (V1 = V0 + A1·(L + y), V2 = V0 + A2·(L − y)); a gain that da
 mid-stroke then drives its own ~40 Hz limit cycle through the valve's lag near the retracted
 end. With ``pressure.feedback_dead_volume_m3`` (V0) > 0 the gain is scheduled with each leg's
 measured stroke y by k(0)/k(y), which keeps that loop's gain at its mid-stroke value.
+
+:meth:`PressureFeedback.apply` runs pressure_feedback.c where gcc builds it (:mod:`hal.native`):
+the same statements, bit-identical (tests/unit/test_pressure_feedback_kernel.py); the Python
+method stays the reference and the fallback.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import struct
 from collections.abc import MutableSequence, Sequence
+from pathlib import Path
+from types import ModuleType
 from typing import Any
 
+from hal import native
 from hal.schema import N_CHANNELS
+
+SOURCE = Path(__file__).with_name("pressure_feedback.c")
+
+
+@functools.cache
+def load_kernel(cc: str = "gcc") -> ModuleType | None:
+    """pressure_feedback.c built on first use (:func:`hal.native.build_module`); None
+    without gcc."""
+    return native.build_module(SOURCE, "pressure_feedback_kernel", cc)
 
 
 class PressureFeedback:
@@ -30,7 +48,8 @@ class PressureFeedback:
 
     def __init__(
         self, cap_area_m2: float, rod_area_m2: float, gain_v_per_n: float, highpass_hz: float,
-        period_s: float, half_stroke_m: float = 0.0, dead_volume_m3: float = 0.0,
+        period_s: float, half_stroke_m: float = 0.0, dead_volume_m3: float = 0.0, *,
+        compiled: bool = True,
     ) -> None:  # fmt: skip
         self.a1, self.a2, self.gain = cap_area_m2, rod_area_m2, gain_v_per_n
         self.half_stroke, self.dead_volume = half_stroke_m, dead_volume_m3
@@ -39,6 +58,29 @@ class PressureFeedback:
         self._last = [0.0] * N_CHANNELS
         self._hp = [0.0] * N_CHANNELS
         self._primed = False
+        self.compiled = False
+        """:meth:`apply` runs pressure_feedback.c (False: the Python statements below)."""
+        self.set_compiled(compiled)
+
+    def set_compiled(self, on: bool) -> None:
+        """pressure_feedback.c's apply where gcc builds it (``on``), else the Python one."""
+        kernel = load_kernel() if on else None
+        self.compiled = kernel is not None
+        if kernel is None:
+            self.__dict__.pop("apply", None)
+            return
+        self._k = kernel.apply
+        self._k_consts = struct.pack("7d", self.a1, self.a2, self.gain, self.alpha, self._k0,
+                                     self.half_stroke, self.dead_volume)  # fmt: skip
+        self.apply = self._apply_c  # type: ignore[method-assign]
+
+    def _apply_c(
+        self, pressures_pa: Sequence[float], u_v: MutableSequence[float],
+        y_m: Sequence[float] | None = None,
+    ) -> None:  # fmt: skip
+        """:meth:`apply` by pressure_feedback.c. RT safe."""
+        self._k(self._k_consts, self._primed, pressures_pa, u_v, y_m, self._last, self._hp)
+        self._primed = True
 
     def _stiffness(self, y_m: float) -> float:
         """k(y)/β: A1²/V1 + A2²/V2 at stroke ``y_m`` (clamped to the stroke)."""

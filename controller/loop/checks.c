@@ -226,6 +226,28 @@ static PyObject *limit_reference(PyObject *self, PyObject *const *args, Py_ssize
     return Py_BuildValue("(id)", bad, value);
 }
 
+/* leg_force(consts, pressures, force): Supervisor.check_leg_force's loop after the status;
+ * consts: cap area, rod area, limit (N). Writes force; the first leg (0-5) over the limit
+ * (or not finite), or -1. */
+static PyObject *leg_force(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(3, "leg_force(consts, pressures, force)");
+    const double *c = constants(args[0], 3);
+    double p[2 * N], force[N];
+    if (c == NULL || read_doubles(args[1], p, 2 * N) < 0)
+        return NULL;
+    const double a1 = c[0], a2 = c[1], limit = c[2];
+    int over = -1;
+    for (int n = 0; n < N; n++) {
+        double f = a1 * p[n] - a2 * p[N + n];
+        force[n] = f;
+        if (!(fabs(f) <= limit) && over < 0)
+            over = n;
+    }
+    if (write_doubles(args[2], force, N) < 0)
+        return NULL;
+    return PyLong_FromLong(over);
+}
+
 /* reference(hard, r): Supervisor.check_reference's loop; the first leg (0-5) whose reference
  * is not finite or beyond the hard stroke, or -1. */
 static PyObject *reference(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -308,6 +330,7 @@ static PyMethodDef methods[] = {
     METHOD(oscillation, "one tick of Supervisor.check_oscillation, state in place"),
     METHOD(limit_reference, "Supervisor.limit_reference's clamp"),
     METHOD(reference, "Supervisor.check_reference's loop"),
+    METHOD(leg_force, "Supervisor.check_leg_force's loop"),
     METHOD(hold_bias, "HoldBias.update after the tick count"),
     {NULL, NULL, 0, NULL},
 };

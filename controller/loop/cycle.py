@@ -85,9 +85,9 @@ class Loop:
     :meth:`close`. Without ``shared`` a private region is created (``request``/``events``/
     ``telemetry`` then talk to it). ``channels`` defaults to ``law.make_channels(config)``,
     ``motions`` to every motion of ``controller.rig.motions`` (index = MOTION_NAMES order).
-    ``compiled=False``: the supervisor's checks, the kinematics, the reference shapers and the
-    telemetry run their Python forms even where gcc builds their C (``channels`` chooses the
-    law's).
+    ``compiled=False``: the pressure feedback, the supervisor's checks, the kinematics, the
+    reference shapers and the telemetry run their Python forms even where gcc builds their C
+    (``channels`` chooses the law's).
     Everything is allocated here; :meth:`tick` is real-time safe.
     """
 
@@ -144,6 +144,8 @@ class Loop:
         )  # fmt: skip
         """Chamber pressures (Pa; cap sides, then rod sides) when the rig has transducers."""
         self.pressure_feedback = make_pressure_feedback(config)
+        if self.pressure_feedback is not None and not compiled:
+            self.pressure_feedback.set_compiled(False)
         self.valve_v = np.frombuffer(self.valve_f, dtype=np.float64)
         self.y = [0.0] * N_CHANNELS
         self.u = [0.0] * N_CHANNELS
@@ -181,9 +183,11 @@ class Loop:
     def kernel_forms(self) -> dict[str, str]:
         """Which form each kernel of the tick runs: ``compiled`` (its C, from the private
         cache) or ``python`` (the reference: no gcc, no private cache, or asked for). The
-        law is named only if it has a C form (``fuzzy_mrac``)."""
-        seq = self.seq
+        law is named only if it has a C form (``fuzzy_mrac``), the pressure feedback only
+        where the rig has it."""
+        seq, feedback = self.seq, self.pressure_feedback
         return forms(getattr(self.channels, "compiled", None),
+                     None if feedback is None else feedback.compiled,
                      self.supervisor.compiled and self.hold_bias.compiled, self.kin.compiled,
                      seq.shaper.compiled and seq.homer.compiled,
                      self.shared.compiled and self.stats.compiled)  # fmt: skip
@@ -530,11 +534,12 @@ class Loop:
 
 
 def forms(
-    law: bool | None, checks: bool, kinematics: bool, shaper: bool, telemetry: bool
-) -> dict[str, str]:
-    """Each kernel's form by name (``law`` None: the law has no C form, not listed)."""
-    named = {"law": law, "checks": checks, "kinematics": kinematics, "shaper": shaper,
-             "telemetry": telemetry}  # fmt: skip
+    law: bool | None, feedback: bool | None, checks: bool, kinematics: bool, shaper: bool,
+    telemetry: bool,
+) -> dict[str, str]:  # fmt: skip
+    """Each kernel's form by name (None: not in this loop, or no C form; not listed)."""
+    named = {"law": law, "feedback": feedback, "checks": checks, "kinematics": kinematics,
+             "shaper": shaper, "telemetry": telemetry}  # fmt: skip
     return {n: "compiled" if c else "python" for n, c in named.items() if c is not None}
 
 
@@ -543,11 +548,12 @@ def kernel_forms(config: RigConfig) -> dict[str, str]:
     into the private cache now if it can be (``stewartd check-config``: the daemon's start
     then finds them there). Not RT."""
     channels = make_channels(config)
-    law = getattr(channels, "compiled", None)
+    law, feedback = getattr(channels, "compiled", None), make_pressure_feedback(config)
     checks = Supervisor(config).compiled and HoldBias(config).compiled
     telemetry = row_kernel() is not None and Stats().compiled
     shaper = slot_shaper(config).compiled
-    return forms(law, checks, Kinematics(config.geometry).compiled, shaper, telemetry)
+    return forms(law, None if feedback is None else feedback.compiled, checks,
+                 Kinematics(config.geometry).compiled, shaper, telemetry)  # fmt: skip
 
 
 __all__ = ["COMMANDS_PER_TICK", "Loop", "kernel_forms"]

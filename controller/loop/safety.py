@@ -30,7 +30,7 @@ follows the channel converted before it while the two legs are commanded apart l
 ``SENSOR_FOLLOWS`` on it (a broken wire read through the multiplexer).
 
 Every method on the cyclic path is real-time safe: plain floats, no allocation, no raise.
-The input, tracking, clamp, oscillation and reference checks and :class:`HoldBias` run
+The input, leg-force, tracking, clamp, oscillation and reference checks and :class:`HoldBias` run
 checks.c when gcc can build it (:mod:`hal.native`): the same statements in C on the same
 lists, bit-identical (tests/unit/test_checks_kernel.py); the methods here stay the reference
 and the fallback.
@@ -160,6 +160,9 @@ class Supervisor:
         self.check_oscillation = self._check_oscillation_c  # type: ignore[method-assign]
         self.limit_reference = self._limit_reference_c  # type: ignore[method-assign]
         self.check_reference = self._check_reference_c  # type: ignore[method-assign]
+        self._k_force = struct.pack("3d", self.cap_area_m2, self.rod_area_m2,
+                                    self.leg_force_max_n)  # fmt: skip
+        self.check_leg_force = self._check_leg_force_c  # type: ignore[method-assign]
 
     # ---- latch ---------------------------------------------------------------------------
 
@@ -507,6 +510,16 @@ class Supervisor:
         if n < 0:
             return False
         return self.trip(FaultCode.OSCILLATION, n + 1, math.sqrt(self._o_power[n]))
+
+    def _check_leg_force_c(self, status: int, pressures_pa: Sequence[float]) -> bool:
+        """:meth:`check_leg_force` by checks.c. RT safe."""
+        if status != 0:
+            self.read_ok = False
+            return self.trip(FaultCode.HAL_READ, 0, float(status))
+        n = self._k.leg_force(self._k_force, pressures_pa, self.leg_force_n)
+        if n < 0:
+            return False
+        return self.trip(FaultCode.LEG_FORCE, n + 1, self.leg_force_n[n])
 
     def _check_reference_c(self, r_m: Sequence[float]) -> bool:
         """:meth:`check_reference` by checks.c. RT safe."""

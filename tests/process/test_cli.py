@@ -44,19 +44,21 @@ def test_check_config_service_builds_the_loop_kernels_and_says_they_run_compiled
     done = _check_service(tmp_path)
     assert done.returncode == 0, done.stderr
     assert done.stdout.splitlines()[-1] == (
-        "kernels: law compiled, checks compiled, kinematics compiled, shaper compiled, "
-        "telemetry compiled"
+        "kernels: law compiled, feedback compiled, checks compiled, kinematics compiled, "
+        "shaper compiled, telemetry compiled"
     )
     built = {p.name.partition("-")[0] for p in (tmp_path / "cache").glob("*.so")}
-    assert {"libkernel", "libchecks", "libkinematics", "libshaper", "libpublish"} <= built
+    names = {"libkernel", "libpressure_feedback", "libchecks", "libkinematics", "libshaper"}
+    assert names | {"libpublish"} <= built
 
 
 def test_check_config_service_says_when_the_python_fallback_will_run(tmp_path):
     done = _check_service(tmp_path, PATH=str(tmp_path))  # no gcc to be found
     assert done.returncode == 0, done.stderr
     assert done.stdout.splitlines()[-1].startswith(
-        "kernels: law python, checks python, kinematics python, shaper python, telemetry "
-        "python (the Python fallback for law, checks, kinematics, shaper, telemetry: no gcc"
+        "kernels: law python, feedback python, checks python, kinematics python, shaper "
+        "python, telemetry python (the Python fallback for law, feedback, checks, kinematics, "
+        "shaper, telemetry: no gcc"
     )
 
 

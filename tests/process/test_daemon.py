@@ -322,7 +322,7 @@ def test_the_log_warns_which_loop_kernels_run_their_python_fallback(
     d = daemons("--config", SIM, "--service", "--lockstep", env=env)
     record = d.wait_for(lambda r: r["event"] == "loop_kernels")
     assert record["level"] == "warning"
-    assert record["python"] == "law, checks, kinematics, shaper, telemetry"
+    assert record["python"] == "law, feedback, checks, kinematics, shaper, telemetry"
 
 
 def test_ctrl_c_to_the_process_group_does_not_kill_the_loop(

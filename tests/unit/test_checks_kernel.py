@@ -172,3 +172,25 @@ def test_the_compiled_hold_bias_equals_the_python_update_bit_for_bit() -> None:
         for name in ("mean_v", "warned", "_prev_r", "_held_ticks"):
             assert bits(getattr(compiled, name)) == bits(getattr(reference, name)), (tick, name)
     assert seen[1] > 0 and seen[0] > 0  # warnings raised and cleared
+
+
+@needs_gcc
+def test_the_compiled_leg_force_check_equals_the_python_method_bit_for_bit() -> None:
+    compiled, reference = Supervisor(CONFIG), Supervisor(CONFIG, compiled=False)
+    rnd, seen = random.Random(6), Counter()
+    for tick in range(5000):
+        rod = [rnd.uniform(0.0, 1.0e7) for _ in range(6)]
+        force = [rnd.uniform(-1.02, 1.02) * compiled.leg_force_max_n for _ in range(6)]
+        p = [(compiled.rod_area_m2 * b + f) / compiled.cap_area_m2
+             for b, f in zip(rod, force, strict=True)] + rod  # fmt: skip
+        if rnd.random() < 0.01:
+            p[rnd.randrange(12)] = rnd.choice((math.nan, math.inf, 1e9))
+        status = rnd.choice((0,) * 50 + (Status.READ_FAILED,))
+        got = compiled.check_leg_force(status, p)
+        assert got == reference.check_leg_force(status, p), tick
+        assert state(compiled) == state(reference), tick
+        assert bits(compiled.leg_force_n) == bits(reference.leg_force_n), tick
+        seen[FaultCode(compiled.fault).name] += 1
+        if tick % 7 == 0:
+            assert compiled.acknowledge() == reference.acknowledge()
+    assert {"LEG_FORCE", "HAL_READ"} <= set(seen)
