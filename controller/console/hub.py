@@ -22,11 +22,18 @@ REPEAT_SHOWN = 100  # a run of one warning is pushed to the pages at its first a
 
 
 class Decimator:
-    """Keeps one row per 1/``rate_hz`` of telemetry time; a clock that jumps back restarts it."""
+    """Keeps one row per 1/``rate_hz`` of telemetry time; a clock that jumps back restarts it.
+
+    A row up to a quarter period early is kept: the daemon's own decimation at that rate picks
+    the first tick of each 1/``rate_hz`` bucket, 16 or 17 ms apart at 60 Hz, and without the
+    slack a 16 ms one was dropped (554 of 600 rows kept). The schedule, not the rows, sets
+    the rate, so a faster stream is still thinned to ``rate_hz``.
+    """
 
     def __init__(self, rate_hz: float) -> None:
         self.period_s = 1.0 / rate_hz
-        self._next_t_s = float("-inf")
+        self._early_s = 0.25 * self.period_s
+        self._next_t_s = self._last_t_s = float("-inf")
 
     def keep(self, rows: Iterable[dict[str, Any]]) -> list[dict[str, Any]]:
         kept = []
@@ -34,12 +41,13 @@ class Decimator:
             t_s = row.get("t_s")
             if not isinstance(t_s, int | float):
                 continue
-            if t_s < self._next_t_s - self.period_s:
+            if t_s < self._last_t_s:  # the daemon's clock started again
                 self._next_t_s = float("-inf")
-            if t_s >= self._next_t_s:
+            if t_s >= self._next_t_s - self._early_s:
                 kept.append(row)
                 late = t_s - self._next_t_s > self.period_s
                 self._next_t_s = (t_s if late else self._next_t_s) + self.period_s
+            self._last_t_s = t_s
         return kept
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import pytest
 import yaml
@@ -52,6 +53,12 @@ def test_decimation_keeps_about_30_rows_a_second_of_a_1_khz_stream() -> None:
     assert 299 <= len(kept) <= 301
     gaps = [b["t_s"] - a["t_s"] for a, b in itertools.pairwise(kept)]
     assert max(gaps) < 0.035
+
+
+def test_decimation_keeps_every_row_of_the_daemons_own_60_hz_buckets() -> None:
+    """The daemon sends the first tick of each 1/60 s: rows 16 or 17 ms apart."""
+    rows = [{"t_s": math.ceil(k * 1000 / 60) / 1000} for k in range(600)]
+    assert Decimator(60.0).keep(rows) == rows
 
 
 def test_decimation_restarts_when_the_daemon_clock_starts_again() -> None:
