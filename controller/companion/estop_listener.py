@@ -26,7 +26,8 @@ first tick), and never waits more than :data:`TAKE_S` (in lockstep, where the lo
 when the companion's gate lets it, :data:`LOCKSTEP_TAKE_S`). What it did goes to the companion as
 JSON lines on a pipe that never blocks it (the companion logs them; refusals at most once a
 second per code and user, with their count, so a flood of bad lines is not a flood of logs);
-it exits when the companion's end of its life pipe closes. Standard library and
+it ignores SIGINT, SIGTERM and SIGHUP and exits when the companion's end of its life pipe
+closes (the companion closing it, or gone). Standard library and
 :mod:`.wire` only: it starts in about 60 ms of CPU. Not real-time itself, but never
 behind the companion.
 """
@@ -366,7 +367,11 @@ def _lock_memory() -> str:
 
 def main(argv: list[str]) -> int:
     """``python -m controller.companion.estop_listener ARGS_JSON`` (the companion starts it)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's ^C is the companion's to handle
+    # Its life is the companion's (the life pipe), not a signal's: a terminal's ^C or hangup
+    # and a SIGTERM to the group are the companion's to handle, which may park for seconds,
+    # and the e-stop socket must serve all along.
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(signum, signal.SIG_IGN)
     args = json.loads(argv[0])
     listener = Listener(args)  # its buffers made before the memory is locked
     setup = f"{_priority(args['priority'])}, {_lock_memory()}"

@@ -136,10 +136,12 @@ class EstopSocket:
             self.log.warning("estop_socket_event", kind=kind, **event)
 
     def close(self) -> None:
-        """Stop the listener (its life pipe closes), remove the socket."""
+        """Stop the listener (its life pipe closes: it ignores signals), remove the socket."""
         proc, self.proc = self.proc, None
+        if self._life >= 0:
+            os.close(self._life)
+            self._life = -1
         if proc is not None:
-            proc.terminate()
             try:
                 proc.wait(5)
             except subprocess.TimeoutExpired:

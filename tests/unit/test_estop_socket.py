@@ -298,6 +298,18 @@ def test_a_listener_that_dies_is_started_again_and_takes_the_next_estop(served, 
     assert reply["ok"], reply
 
 
+def test_the_listener_serves_through_a_sigterm_and_ends_when_the_companion_closes_it(served):
+    """A SIGTERM to the whole group (a shell's kill) parks the companion for seconds: the
+    e-stop socket must serve meanwhile. It ends with the companion's life pipe."""
+    proc = served.proc
+    os.kill(proc.pid, signal.SIGTERM)
+    assert _ask(served.path, ESTOP)["ok"]
+    served.poll()
+    assert served.proc is proc and proc.poll() is None
+    served.close()
+    assert proc.poll() is not None and not served.path.exists()
+
+
 COMPANION = """
 import sys, time
 from pathlib import Path
