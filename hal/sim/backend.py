@@ -172,6 +172,8 @@ class SimBackend(Backend):
         self._head = 0
         self.ticks = 0
         self._opened = False
+        self._pressure_views: tuple | None = None
+        """(out, cap, out's cap side, its rod side, cap's, rod's) of the last read_pressures."""
         self._enabled = False
         self._pressure = not p.safety_output  # without an enable, hydraulics are always on
 
@@ -280,6 +282,13 @@ class SimBackend(Backend):
         plant = self.plant
         cap = getattr(plant, "p1_pa", plant.p_pa)
         rod = getattr(plant, "p2_pa", None)
+        views = self._pressure_views
+        if views is None or views[0] is not out_pa or views[1] is not cap:
+            views = self._pressure_views = _pressure_views(out_pa, cap, rod)
+        if views[2] is not None:  # one copy a side (numpy would write 12 elements at 80 ns)
+            views[2][:] = views[4]
+            views[3][:] = views[5]
+            return Status.OK
         for n in range(N_CHANNELS):
             out_pa[n] = cap[n]
             out_pa[6 + n] = 0.0 if rod is None else rod[n]
@@ -371,3 +380,24 @@ class SimBackend(Backend):
         """Hold ``valve_v`` for ``seconds`` (whole ticks). Convenience for tests."""
         for _ in range(max(0, math.ceil(seconds / self.period_s - 1e-9))):
             self.write(valve_v)
+
+
+def _doubles(obj: object) -> memoryview | None:
+    """``obj`` as a flat memoryview of doubles (a ctypes array, a numpy array), or None."""
+    try:
+        view = memoryview(obj)  # type: ignore[arg-type]
+    except TypeError:
+        return None
+    if view.format not in ("d", "<d", "=d") or not view.c_contiguous:
+        return None
+    return view.cast("B").cast("d")
+
+
+def _pressure_views(out_pa: object, cap: object, rod: object) -> tuple:
+    """What :meth:`SimBackend.read_pressures` copies with: views of ``out_pa``'s two halves
+    and of the plant's chambers, where all three are buffers of six (twelve) doubles; else
+    (out_pa, cap, None, ...) and it copies element by element. Not RT (once per array)."""
+    out, c, r = _doubles(out_pa), _doubles(cap), None if rod is None else _doubles(rod)
+    if out is None or c is None or r is None or len(out) < 12 or len(c) < 6 or len(r) < 6:
+        return (out_pa, cap, None, None, None, None)
+    return (out_pa, cap, out[:6], out[6:12], c[:6], r[:6])

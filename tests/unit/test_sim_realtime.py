@@ -36,3 +36,24 @@ def test_read_and_write_allocate_nothing_in_steady_state(noise, fidelity):
     # pass their arguments through temporaries, freed in the call.
     if fidelity == "linear":
         assert transient_p99 <= 200
+
+
+@pytest.mark.parametrize("fidelity", ["linear", "nonlinear"])
+def test_read_pressures_reports_the_plant_s_chambers_and_keeps_nothing(fidelity):
+    sim = sim_backend(CONFIG, fidelity=fidelity)  # sim.yaml names transducers
+    plant, out, valves = sim.plant, np.zeros(12), np.zeros(6)
+    cap = getattr(plant, "p1_pa", plant.p_pa)
+    rod = getattr(plant, "p2_pa", None)
+
+    def prepare(k: int) -> None:
+        valves[k % 6] = 2.0 * math.sin(k * 1e-2)
+        sim.write(valves)
+
+    def step() -> None:
+        sim.read_pressures(out)
+
+    retained, transient_p99 = allocations(prepare, step, warmup=50, count=400)
+    assert list(out[:6]) == list(cap)
+    assert list(out[6:]) == ([0.0] * 6 if rod is None else list(rod))
+    assert retained < 1024
+    assert transient_p99 <= 200  # a slice and the float temporaries, freed in the call
