@@ -230,7 +230,8 @@ def remove_stale(key: str, directory: Path | None = None) -> tuple[list[str], li
     """Remove segments of rig ``key`` whose creator is dead; (removed paths, live loop PIDs).
 
     A segment whose creator is dead but whose loop process (the region's pid word) still
-    runs is kept and its loop PID returned: that loop may still be driving the valves.
+    runs with the segment mapped is kept and its loop PID returned: that loop may still be
+    driving the valves. A live PID that does not map it was reused by another program.
     Segments of other rigs, of live creators and files not named by :func:`segment_path`
     are never touched.
     """
@@ -247,13 +248,35 @@ def remove_stale(key: str, directory: Path | None = None) -> tuple[list[str], li
         if not owner.isdigit() or not token or _pid_alive(int(owner)):
             continue
         loop_pid = _loop_pid_of(path)
-        if loop_pid and _pid_alive(loop_pid):
+        if loop_pid and _pid_alive(loop_pid) and _maps(loop_pid, path):
             running.append(loop_pid)
             continue
         with contextlib.suppress(FileNotFoundError):
             path.unlink()
             removed.append(str(path))
     return removed, running
+
+
+def _maps(pid: int, path: Path) -> bool:
+    """Whether process ``pid`` has the segment at ``path`` mapped (by device and inode).
+
+    A loop that may still drive the valves has its region mapped; a live process that does
+    not is another program that reuses a dead loop's PID (after a reboot, or a long uptime),
+    which must not keep the rig refused for ever. Where ``/proc/PID/maps`` cannot be read
+    (another user's process, no /proc) the answer is yes: the segment is then kept.
+    """
+    try:
+        st = os.stat(path)
+    except OSError:
+        return False
+    device = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}"
+    try:
+        with open(f"/proc/{pid}/maps") as maps:
+            return any(line.split()[3:5] == [device, str(st.st_ino)] for line in maps)
+    except FileNotFoundError:
+        return False
+    except OSError:
+        return True
 
 
 def _loop_pid_of(path: Path) -> int:

@@ -144,6 +144,20 @@ def test_a_segment_whose_loop_still_runs_is_kept_and_its_loop_named(
         orphan.unlink()
 
 
+def test_a_segment_whose_loop_pid_was_reused_by_another_program_is_removed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("STEWARTD_SHM_DIR", str(tmp_path))
+    shared = Shared.create(telemetry_rows=64, event_slots=8, key="rig d")
+    shared.mark_started(False, True)
+    path = Path(shared.name)
+    orphan = path.with_name(f"stewartd.rig-d.{dead_pid()}.{path.name.rsplit('.', 1)[1]}")
+    path.rename(orphan)
+    shared.close()  # this process lives on, as a stranger with the dead loop's PID would
+    assert remove_stale("rig d", tmp_path) == ([str(orphan)], [])
+    assert not orphan.exists()
+
+
 # ---- commands and exit codes --------------------------------------------------------------
 
 
