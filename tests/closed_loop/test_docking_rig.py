@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from controller.bench import closed_loop as harness
 from controller.config.backend import make_backend
@@ -77,3 +78,29 @@ def test_one_feedback_gain_everywhere_rings_on_the_parking_ramp():
     config = replace(CONFIG, pressure=replace(CONFIG.pressure, feedback_dead_volume_m3=0.0))
     trace = harness.run(config, _to_park(0.02), 2.0)
     assert trace.fault.startswith(("OSCILLATION", "LEG_FORCE"))
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="open bug: with the valves null the docking rig sinks (~0.65 mm/s from mid-stroke, "
+    "on its bottom stops ~215 s after start) and a leg resting on its end stop reads 0 V "
+    "(config/sim.yaml maps 0-10 V over exactly the 280 mm hard stroke), below "
+    "safety.sensor_valid_v's 0.05 V: SENSOR_RANGE latches with its cause present, and ack "
+    "and engage are refused for as long as the rig rests (a wider sensor mapping latches "
+    "HARD_LIMIT instead)",
+)
+def test_a_rig_resting_on_its_bottom_stops_can_be_engaged():
+    params = replace(CONFIG.hal.params, initial_stroke_m=(-0.135,) * 6)
+    config = replace(CONFIG, hal=replace(CONFIG.hal, params=params))
+    loop = Loop(config, make_backend(config), SimClock(), telemetry_rows=1024)
+    try:
+        loop.run_for(20.0)  # READY, valves null: the legs sink onto their stops
+        if loop.state == LoopState.FAULT:
+            loop.request(Command.ACK)
+            loop.run_for(0.1)
+        loop.request(Command.ENGAGE)
+        assert loop.run_until(lambda: loop.state == LoopState.ENGAGED, 60.0), (
+            loop.supervisor.describe()
+        )
+    finally:
+        loop.close()

@@ -153,21 +153,37 @@ def rig(tmp_path: Path) -> Iterator[Rig]:
 
 
 @pytest.fixture(scope="module")
-def _shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
-    r = Rig(tmp_path_factory.mktemp("operator"), "--lockstep")
-    yield r
-    r.client.close()
-    r.kill()
+def _shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[Rig]]:
+    rigs = [Rig(tmp_path_factory.mktemp("operator"), "--lockstep")]
+    yield rigs
+    rigs[-1].client.close()
+    rigs[-1].kill()
+
+
+# A lockstep daemon left in READY runs ~8x real time, and the docking rig sinks with its valves
+# null: after ~215 s of loop time its legs rest on their stops, which latches a fault no ack
+# clears (test_docking_rig.py's xfail test names that bug). The tests here never engage and
+# are about the socket: a shared daemon that came to rest is replaced by a fresh one.
+RESTING = ("SENSOR_RANGE", "HARD_LIMIT")
 
 
 @pytest.fixture
-def ready_rig(_shared_rig: Rig) -> Rig:
+def ready_rig(_shared_rig: list[Rig], tmp_path_factory: pytest.TempPathFactory) -> Rig:
     """The module's daemon of config/sim.yaml, for tests that never engage: READY (a test's
     e-stop acknowledged), its log read from here on."""
-    r = _shared_rig
+    r = _shared_rig[-1]
     if r.status()["state"] == "FAULT":
-        r.ok("ack")
-    r.wait_state("READY", timeout_s=10)
+        r.ask("ack")
+    deadline = time.monotonic() + 10
+    while (status := r.status())["state"] != "READY":
+        if status["state"] == "FAULT" and status["fault"]["name"] in RESTING:
+            r.client.close()
+            r.kill()
+            r = Rig(tmp_path_factory.mktemp("operator"), "--lockstep")
+            _shared_rig.append(r)
+            break
+        assert time.monotonic() < deadline, status
+        time.sleep(0.05)
     r.mark = 0
     assert not [x for x in r.records() if x["event"] == "command" and x["command"] == "ENGAGE"]
     r.mark = len(r.log_path.read_text().splitlines())
