@@ -101,10 +101,11 @@ controller:
     feedforward_differential_ratio: 0.24
     feedforward_direction_ratio: 0.1  # k⁺:k⁻ learnt at this share of γ_ff (1: each on its own)
     gamma_bias: 21750.0         # adaptation gain of the bias consequents b_i
-    bias_differential_ratio: 0.1
+    bias_differential_ratio: 1.0  # closed chambers hold yaw and sway without the leak that
+                                  # made the upright linear rig's 0.1 (config/sim-upright.yaml)
     adaptation_near_ratio: 1.0  # Γ's share at e = 0 (s₀; the far rule in full): 1, no schedule
     bias_speed_m_s: 0.000728    # the bias adapts at half rate at this (remembered) model speed
-    bias_hold_s: 0.248          # the model's speed is remembered this long (decay time)
+    bias_hold_s: 0.1            # the model's speed is remembered this long (decay time)
     sigma_per_s: 0.01           # σ-modification: leakage towards the seeds
     friction_extend_v: 0.92     # seed of k_c⁺: 1.5 × Kc·Fc/(Ap1·Ku) (0.61 V at Fc = 150 N)
     friction_retract_v: 1.79    # seed of k_c⁻: 1.5 × Kc·Fc/(Ap2·Ku) (1.19 V)

@@ -238,11 +238,11 @@ def test_the_feedforward_gains_learn_only_from_the_error_beyond_the_dead_zone() 
     assert beyond[0] == pytest.approx(feedforward_learnt(6e-5, gamma_friction=1e4)[0], rel=1e-9)
 
 
-def _swung(intervals_ticks: list[int]) -> list[float]:
+def _swung(intervals_ticks: list[int], **gains: float) -> list[float]:
     """The feedback scales after the law's command jumps between ±3 V (Kp alone on a held
     model) at these intervals, over and over for 3 s."""
     law = channels(kp_v_per_m=3000.0, kp_far_v_per_m=3000.0, kd_v_s_per_m=0.0, prefilter=False,
-                   gamma_ff=0.0, gamma_bias=0.0, gamma_friction=0.0)  # fmt: skip
+                   gamma_ff=0.0, gamma_bias=0.0, gamma_friction=0.0, **gains)  # fmt: skip
     law.reset([0.0] * 6)
     u = [0.0] * 6
     sign, k, until = 1.0, 0, intervals_ticks[0]
@@ -258,8 +258,9 @@ def test_a_periodic_swing_backs_the_feedback_off() -> None:
     assert _swung([50]) == [pytest.approx(FuzzyMracGains().margin_min_ratio)] * 6
 
 
-def test_swings_that_keep_no_period_do_not_back_the_feedback_off() -> None:
-    assert _swung([30, 120]) == [1.0] * 6  # every gap within 0.15 s, but never one period
+def test_with_a_period_ratio_swings_that_keep_no_period_do_not_back_the_feedback_off() -> None:
+    # every gap within 0.15 s, but never one period
+    assert _swung([30, 120], margin_period_ratio=0.4) == [1.0] * 6
 
 
 def test_the_bias_learns_from_an_error_inside_the_dead_zone() -> None:

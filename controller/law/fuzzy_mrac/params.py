@@ -163,9 +163,9 @@ class FuzzyMracGains:
         "limit cycle (a 10 mm step's ring on config/sim.yaml is up to six)",
     )  # fmt: skip
     margin_period_ratio: float = num(
-        0.4, gt=0.0, le=10.0,
+        10.0, gt=0.0, le=10.0,
         doc="a chain's swings count only while each interval is within ±this share of the one "
-        "before: a limit cycle keeps its period, noise and motion transients do not",
+        "before (10: effectively any; 0.4 let the 16 Hz / 1-tick grid cell latch OSCILLATION)",
     )  # fmt: skip
     margin_backoff_ratio: float = num(
         0.9, gt=0.0, lt=1.0,
