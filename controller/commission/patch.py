@@ -98,9 +98,12 @@ def _law_lines(config: RigConfig, result) -> list[str]:
         for key, line in (("friction_extend_v", ext), ("friction_retract_v", ret)):
             f = line.friction_v.value
             if hasattr(old, key) and math.isfinite(f) and f > 0.0:
-                out.append(f"        {key}: {FRICTION_SEED_RATIO * f:.4g}   # "
+                top = float(getattr(old, "friction_limit_v", math.inf))
+                seed = min(FRICTION_SEED_RATIO * f, top)
+                capped = ", at the law's friction_limit_v" if seed < FRICTION_SEED_RATIO * f else ""
+                out.append(f"        {key}: {seed:.4g}   # "
                            f"{FRICTION_SEED_RATIO:g} × the Coulomb friction's command "
-                           f"{f:.3g} ± {line.friction_v.sigma:.2g} V; the file had "
+                           f"{f:.3g} ± {line.friction_v.sigma:.2g} V{capped}; the file had "
                            f"{getattr(old, key):.4g}")  # fmt: skip
     if not out:
         return []

@@ -185,9 +185,12 @@ PROBE_FROM = 0.25
 """The probe starts at this share of the law's friction seed (1.5 × the nominal friction's
 command): below any leg's with friction ×0.5 and valve gain ×1.3."""
 BREAKAWAY_M_S = 0.0005
-LEVEL_SPEED_M_S = (0.004, 0.009)
+LEVEL_SPEED_M_S = (0.0045, 0.009)
 """The levels' speeds: above the friction's smoothing (tanh(4) = 0.9993), within the window."""
 LEVEL_RETRIES = 2
+LEVEL_FIRST_M_S = (0.0065, 0.0099, 0.0085)
+"""The first level is the fast one: accepted within these speeds, else run again aiming at
+the third (the second level is at ``LEVEL_SPEED_M_S[0]``)."""
 BRAKE_V, BRAKE_S = 2.0, 1.0
 """After a level the command is this much the other way (relative to the hold command)
 until the leg stops: a leg handed to the law at 9 mm/s with a 3 s lag overshoots by
@@ -240,11 +243,10 @@ def _gain(session, res: LegResult, config: RigConfig, plan: Plan, centre: float,
             break
     seed = _velocity_seed(config, n, sign)
     duration = plan.gain_extend_s if sign > 0 else plan.gain_retract_s
-    lo, hi = LEVEL_SPEED_M_S
-    mid = 0.5 * (lo + hi)
+    lo = LEVEL_SPEED_M_S[0]
 
-    def level(u_rel: float):
-        _travel(session, n, start, centre, limit, c.speed_max_m_s)
+    def level(u_rel: float, from_m: float = start):
+        _travel(session, n, from_m, centre, limit, c.speed_max_m_s)
         signal, stop, watch, braked = _level(sign * u_rel, duration, sign, reach)
         rows, _ = session.run(Test("gain", n, OPEN, duration + BRAKE_S, signal, stop=stop,
                                    centre_v=centre, turn=watch))  # fmt: skip
@@ -256,11 +258,15 @@ def _gain(session, res: LegResult, config: RigConfig, plan: Plan, centre: float,
 
     u1, run1, v1 = level(min(abs(u[-1] - centre), limit))
     for _ in range(LEVEL_RETRIES):  # the probe sees the lagged speed: bring level 1 inside
-        if lo * 0.95 <= v1 <= hi * 1.1 or not math.isfinite(v1):
+        if LEVEL_FIRST_M_S[0] <= v1 <= LEVEL_FIRST_M_S[1] or not math.isfinite(v1):
             break
-        u1, run1, v1 = level(min(max(u1 + (mid - v1) / seed, 0.0), limit))
-    target = hi if v1 < mid else lo
-    u2, run2, _ = level(min(max(u1 + (target - v1) / seed, 0.0), limit))
+        u1, run1, v1 = level(min(max(u1 + (LEVEL_FIRST_M_S[2] - v1) / seed, 0.0), limit))
+    # the slower level starts further in, so that both runs' fitted stretches (the same
+    # elapsed time) are centred on the same stroke: the load the platform puts on the leg
+    # changes along it (the weight's share, nonlinear hydraulics: +8 % retracting without)
+    shift = sign * (0.5 * (1.0 + LEVEL_FROM)) * run1[2] * max(0.0, v1 - lo)
+    start2 = max(-reach, min(reach, start + shift))
+    u2, run2, _ = level(min(max(u1 + (lo - v1) / seed, 0.0), limit), start2)
     levels, runs = [u1, u2], [run1, run2]
     common = min(r[2] for r in runs)
     speeds = [idf.steady_speed(t[t - t[0] <= common], y[t - t[0] <= common],

@@ -4,17 +4,28 @@
 floors, drawn from a seeded generator: valve gains ×0.7…×1.3, null offsets ±0.3 V, two
 sensors 2 % off in gain and one 0.5 mm off in offset, friction ×0.5…×2 (``hal.sim``'s
 per-leg keys). :func:`truth` gives, per leg, what each identified figure should be on such a
-rig (linear fidelity; the formulas are the cylinder's steady state, :mod:`hal.sim.cylinder`).
+rig: with ``fidelity: linear`` the cylinder's steady state (:mod:`hal.sim.cylinder`); with
+``nonlinear`` (config/sim.yaml's) the same figures from the simulated leg itself
+(:func:`_nonlinear`): one leg of :mod:`hal.sim.hydraulics` carrying its share of the
+platform's weight at home, run to its steady speed at the gain test's speeds. There the
+chambers are closed at null: seal friction costs no flow, so the friction's command is ~0,
+and the null *as the loop sees it* (the command that holds the loaded leg still, what
+``valves.null_offset_v`` must be for u = 0 to flow nothing at home) is the valve's null
+plus the command that balances its null leakage against the load (0.06-0.09 V on seed 1).
 """
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass
 
+from controller.config.backend import rig_io
 from controller.config.load import derive
 from controller.config.records import RigConfig
 from hal.schema import N_CHANNELS
+from hal.sim.hydraulics import Hydraulics
+from hal.sim.platform import Platform
 
 __all__ = ["LegTruth", "perturbed", "truth"]
 
@@ -63,6 +74,48 @@ class LegTruth:
     delay_ticks: int
 
 
+TRUTH_SPEEDS_M_S = (0.005, 0.009)
+"""The nonlinear leg's gain is the slope between its steady speeds near these (the gain
+test's levels are 4.5-9 mm/s)."""
+
+
+def _nonlinear(config: RigConfig, fc: tuple[float, ...]) -> list[tuple[float, ...]]:
+    """Per leg (hold command, gain⁺, gain⁻, friction command⁺, friction command⁻) of the
+    nonlinear legs at home, each carrying its static share of the platform (see the doc)."""
+    p, rig = config.hal.params, rig_io(config)
+    cyl = p.cylinder
+    f0 = Platform(rig.geometry, rig.period_s, p, carries_weight=True).home_force_n
+    legs = Hydraulics(cyl, p.hydraulics, rig.period_s, rig.hard_limit_m)
+    vc = cyl.coulomb_velocity_m_s
+    load = [0.0] * N_CHANNELS
+
+    def steady(s: list[float], friction: bool, seconds: float = 0.4) -> list[float]:
+        legs.reset([0.0] * N_CHANNELS, f0)
+        for n in range(N_CHANNELS):
+            legs.ku_scale[n] = p.valve_gain[n]
+        for _ in range(round(seconds / rig.period_s)):
+            for n in range(N_CHANNELS):
+                f = fc[n] * math.tanh(legs.v_m_s[n] / vc) if friction else 0.0
+                load[n] = f0[n] + f
+            legs.step(s, load)
+        return list(legs.v_m_s)
+
+    # the hold: v is linear in s about rest (no friction at v = 0)
+    a, b = steady([0.0] * N_CHANNELS, False), steady([0.02] * N_CHANNELS, False)
+    hold = [-a[n] * 0.02 / (b[n] - a[n]) for n in range(N_CHANNELS)]
+    out = [[h] for h in hold]
+    lo, hi = TRUTH_SPEEDS_M_S
+    for sign, ap in ((1.0, cyl.ap_extend_m2), (-1.0, cyl.ap_retract_m2)):
+        g0 = [cyl.ku_m3_per_v_s * p.valve_gain[n] / ap for n in range(N_CHANNELS)]
+        s1 = [hold[n] + sign * lo / g0[n] for n in range(N_CHANNELS)]
+        s2 = [hold[n] + sign * hi / g0[n] for n in range(N_CHANNELS)]
+        v1, v2 = steady(s1, True), steady(s2, True)
+        for n in range(N_CHANNELS):
+            g = (v2[n] - v1[n]) / (s2[n] - s1[n])
+            out[n] += [g, sign * (s1[n] - hold[n]) - abs(v1[n]) / g]
+    return [(o[0], o[1], o[3], o[2], o[4]) for o in out]
+
+
 def truth(config: RigConfig) -> list[LegTruth]:
     """Per leg, the figures of ``config``'s simulated rig (``hal.sim``)."""
     p = config.hal.params
@@ -71,6 +124,11 @@ def truth(config: RigConfig) -> list[LegTruth]:
     sg = p.sensor_gain_m_per_v or config.sensors.gain_m_per_v
     so = p.sensor_offset_m or config.sensors.offset_m
     fc = p.friction_n or (cyl.coulomb_friction_n,) * N_CHANNELS
+    if p.fidelity == "nonlinear":
+        return [
+            LegTruth(null[n] + h, ge, gr, fc[n], fe, fr, sg[n], so[n], p.delay_ticks)
+            for n, (h, ge, gr, fe, fr) in enumerate(_nonlinear(config, tuple(fc)))
+        ]
     out = []
     for n in range(N_CHANNELS):
         ku = cyl.ku_m3_per_v_s * p.valve_gain[n]

@@ -91,3 +91,17 @@ def test_the_patch_seeds_the_law_with_each_legs_identified_velocity_gains(tmp_pa
     assert mine.kff_retract_v_s_per_m == pytest.approx(62.5)
     assert mine.friction_retract_v == pytest.approx(1.35)
     assert other == config.controller.channel_gains["fuzzy_mrac"][2]
+
+
+def test_a_friction_seed_beyond_the_laws_limit_is_proposed_at_the_limit(tmp_path):
+    rig = tmp_path / "rig.yaml"
+    shutil.copy(SIM_YAML, rig)
+    config = load(rig)
+    u = np.array([3.5, 4.0])
+    line = VelocityLine(Estimate(0.01, 1e-5), Estimate(3.1, 0.01), 3.2, math.nan, 2, u,
+                        0.01 * (u - 3.1), math.nan)  # fmt: skip
+    leg = LegResult(4, extend=line, retract=line)
+    path = tmp_path / "rig.patch.yaml"
+    path.write_text(patch_text(config, Result(config, False, ("gain",), [leg]), "a test"))
+    gains = load(apply(path)).controller.channel_gains["fuzzy_mrac"][4]
+    assert gains.friction_retract_v == pytest.approx(gains.friction_limit_v)
