@@ -14,7 +14,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NoReturn
 
 from controller.companion.events import log_command
-from controller.ipc.protocol import Command
+from controller.ipc.protocol import Command, LoopState
 
 if TYPE_CHECKING:
     from controller.companion.gate import LockstepGate
@@ -59,9 +59,12 @@ class LoopCommands:
             self.gate.stop_at(hb)
 
     def open_gate(self) -> None:
-        """Lockstep: if the loop waits at its gate, hand it what is held and let it run on."""
+        """Lockstep: if the loop waits at its gate, hand it what is held and let it run on
+        (paced while it has nothing to do: READY, nothing held, no e-stop socket request)."""
         if self.gate is not None:
-            self.gate.open(self._flush)
+            shared = self.shared
+            idle = not self._held and shared.state()[0] == LoopState.READY
+            self.gate.open(self._flush, idle and not shared.estop_socket_pending())
 
     def _flush(self) -> None:
         held, self._held = self._held, []

@@ -9,28 +9,39 @@ plan asked to act at an earlier tick, :meth:`stop_at`): so a command takes effec
 first tick after the gate at which it was decided, the same tick in every run.
 
 Until the loop's first message the gate is inactive and commands go straight to the ring (a
-test's stand-in loop that takes no gate). Not real-time.
+test's stand-in loop that takes no gate). A loop with nothing to do (READY, no command held,
+no step of the run plan due) runs at most :data:`IDLE_SPEED` times the wall clock, not as
+fast as the CPU allows: left READY between a test's requests it held a core of the 2-core
+machine for nothing. Where the gate stops it stays the same: only the wall time between two
+gates changes, never the tick at which anything takes effect. Not real-time.
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import time
 from collections.abc import Callable
 from typing import Any
 
 from controller.loop.gate import pack_ticks, unpack_ticks
 
-__all__ = ["STEP_S", "LockstepGate"]
+__all__ = ["IDLE_SPEED", "STEP_S", "LockstepGate"]
 
 STEP_S = 0.1  # loop time the companion lets a lockstep loop run between two looks
+IDLE_SPEED = 5.0  # loop seconds per wall second, at most, of a loop with nothing to do
 
 
 class LockstepGate:
     """Pipes to one lockstep loop: where it stands, and the limit it may run to."""
 
-    def __init__(self, heartbeat: Callable[[], int], rate_hz: float) -> None:
-        self._heartbeat = heartbeat
+    def __init__(
+        self,
+        heartbeat: Callable[[], int],
+        rate_hz: float,
+        wall: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._heartbeat, self._wall = heartbeat, wall
         self.step = max(1, round(STEP_S * rate_hz))
         reached_r, reached_w = multiprocessing.Pipe(duplex=False)
         limits_r, limits_w = multiprocessing.Pipe(duplex=False)
@@ -42,6 +53,8 @@ class LockstepGate:
         self._ran = 0  # ticks it had run there
         self._limit_hb = 0  # the heartbeat it may run to
         self._stop_hb: int | None = None
+        self._idle_wait_s = self.step / rate_hz / IDLE_SPEED  # wall time between idle steps
+        self._opened_at = -float("inf")  # the wall clock at the last open
 
     def started(self) -> None:
         """The loop process has its ends: close ours of them (EOF if it dies)."""
@@ -74,10 +87,16 @@ class LockstepGate:
         if self._stop_hb is None or hb < self._stop_hb:
             self._stop_hb = hb
 
-    def open(self, flush: Callable[[], None]) -> None:
-        """If the loop waits: ``flush`` the held commands into the ring, then let it run on."""
+    def open(self, flush: Callable[[], None], idle: bool = False) -> None:
+        """If the loop waits: ``flush`` the held commands into the ring, then let it run on;
+        ``idle`` (nothing held, READY): not before :data:`IDLE_SPEED` allows, unless a step
+        of the run plan is due."""
         if not self.waiting:
             return
+        now = self._wall()
+        if idle and self._stop_hb is None and now < self._opened_at + self._idle_wait_s:
+            return
+        self._opened_at = now
         flush()
         ticks, stop = self.step, self._stop_hb
         if stop is not None and stop <= self.at_hb + ticks:

@@ -628,6 +628,10 @@ class Shared:
     def tick(self) -> int:
         return self._hdr[H_TICK]
 
+    def estop_socket_pending(self) -> bool:
+        """An e-stop socket request the loop has not taken yet."""
+        return self._hdr[H_ESTOP_SOCKET] != self._hdr[H_ESTOP_TAKEN]
+
     def loop_pid(self) -> int:
         return self._hdr[H_LOOP_PID]
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 
-from controller.companion.gate import LockstepGate
+from controller.companion.gate import IDLE_SPEED, LockstepGate
 from controller.loop.gate import GatedClock, pack_ticks, unpack_ticks
 
 
@@ -38,6 +38,49 @@ def test_a_plan_step_that_ends_earlier_stops_the_loop_at_its_tick() -> None:
     _stopped_at(gate, 280)
     gate.open(lambda: None)
     assert unpack_ticks(limits.recv_bytes()) == 380  # the stop was used once
+
+
+def test_a_loop_with_nothing_to_do_runs_no_faster_than_idle_speed_times_the_wall_clock() -> None:
+    now = [100.0]
+    gate = LockstepGate(lambda: 0, rate_hz=1000.0, wall=lambda: now[0])
+    limits = gate.loop_ends[1]
+    steps = 0
+    for ran in range(0, 100_000, 100):  # a READY loop stopping at each of its gates
+        _stopped_at(gate, gate._ran + 100 if ran else 0)
+        gate.open(lambda: None, idle=True)
+        while gate.waiting:  # the companion's next polls, 1 ms apart
+            now[0] += 0.001
+            gate.open(lambda: None, idle=True)
+        steps += 1
+        limits.recv_bytes()
+        if now[0] >= 110.0:
+            break
+    loop_s, wall_s = steps * 0.1, now[0] - 100.0
+    assert loop_s <= IDLE_SPEED * wall_s + 0.1, f"{loop_s} s of loop time in {wall_s} s"
+    assert loop_s >= 0.9 * IDLE_SPEED * wall_s  # and not slower
+
+
+def test_a_waiting_loop_with_a_command_held_or_a_plan_step_due_runs_on_at_once() -> None:
+    heartbeat = [0]
+    gate = LockstepGate(lambda: heartbeat[0], rate_hz=1000.0, wall=lambda: 100.0)
+    limits = gate.loop_ends[1]
+    _stopped_at(gate, 0)
+    gate.open(lambda: None, idle=True)  # the first look: at once
+    limits.recv_bytes()
+    heartbeat[0] = 100
+    _stopped_at(gate, 100)
+    gate.open(lambda: None, idle=False)  # a command held: at once
+    assert not gate.waiting
+    limits.recv_bytes()
+    heartbeat[0] = 200
+    _stopped_at(gate, 200)
+    gate.stop_at(250)
+    gate.open(lambda: None, idle=True)  # READY, but the run plan acts at 250
+    assert not gate.waiting and unpack_ticks(limits.recv_bytes()) == 250
+    heartbeat[0] = 250
+    _stopped_at(gate, 250)
+    gate.open(lambda: None, idle=True)  # READY with nothing due: waits its turn
+    assert gate.waiting
 
 
 def test_a_gated_clock_whose_companion_is_gone_runs_on() -> None:
