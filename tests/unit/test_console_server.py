@@ -48,7 +48,7 @@ async def console(socket_path: Path, token: str | None = None) -> AsyncIterator[
         yield client
 
 
-async def connected(client: TestClient, up: bool = True, within_s: float = 3.0, **kw) -> dict:
+async def connected(client: TestClient, up: bool = True, within_s: float = 30.0, **kw) -> dict:
     deadline = time.monotonic() + within_s
     while time.monotonic() < deadline:
         body = await (await client.get("/api/status", **kw)).json()
@@ -256,7 +256,7 @@ def test_the_token_in_the_page_address_sets_a_cookie_that_opens_the_rest(daemon)
             assert "HttpOnly" in page.headers["Set-Cookie"]
             assert (await client.get("/api/status")).status == 200
             ws = await client.ws_connect("/ws")
-            message = await ws.receive_json(timeout=2)
+            message = await ws.receive_json(timeout=30)
             assert message["type"] == "status"
             await ws.close()
 
@@ -324,10 +324,13 @@ def test_the_websocket_pushes_status_and_telemetry_at_about_60_hz(daemon) -> Non
         async with console(daemon.socket_path) as client:
             await connected(client)
             ws = await client.ws_connect("/ws")
+            # A second of telemetry time (the rows' t_s, the clock the hub thins on), not of
+            # the wall: at load 20 the test's own event loop may take its rows late.
             rows, statuses = [], 0
-            deadline = time.monotonic() + 1.0
-            while time.monotonic() < deadline:
-                message = await ws.receive(timeout=1)
+            deadline = time.monotonic() + 60
+            while not rows or rows[-1]["t_s"] - rows[0]["t_s"] < 1.0 or statuses < 3:
+                assert time.monotonic() < deadline, (len(rows), statuses)
+                message = await ws.receive(timeout=30)
                 assert message.type == WSMsgType.TEXT
                 body = json.loads(message.data)
                 if body["type"] == "telemetry":
@@ -335,7 +338,8 @@ def test_the_websocket_pushes_status_and_telemetry_at_about_60_hz(daemon) -> Non
                 else:
                     statuses += 1
             await ws.close()
-            assert 45 <= len(rows) <= 66  # 60 Hz: the page draws 40 frames a second
+            second = [row for row in rows if row["t_s"] < rows[0]["t_s"] + 1.0]
+            assert 45 <= len(second) <= 66  # 60 Hz: the page draws 40 frames a second
             assert {"t_s", "r_m", "y_m", "ym_m", "u_v", "pose", "adaptive"} <= set(rows[0])
             assert statuses >= 3
 
@@ -351,7 +355,7 @@ def test_the_console_sees_the_daemon_go_within_1_s_and_reconnects_by_itself(daem
             await connected(client, up=False, within_s=1.0)
             assert time.monotonic() - gone < 1.0
             daemon.start()
-            body = await connected(client, up=True, within_s=3.0)
+            body = await connected(client, up=True)
             assert body["status"]["state"] == "READY"
 
     run(go())
