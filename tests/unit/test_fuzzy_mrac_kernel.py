@@ -88,6 +88,26 @@ def test_the_compiled_tick_equals_the_python_passes_bit_for_bit() -> None:
     assert [list(b) for b in c._band] == py._band
 
 
+class CtypesCall(CompiledChannels):
+    """The compiled tick called through ctypes, as before call.c."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.__dict__.pop("update")  # the class's update: ctypes
+
+
+def test_the_kernel_called_through_call_c_equals_the_ctypes_call_bit_for_bit() -> None:
+    args = (gains_per_leg(), 15.0, 1.0, T, [10.0, 9.0, 8.0, 10.0, 7.0, 10.0])
+    kw = {"half_stroke_m": 0.13, "speed_max_m_s": (0.1, 0.19)}
+    fast, slow = CompiledChannels(*args, **kw), CtypesCall(*args, **kw)
+    assert kernel.load_call() is not None and fast.update == fast._update_call
+    assert slow.update == slow.__class__.update.__get__(slow)
+    drive((fast, slow), 3000)
+    assert [list(t) for t in fast.theta] == [list(t) for t in slow.theta]
+    for name in STATES:
+        assert [float(x) for x in getattr(fast, name)] == [float(x) for x in getattr(slow, name)]
+
+
 def test_reset_and_seeds_read_the_kernels_numbers() -> None:
     py, c = pair()
     drive((py, c), 1200)

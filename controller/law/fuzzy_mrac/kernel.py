@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import struct
 from collections.abc import MutableSequence, Sequence
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 from controller.law.fuzzy_mrac.law import FuzzyMracChannels
@@ -25,6 +27,7 @@ from hal.schema import N_CHANNELS
 __all__ = ["SOURCE", "CompiledChannels", "load_library"]
 
 SOURCE = Path(__file__).with_name("kernel.c")
+CALL_SOURCE = Path(__file__).with_name("call.c")
 _CHANNELS = range(N_CHANNELS)
 _RENAMED = {"model_y": ("model", "y_m"), "model_v": ("model", "v_m_s"), "band": ("", "_band"),
             "drive": ("", "_drive"), "adapting": ("", "_adapting")}  # fmt: skip
@@ -39,6 +42,12 @@ def load_library(cc: str = "gcc") -> ctypes.CDLL | None:
         return None
     lib.fmrac_update.restype = None  # no argtypes: two Python ints, converted allocation-free
     return lib
+
+
+@functools.cache
+def load_call(cc: str = "gcc") -> ModuleType | None:
+    """call.c (the CPython call of the kernel) built on first use; None without gcc."""
+    return native.build_module(CALL_SOURCE, "fmrac_call", cc)
 
 
 def layout(lib: ctypes.CDLL) -> list[tuple[str, int, int]]:
@@ -127,6 +136,21 @@ class CompiledChannels(FuzzyMracChannels):
         self._call = lib.fmrac_update
         address = ctypes.addressof(block)
         self._low31, self._high = address & 0x7FFFFFFF, address >> 31
+        call = load_call()
+        if call is not None:  # r, y in, the call and u out in one CPython call (call.c)
+            self._c_update = call.update
+            self._c_consts = struct.pack(
+                "4Q2q", ctypes.cast(lib.fmrac_update, ctypes.c_void_p).value,
+                ctypes.addressof(self._r_in), ctypes.addressof(self._y_in),
+                ctypes.addressof(self._u_out), self._low31, self._high,
+            )  # fmt: skip
+            self.update = self._update_call  # type: ignore[method-assign]
+
+    def _update_call(
+        self, r_m: Sequence[float], y_m: Sequence[float], out_u_v: MutableSequence[float]
+    ) -> None:
+        """:meth:`update`'s compiled tick through call.c (no ctypes call). RT safe."""
+        self._c_update(self._c_consts, r_m, y_m, out_u_v)
 
     def freeze(self, frozen: bool) -> None:
         """As :meth:`FuzzyMracChannels.freeze`; the kernel reads its copy. RT safe."""
