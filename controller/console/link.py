@@ -21,6 +21,7 @@ from typing import Any
 PROTOCOL_VERSION = 1
 LINE_LIMIT_BYTES = 4 * 1024 * 1024
 ESTOP_SUFFIX = ".estop"  # the e-stop socket: the command socket's path + this (docs/protocol.md)
+REFUSAL_READ_S = 0.5  # after a failed write, the wait for the daemon's refusal line
 ESTOP_REPLY_S = 2.0  # it answers within 50 ms; past this, the command socket
 
 
@@ -59,14 +60,16 @@ class DaemonLink:
         self._writer: asyncio.StreamWriter | None = None
         self.connected = False
         self.last_error = "not connected yet"
+        self._refusal = ""  # the daemon's refusal of this connection (not_permitted, busy)
 
     async def run(self) -> None:
         """Connect, serve, and reconnect forever (cancel the task to stop)."""
         while True:
+            self._refusal = ""
             try:
                 await self._session()
             except (TimeoutError, OSError, ValueError, LinkDownError) as exc:
-                self.last_error = _describe(exc, self.socket_path)
+                self.last_error = self._refusal or _describe(exc, self.socket_path)
             finally:
                 self._down()
             await asyncio.sleep(self._retry_s)
@@ -139,6 +142,11 @@ class DaemonLink:
                     self._on_status(reply["result"])
                 await asyncio.wait({read_task}, timeout=self._status_period_s)
             read_task.result()
+        except (OSError, LinkDownError):
+            # A refusal (not_permitted, busy) is one line and a close, which a write can meet
+            # first: the reader takes the line that waits, so the console can say why.
+            await asyncio.wait({read_task}, timeout=REFUSAL_READ_S)
+            raise
         finally:
             read_task.cancel()
             # gather, not a suppressed await: a cancel of this task that arrives here must still
@@ -166,6 +174,10 @@ class DaemonLink:
             future = self._pending.get(message.get("id"))
             if future is not None and not future.done():
                 future.set_result(message)
+            elif message.get("id") is None and message.get("ok") is False:
+                error = message.get("error") or {}
+                self._refusal = f"refused: {error.get('code')}: {error.get('message')}"
+                raise LinkDownError(self._refusal)
 
     def _fail_pending(self) -> None:
         for future in self._pending.values():
