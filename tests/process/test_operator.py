@@ -160,10 +160,11 @@ def _shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[Rig]]
     rigs[-1].kill()
 
 
-# A lockstep daemon left in READY runs ~8x real time, and the docking rig sinks with its valves
-# null: after ~215 s of loop time its legs rest on their stops, which latches a fault no ack
-# clears (test_docking_rig.py's xfail test names that bug). The tests here never engage and
-# are about the socket: a shared daemon that came to rest is replaced by a fresh one.
+# A lockstep daemon left in READY runs up to 5x the wall clock (companion/gate.py IDLE_SPEED),
+# and the docking rig sinks with its valves null: after ~215 s of loop time (~45 s of wall; the
+# module takes longer) its legs rest on their stops, which latches a fault no ack clears
+# (test_docking_rig.py's xfail test names that bug). The tests here never engage and are
+# about the socket: a shared daemon that came to rest is replaced by a fresh one.
 RESTING = ("SENSOR_RANGE", "HARD_LIMIT")
 
 
