@@ -118,6 +118,20 @@ def latched(row: str, trace: cl.Trace) -> list[Check]:
     return [Check(row, what, 1.0, 0.0, "")]
 
 
+def load_sim_rig(config_path: str, bench: str) -> RigConfig | None:
+    """The rig file a lockstep bench runs on; None (the reason printed) if it cannot be
+    loaded or is not a simulated rig."""
+    try:
+        config = load(config_path)
+    except ConfigError as exc:
+        print(exc)
+        return None
+    if config.hal.backend != "sim":
+        print(f"{config_path}: bench {bench} needs hal.backend: sim")
+        return None
+    return config
+
+
 def _sim(config: RigConfig, **params: object) -> RigConfig:
     return replace(config, hal=replace(config.hal, params=replace(config.hal.params, **params)))
 
@@ -523,13 +537,8 @@ def run(config_path: str, argv: list[str]) -> int:
     parser.add_argument("--no-grid", action="store_true",
                         help="skip the valve × delay grid (fuzzy_mrac; 12 cells)")  # fmt: skip
     args = parser.parse_args(argv)
-    try:
-        config = load(config_path)
-    except ConfigError as exc:
-        print(exc)
-        return 2
-    if config.hal.backend != "sim":
-        print(f"{config_path}: bench robustness needs hal.backend: sim")
+    config = load_sim_rig(config_path, "robustness")
+    if config is None:
         return 2
     print(f"robustness floors (issue 9 §3), lockstep, coupled, worst leg, {config.source}:")
     code = 0

@@ -32,8 +32,7 @@ import numpy as np
 from controller.bench import closed_loop as cl
 from controller.bench import robustness as rb
 from controller.config.backend import rig_io
-from controller.config.load import load
-from controller.config.records import ConfigError, RigConfig
+from controller.config.records import RigConfig
 from controller.ipc.protocol import COL_ADAPT, COL_LOAD_FORCE, COL_R, COL_T, COL_Y
 from controller.law.fuzzy_mrac.params import ADAPTIVE_NAMES, adaptive_bounds
 from controller.rig.motions import make_motion
@@ -256,13 +255,8 @@ def run(config_path: str, argv: list[str]) -> int:
     parser.add_argument("--rows", nargs="*", default=None, metavar="ROW",
                         help="only these rows (names as bench robustness prints them)")  # fmt: skip
     args = parser.parse_args(argv)
-    try:
-        config = load(config_path)
-    except ConfigError as exc:
-        print(exc)
-        return 2
-    if config.hal.backend != "sim":
-        print(f"{config_path}: bench soak needs hal.backend: sim")
+    config = rb.load_sim_rig(config_path, "soak")
+    if config is None:
         return 2
     table = rows(config)
     unknown = [r for r in args.rows or () if r not in table]

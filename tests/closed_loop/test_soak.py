@@ -27,6 +27,15 @@ CONFIG = load(ROOT / "config" / "sim-upright.yaml")  # the rig its soaks were me
 DOCKING = load(ROOT / "config" / "sim.yaml")
 
 
+@pytest.mark.parametrize("path", ["config/can.yaml", "config/no-such-rig.yaml"])
+def test_a_soak_of_a_rig_that_is_not_a_loadable_simulated_one_is_refused_naming_it(
+    path: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert sk.run(str(ROOT / path), ["--minutes", "0.01"]) == 2
+    out = capsys.readouterr().out
+    assert path in out and ("needs hal.backend: sim" in out or "cannot read" in out)
+
+
 def test_the_unloaded_nonlinear_leg_moves_at_the_papers_speed_per_volt() -> None:
     cyl = DOCKING.hal.params.cylinder
     extend, retract = sk.nonlinear_speed_gain(DOCKING, 0.0)
