@@ -321,6 +321,24 @@ def test_stewartctl_prints_status_for_people_and_json_for_scripts(ready_rig: Rig
     assert refused.returncode == 1 and "wrong_state" in refused.stderr
 
 
+def test_stewartctl_subscribe_prints_each_event_as_one_json_line_until_interrupted(
+    ready_rig: Rig,
+):
+    rig = ready_rig
+    sub = subprocess.Popen([*CTL, "subscribe", "--rate", "20"], env=rig.env, text=True,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    try:
+        lines = [sub.stdout.readline() for _ in range(3)]
+    finally:
+        sub.send_signal(signal.SIGINT)
+        _, err = sub.communicate(timeout=120)
+    events = [json.loads(line) for line in lines]
+    assert all(isinstance(e, dict) and "event" in e for e in events), lines
+    rows = [row for e in events if e["event"] == "telemetry" for row in e["rows"]]
+    assert rows and set(rows[0]) >= {"t_s", "state", "r_m", "y_m", "u_v"}
+    assert sub.returncode == 130 and "Traceback" not in err, err
+
+
 def test_stewartctl_without_a_daemon_says_where_it_looked(tmp_path: Path):
     env = {**os.environ, "STEWARTD_SOCKET": str(tmp_path / "none.sock")}
     done = subprocess.run([*CTL, "status"], env=env, capture_output=True, text=True)
