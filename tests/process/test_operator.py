@@ -321,12 +321,19 @@ def test_stewartctl_prints_status_for_people_and_json_for_scripts(ready_rig: Rig
     assert refused.returncode == 1 and "wrong_state" in refused.stderr
 
 
+def _sigint_as_at_a_terminal() -> None:
+    """SIGINT at its default: the tests may run with it ignored (a job that a non-interactive
+    shell starts in the background does: CI's), and a child inherits that through exec."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_stewartctl_subscribe_prints_each_event_as_one_json_line_until_interrupted(
     ready_rig: Rig,
 ):
     rig = ready_rig
     sub = subprocess.Popen([*CTL, "subscribe", "--rate", "20"], env=rig.env, text=True,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           preexec_fn=_sigint_as_at_a_terminal)  # fmt: skip
     try:
         lines = [sub.stdout.readline() for _ in range(3)]
     finally:
