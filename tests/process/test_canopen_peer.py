@@ -12,7 +12,7 @@ import json
 import os
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -29,7 +29,9 @@ from controller.bench.can_kill import (
     parse_stats,
     rig_copy,
 )
+from controller.companion.lock import lock_key
 from controller.config.load import load
+from controller.ipc.region import remove_stale
 
 # serial: the Python peer must keep up with 1 kHz of frames; beside another worker on two
 # cores it falls behind by more than the guard's times.
@@ -46,8 +48,23 @@ def ns() -> Iterator[str]:
 
 
 @pytest.fixture
-def rig(tmp_path: Path) -> Path:
-    return rig_copy(tmp_path)
+def make_rig(tmp_path: Path) -> Iterator[Callable[..., Path]]:
+    """``rig_copy`` of a multicast group of its own; after the test, the shared segments its
+    killed daemons left removed (no later daemon of that rig will, and each is 45 MB)."""
+    made: list[Path] = []
+
+    def make(**can_keys: object) -> Path:
+        made.append(rig_copy(tmp_path, **can_keys))
+        return made[-1]
+
+    yield make
+    for path in made:
+        remove_stale(lock_key(load(path)))
+
+
+@pytest.fixture
+def rig(make_rig: Callable[..., Path]) -> Path:
+    return make_rig()
 
 
 def _notes(out: str) -> list[str]:
@@ -80,8 +97,8 @@ def test_bring_up_motion_and_park_against_the_canopen_peer_with_only_the_map_s_p
     assert any("7 PDOs to disable do not exist on their node" in n for n in notes), notes
 
 
-def test_open_refuses_the_peer_when_its_product_is_not_the_rig_file_s(ns, tmp_path):
-    rig = rig_copy(tmp_path)
+def test_open_refuses_the_peer_when_its_product_is_not_the_rig_file_s(ns, make_rig):
+    rig = make_rig()
     rig.write_text(rig.read_text().replace("product_code: 0x00040102", "product_code: 0x00040199"))
     peer = Peer(ns, rig)
     try:
@@ -157,10 +174,10 @@ def test_a_companion_that_runs_no_more_but_is_not_gone_has_its_valves_null_in_th
     pytest.fail(f"the daemon never moved the valves in 3 starts: {why}")
 
 
-def test_without_the_guard_a_killed_loop_leaves_the_valves_where_they_were(ns, tmp_path):
+def test_without_the_guard_a_killed_loop_leaves_the_valves_where_they_were(ns, make_rig):
     """What issue 29 saw: the peer honours only what the host configured. (The companion
     nulls the valves itself once it sees the loop gone, so the whole daemon is killed.)"""
-    rig = rig_copy(tmp_path, guard_outputs=False)
+    rig = make_rig(guard_outputs=False)
     assert load(rig).hal.params.guard_outputs is False
     for _ in range(3):
         try:
@@ -200,7 +217,7 @@ def _starved_run(ns: str, rig: Path) -> tuple[int, str, int]:
     return code, out, made
 
 
-def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, tmp_path):
+def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, make_rig):
     """Issue 29: under load the emulated demo latched TRACKING_ERROR on a leg while the
     emulator was starved (its TPDOs held). With the tracking limit at 3 mm, 40 ms stalls of
     the peer at up to 78 mm/s put the held readings 3 mm behind: they are not judged, the
@@ -215,7 +232,7 @@ def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, tmp_path):
     tick late (held 1, as a peer catching up after a stall sends them) cut the 40 ticks of
     grace to 1, and the leg was judged while the law still recovered from the stall. The
     grace is now the longest hold's (test_safety, failing on the old code)."""
-    rig = rig_copy(tmp_path)
+    rig = make_rig()
     rig.write_text(rig.read_text().replace(
         "tracking_error_max_m: 0.010",
         "tracking_error_max_m: 0.003\n  follow_separation_m: 0.002",  # under the tracking limit
