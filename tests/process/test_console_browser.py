@@ -100,6 +100,16 @@ def wait_text(page, selector: str, text: str, timeout_s: float = 60.0) -> None:
     )
 
 
+def received(daemon: FakeDaemon, cmd: str, timeout_s: float = 60.0) -> list[dict]:
+    """The requests ``cmd`` the fake daemon has received, once there is one (the page logs a
+    command as it sends it, before the console's link has passed it on)."""
+    deadline = time.monotonic() + timeout_s
+    while not (got := [r for r in daemon.received if r["cmd"] == cmd]):
+        assert time.monotonic() < deadline, f"no {cmd!r} reached the daemon in {timeout_s:g} s"
+        time.sleep(0.02)
+    return got
+
+
 def enabled(page, button: str) -> bool:
     return page.is_enabled(f"#btn-{button}")
 
@@ -306,7 +316,7 @@ def test_motions_and_the_motion_dir_files_show_their_verdicts_and_a_file_plays(
     wait_text(page, "#confirm-text", "Play motion 'lift.csv'?")
     page.click("#confirm-yes")
     wait_text(page, "#log", '"motion":"lift.csv"')
-    assert [r["motion"] for r in daemon.received if r["cmd"] == "play"] == ["lift.csv"]
+    assert [r["motion"] for r in received(daemon, "play")] == ["lift.csv"]
 
 
 def test_the_event_history_is_timestamped_and_survives_a_reload(fake_console, page) -> None:
