@@ -11,6 +11,9 @@ import numpy as np
 
 from controller.config.backend import rig_io
 from controller.config.records import RigConfig
+from controller.ipc.protocol import Command, LoopState
+from controller.loop.clock import SimClock
+from controller.loop.cycle import Loop
 from hal.base import Status
 from hal.sim import SimBackend
 
@@ -21,6 +24,16 @@ def sim_backend(config: RigConfig, **params: object) -> SimBackend:
     sim.open()
     sim.enable()
     return sim
+
+
+def engaged_loop(config: RigConfig, settle_s: float) -> Loop:
+    """The daemon's loop in lockstep on the simulated rig, engaged and ``settle_s`` at home."""
+    loop = Loop(config, SimBackend(config.hal.params, rig_io(config)), SimClock(),
+                telemetry_rows=32768)  # fmt: skip
+    loop.request(Command.ENGAGE)
+    assert loop.run_until(lambda: loop.state == LoopState.ENGAGED, 20.0)
+    loop.run_for(settle_s)
+    return loop
 
 
 def read_volts(sim: SimBackend) -> np.ndarray:

@@ -21,13 +21,12 @@ import numpy as np
 import pytest
 
 from controller.companion.verdicts import MotionVerdicts
-from controller.config.backend import rig_io
 from controller.config.load import load
-from controller.ipc.protocol import COL_R, BufferEnd, Command, EventCode, FaultCode, LoopState
-from controller.loop.clock import SimClock
+from controller.ipc.protocol import COL_R, BufferEnd, Command, EventCode, FaultCode
 from controller.loop.cycle import Loop
 from controller.rig.motions import MOTION_NAMES, make_motion
-from hal.sim import SimBackend
+
+from simrig import engaged_loop
 
 CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
 STOPS = 20 if os.environ.get("STEWARTD_SOAK") == "1" else 2
@@ -50,11 +49,7 @@ def _feasible(verdicts: MotionVerdicts, name: str) -> None:
 
 @pytest.fixture
 def loop() -> Iterator[Loop]:
-    loop = Loop(CONFIG, SimBackend(CONFIG.hal.params, rig_io(CONFIG)), SimClock(),
-                telemetry_rows=32768)  # fmt: skip
-    loop.request(Command.ENGAGE)
-    assert loop.run_until(lambda: loop.state == LoopState.ENGAGED, 20.0)
-    loop.run_for(1.0)
+    loop = engaged_loop(CONFIG, 1.0)
     yield loop
     loop.close()
 

@@ -15,7 +15,6 @@ import numpy as np
 import pytest
 
 from controller.companion.feeder import MotionFeeder
-from controller.config.backend import rig_io
 from controller.config.load import load
 from controller.ipc.protocol import (
     BUFFER_MOTION,
@@ -29,10 +28,10 @@ from controller.ipc.protocol import (
     FaultCode,
     LoopState,
 )
-from controller.loop.clock import SimClock
 from controller.loop.cycle import Loop
 from controller.rig.calibration import ValveCalibrator
-from hal.sim import SimBackend
+
+from simrig import engaged_loop
 
 SIM_YAML = Path(__file__).resolve().parents[2] / "config" / "sim.yaml"
 CONFIG = load(SIM_YAML)
@@ -45,11 +44,7 @@ V_MAX = CONFIG.motion.extend_speed_max_m_s
 
 @pytest.fixture
 def loop() -> Iterator[Loop]:
-    loop = Loop(CONFIG, SimBackend(CONFIG.hal.params, rig_io(CONFIG)), SimClock(),
-                telemetry_rows=32768)  # fmt: skip
-    loop.request(Command.ENGAGE)
-    assert loop.run_until(lambda: loop.state == LoopState.ENGAGED, 20.0)
-    loop.run_for(0.5)
+    loop = engaged_loop(CONFIG, 0.5)
     loop.telemetry(), loop.events()
     yield loop
     loop.close()
