@@ -98,6 +98,8 @@ hal:
     heartbeat_period_s: 0.1
     heartbeat_timeout_s: 0.3
     stale_ticks: 3           # a TPDO missing 3 ticks in a row is a fault
+    # pressures: twelve chamber pressure transducers in TPDOs (pressure.transducers: true;
+    #   cap sides of legs 1-6, then rod sides): docs/can.md, "Chamber pressures"
     # Any of nodes, inputs, outputs, safety_output, sdo_writes replaces the preset's, e.g.
     # inputs:
     #   - {cob_id: 0x281, offset: 0, size: 2, signed: true, scale_v: 0.00030519, index: 0x6401, subindex: 1}

@@ -5,7 +5,7 @@ emulated nodes (:mod:`controller.emulate.can`) on the simulated rig, stepped in 
 from __future__ import annotations
 
 import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,12 +17,41 @@ from controller.emulate.can import VirtualPeer, plant_for
 from controller.loop.clock import SimClock
 from hal.base import Status
 from hal.can import CanBackend, CanParams
-from hal.sim import SimBackend
+from hal.can.params import CanNode, PressureChannel
+from hal.sim import SimBackend, SimParams
 
 CAN_YAML = Path(__file__).resolve().parents[1] / "config" / "can.yaml"
 CONFIG = load(CAN_YAML)
 RIG = rig_io(CONFIG)
 NULL_V = np.array(RIG.valve_null_v)
+PRESSURE_CONFIG = replace(CONFIG, pressure=replace(CONFIG.pressure, transducers=True))
+"""``config/can.yaml`` with chamber pressure transducers (``pressure.transducers``)."""
+PRESSURE_RIG = rig_io(PRESSURE_CONFIG)
+PRESSURE_NODE = 3
+PRESSURE_TPDOS = (0x183, 0x283, 0x383)
+"""The transducers on a CiA 401 analog input module of their own (node 3), 0x6401:1–12
+four to a TPDO: cap sides of legs 1–6, then rod sides."""
+
+
+def pressure_map(**fields: Any) -> tuple[PressureChannel, ...]:
+    """Twelve pressures in TPDO1–3 of node 3 (0–10 V transducers, 0–150 bar)."""
+    return tuple(
+        PressureChannel(
+            cob_id=PRESSURE_TPDOS[k // 4],
+            offset=2 * (k % 4),
+            index=0x6401,
+            subindex=k + 1,
+            **fields,
+        )
+        for k in range(12)
+    )
+
+
+def pressure_params(**changes: Any) -> CanParams:
+    """:func:`can_params` with the pressure module (node 3) and its twelve channels."""
+    module = CanNode(node_id=PRESSURE_NODE, role="input", name="pressure inputs (CiA 401)")
+    nodes = (*can_params().nodes, module)
+    return can_params(**{"nodes": nodes, "pressures": pressure_map(), **changes})
 
 
 @dataclass
@@ -70,12 +99,19 @@ def can_params(**changes: Any) -> CanParams:
     return CanParams(**base)
 
 
-def open_can_rig(params: CanParams | None = None, enable: bool = True, **changes: Any) -> CanRig:
-    """Backend + emulated nodes + plant; opened (the nodes answer from a thread meanwhile)."""
+def open_can_rig(
+    params: CanParams | None = None,
+    enable: bool = True,
+    rig: Any = RIG,
+    sim_params: SimParams | None = None,
+    **changes: Any,
+) -> CanRig:
+    """Backend + emulated nodes + plant (``sim_params``: its own, default linear); opened
+    (the nodes answer from a thread meanwhile)."""
     params = params or can_params(**changes)
-    sim = plant_for(CONFIG)
+    sim = plant_for(CONFIG, sim_params)
     peer = VirtualPeer(params, sim)
-    backend = CanBackend(params, RIG)
+    backend = CanBackend(params, rig)
     with peer.serving():
         backend.open()
     if enable:

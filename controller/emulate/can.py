@@ -3,17 +3,19 @@
 :class:`CanEmulator` is every node of a ``hal.can`` map (input modules or CiA 406 position
 sensors, output modules or CiA 408 valves) behind one python-can style ``send``: it answers
 NMT, expedited SDO downloads, produces heartbeats, and on each SYNC the operational input
-nodes sample the simulated rig (:class:`hal.sim.SimBackend`) into their TPDOs while the
+nodes sample the simulated rig (:class:`hal.sim.SimBackend`: the strokes' volts, and its
+chambers where the map has ``pressures``) into their TPDOs while the
 output nodes apply the RPDO data received before that SYNC (a node that is not operational
 holds its valve at the calibrated null, the devices' configured error value; a CiA 408 valve
 at its hold setpoint 0x6314, 0 V unless the backend wrote it, as FAULT_HOLD does) and the plant
 advances: one period per SYNC in lockstep, the elapsed periods in real time.
 
 Fault injection (the tests; ``--inject`` in real time, :mod:`.can_faults`): :meth:`drop`
-(lost TPDOs), :meth:`delay` (late TPDOs), :meth:`silence` (a node that stops sending),
-:meth:`emcy`, :meth:`bus_off` / :meth:`restart` (the error frames SocketCAN delivers; nothing
-reaches the backend while bus-off), :meth:`stall` (the emulator stops reading, so the
-backend's sends fail when the virtual bus's receive queue is full; lockstep only).
+(lost TPDOs), :meth:`delay` (late TPDOs), :meth:`shorten` (TPDOs shorter than the map),
+:meth:`silence` (a node that stops sending), :meth:`emcy`, :meth:`bus_off` /
+:meth:`restart` (the error frames SocketCAN delivers; nothing reaches the backend while
+bus-off), :meth:`stall` (the emulator stops reading, so the backend's sends fail when the
+virtual bus's receive queue is full; lockstep only).
 
 Two transports, the same nodes:
 
@@ -38,7 +40,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import can
 import numpy as np
@@ -50,7 +52,15 @@ from controller.emulate import can_faults
 from hal.base import RigIO
 from hal.can import protocol as co
 from hal.can.backend import CanBackend
-from hal.can.params import EMCY_BASE, HEARTBEAT_BASE, SDO_RX_BASE, SDO_TX_BASE, CanParams
+from hal.can.params import (
+    EMCY_BASE,
+    HEARTBEAT_BASE,
+    N_PRESSURES,
+    SDO_RX_BASE,
+    SDO_TX_BASE,
+    CanParams,
+)
+from hal.can.pdo import input_cobs
 from hal.can.setup import CIA408_HOLD_SETPOINT, CIA408_SETPOINT
 from hal.sim import SimBackend, SimParams
 
@@ -119,11 +129,21 @@ class CanEmulator:
             for n in params.nodes
         }
         self._null_v = tuple(float(v) for v in sim.rig.valve_null_v)
-        self._in_cobs = sorted({ch.cob_id for ch in params.inputs})
+        self._in_cobs = input_cobs(params)
+        self._volts = np.zeros(6)
+        self._pa = np.zeros(N_PRESSURES)
+        """The plant's chambers (Pa), sampled at each SYNC by the pressure transducers."""
+        self._tpdo_values: dict[int, list[tuple[np.ndarray, int, object]]] = {
+            cob: [(self._volts, leg, ch) for leg, ch in enumerate(params.inputs)
+                  if ch.cob_id == cob]
+            + [(self._pa, n, ch) for n, ch in enumerate(params.pressures or ())
+               if ch.cob_id == cob]
+            for cob in self._in_cobs
+        }  # fmt: skip
+        self._short: dict[int, int] = {}
         self._rx: dict[int, bytes] = {ch.cob_id: b"" for ch in params.outputs}
         if params.safety_output is not None:
             self._rx.setdefault(params.safety_output.cob_id, b"")
-        self._volts = np.zeros(6)
         self.refuse: dict[tuple[int, int, int], int] = {}
         """(node, index, sub) → SDO abort code: writes the emulated device refuses."""
         self.syncs = 0
@@ -282,19 +302,25 @@ class CanEmulator:
         while self._late and self._late[0][0] <= self.syncs:
             self.send(self._late.popleft()[1])
         self.sim.read(self._volts)
+        if self.params.pressures is not None:
+            self.sim.read_pressures(self._pa)
         p = self.params
         for cob in self._in_cobs:
             node = self.nodes.get(cob & 0x7F)
             if node is None or node.state != co.OPERATIONAL or node.silent:
                 continue
-            data = bytearray(max(ch.end for ch in p.inputs if ch.cob_id == cob))
-            for leg, ch in enumerate(p.inputs):
-                if ch.cob_id == cob:
-                    lo, hi = ch.raw_range()
-                    raw = round((self._volts[leg] - ch.offset_v) / ch.scale_v)
-                    struct.pack_into(
-                        _FORMATS[(ch.size, ch.signed)], data, ch.offset, min(hi, max(lo, raw))
-                    )
+            data = bytearray(max(ch.end for _, _, ch in self._tpdo_values[cob]))
+            for values, n, ch in self._tpdo_values[cob]:
+                lo, hi = ch.raw_range()
+                scale, zero = ch.scaling
+                raw = round((values[n] - zero) / scale)
+                struct.pack_into(
+                    _FORMATS[(ch.size, ch.signed)], data, ch.offset, min(hi, max(lo, raw))
+                )
+            short = self._short.get(cob, 0)
+            if short > 0:
+                self._short[cob] = short - 1
+                data = data[: len(data) - 1]
             self._tpdo(cob, bytes(data))
         self.flush()
         for leg, ch in enumerate(p.outputs):
@@ -361,6 +387,11 @@ class CanEmulator:
     def drop(self, cob_id: int, count: int = 1) -> None:
         """Lose the next ``count`` TPDOs of ``cob_id``."""
         self._drops[cob_id] = self._drops.get(cob_id, 0) + count
+
+    def shorten(self, cob_id: int, count: int = 1) -> None:
+        """Send the next ``count`` TPDOs of ``cob_id`` one byte short of the map (a device
+        whose mapping differs, a corrupted configuration)."""
+        self._short[cob_id] = self._short.get(cob_id, 0) + count
 
     def delay(self, cob_id: int, syncs: int) -> None:
         """Hold the next TPDO of ``cob_id`` for ``syncs`` SYNCs (sent before that SYNC's own)."""
@@ -627,8 +658,9 @@ def _why(exc: OSError) -> str:
 
 
 def plant_for(config: RigConfig, sim_params: SimParams | None = None) -> SimBackend:
-    """The simulated rig behind the emulated nodes, opened and passing commands."""
-    rig: RigIO = rig_io(config)
+    """The simulated rig behind the emulated nodes, opened and passing commands; its
+    chambers readable (``read_pressures``) whether or not the rig file's loop reads them."""
+    rig: RigIO = replace(rig_io(config), pressure_transducers=True)
     sim = SimBackend(sim_params or SimParams(), rig)
     sim.open()
     sim.enable()

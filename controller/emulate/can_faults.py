@@ -1,6 +1,7 @@
 """Scheduled faults of ``stewartd emulate can --inject``: the lockstep tests' fault injection
-(:class:`~controller.emulate.can.CanEmulator`'s ``drop``, ``delay``, ``silence``, ``emcy``,
-``bus_off`` …) across processes, in real time, to rehearse the daemon's fault reactions.
+(:class:`~controller.emulate.can.CanEmulator`'s ``drop``, ``delay``, ``shorten``,
+``silence``, ``emcy``, ``bus_off`` …) across processes, in real time, to rehearse the
+daemon's fault reactions.
 
 A spec is ``SECONDS:ACTION[:ARG...]``, SECONDS after the first SYNC the emulator serves
 (the daemon sends SYNC from its start, engaged or not):
@@ -8,6 +9,8 @@ A spec is ``SECONDS:ACTION[:ARG...]``, SECONDS after the first SYNC the emulator
 - ``drop:COB:N``: lose the next N TPDOs of COB-ID COB (its channels hold their values; N
   at or above the rig file's ``stale_ticks`` is a TIMEOUT);
 - ``delay:COB:S``: hold the next TPDO of COB for S SYNCs;
+- ``short:COB:N``: send the next N TPDOs of COB one byte short of the map (each is
+  dropped by the backend as too short, an event; N at or above ``stale_ticks`` a TIMEOUT);
 - ``silence:NODE`` / ``resume:NODE``: the node stops (or resumes) sending anything;
 - ``emcy:NODE:CODE``: an EMCY with error code CODE (0 is the error reset);
 - ``bus-off``, ``restart``, ``error-passive``: the controller's error frames.
@@ -31,6 +34,7 @@ if TYPE_CHECKING:
 ACTIONS = {
     "drop": ("COB", "N"),
     "delay": ("COB", "SYNCS"),
+    "short": ("COB", "N"),
     "silence": ("NODE",),
     "resume": ("NODE",),
     "emcy": ("NODE", "CODE"),
@@ -57,6 +61,8 @@ class Injection:
             emulator.drop(a[0], a[1])
         elif self.action == "delay":
             emulator.delay(a[0], a[1])
+        elif self.action == "short":
+            emulator.shorten(a[0], a[1])
         elif self.action in ("silence", "resume"):
             emulator.silence(a[0], self.action == "silence")
         elif self.action == "emcy":

@@ -95,11 +95,16 @@ class CanBackend(Backend):
         self._cycle: Cycle | None = None
         self._watch: Watch | None = None
         self._trouble = self._stopped = self._safety_on = False
+        self._recv_failed = False
         self._last_exc: BaseException | None = None
         self._valves = [0.0] * N_LEGS
         self.held_reads = [0] * N_LEGS
         self._leg_slots: tuple[tuple[int, int], ...] = ()
         """(channel, its TPDO's slot) for ``held_reads``."""
+        self._pressure_slots: tuple[int, ...] = ()
+        """The TPDO slots that carry pressures (``read_pressures``' staleness)."""
+        self._p_array: Any = None
+        self._p_view: Any = None
         self._in_array: Any = None
         self._in_view: Any = None
         self._out_array: Any = None
@@ -115,8 +120,18 @@ class CanBackend(Backend):
         if self._opened:
             raise HalInitializationError("can backend is already open")
         p: CanParams = self.params
+        if self.rig.pressure_transducers and p.pressures is None:
+            raise HalInitializationError(
+                "pressure.transducers is true but hal.can.pressures names none: map the twelve "
+                "chamber pressures (cap sides of legs 1-6, then rod sides) in TPDOs of input "
+                "nodes (docs/can.md), or set pressure.transducers: false"
+            )
         load = self.bus_load()
         self._notes = [Note("info", describe_params(p)), Note("info", load.text())]
+        if p.pressures is not None and not self.rig.pressure_transducers:
+            self._notes.append(Note("warning", "hal.can.pressures is mapped but "
+                                    "pressure.transducers is false: the loop does not read "
+                                    "them"))  # fmt: skip
         if load.worst > 1.0:
             self._notes.append(
                 Note("warning", "worst-case bus load over 100 %: frames may be late")
@@ -220,6 +235,7 @@ class CanBackend(Backend):
         if not self._opened:
             return Status.READ_FAILED
         cycle = self._cycle
+        self._recv_failed = False
         try:
             cycle.receive(self.bus, self._watch, self.params.max_frames_per_read)
             status = self._watch.check(cycle.syncs)
@@ -228,6 +244,7 @@ class CanBackend(Backend):
                 held[n] = misses[slot]
         except Exception as exc:
             self._failed(K_RECV, 0, exc)
+            self._recv_failed = True
             status = Status.READ_FAILED
         volts = cycle.volts
         out = self._out_view if out_v is self._out_array else self._bind_out(out_v)
@@ -235,6 +252,23 @@ class CanBackend(Backend):
             out[n] = volts[n]
         self._trouble = status != 0
         return status
+
+    def read_pressures(self, out_pa: np.ndarray) -> Status:
+        """The twelve chamber pressures (Pa, gauge; cap sides, then rod sides) of the TPDOs
+        the last :meth:`read` took (``pressures``). ``TIMEOUT`` while a pressure TPDO is
+        stale (its values held meanwhile, as the sensors'); ``READ_FAILED`` without a map or
+        after a receive that raised. Real-time safe."""
+        if not self._opened or self._cycle is None or not self._pressure_slots:
+            return Status.READ_FAILED
+        pa = self._cycle.pressures
+        out = self._p_view if out_pa is self._p_array else self._bind_pressures(out_pa)
+        for n in range(12):
+            out[n] = pa[n]
+        misses, stale = self._watch.misses, self.params.stale_ticks
+        for slot in self._pressure_slots:
+            if misses[slot] >= stale:
+                return Status.TIMEOUT
+        return Status.READ_FAILED if self._recv_failed else Status.OK
 
     def write(self, valve_v: Any) -> Status:
         """RPDOs of six valve volts, then SYNC (null when not enabled or faulted). RT safe."""
@@ -364,6 +398,10 @@ class CanBackend(Backend):
         self._cycle = cycle = Cycle(p, self._null_v, self._events, beat)
         self._watch = Watch(p, self.rig.period_s, cycle.in_cobs, cycle.fresh, self._events)
         self._leg_slots = tuple(enumerate(cycle.in_cobs.index(ch.cob_id) for ch in p.inputs))
+        self._pressure_slots = tuple(sorted({cycle.in_cobs.index(ch.cob_id)
+                                             for ch in p.pressures or ()}))  # fmt: skip
+        self._p_array = self._p_view = None
+        self._recv_failed = False
         self._nmt_msgs = setup.nmt_frames(p)
         self._stop_outputs = tuple(self._nmt_msgs[(co.NMT_STOP, s)] for s in self._outputs)
         self._start_outputs = tuple(self._nmt_msgs[(co.NMT_START, s)] for s in self._outputs)
@@ -498,6 +536,12 @@ class CanBackend(Backend):
         """The caller's sensor buffer as a memoryview when it is contiguous float64."""
         self._out_array, self._out_view = out_v, memoryview(out_v) if _doubles(out_v) else out_v
         return self._out_view
+
+    def _bind_pressures(self, out_pa: Any) -> Any:
+        """The caller's pressure buffer as a memoryview when it is contiguous float64."""
+        self._p_array = out_pa
+        self._p_view = memoryview(out_pa) if _doubles(out_pa) else out_pa
+        return self._p_view
 
     def _failed(self, kind: int, cob: int, exc: BaseException) -> None:
         self._last_exc = exc

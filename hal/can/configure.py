@@ -34,7 +34,7 @@ from canopen.sdo import SdoAbortedError, SdoClient, SdoCommunicationError
 from hal.base import HalInitializationError
 from hal.can import protocol as co
 from hal.can.events import node_name
-from hal.can.params import CanParams, pdo_kind
+from hal.can.params import CanParams, pdo_kind, tpdo_channels
 from hal.can.setup import TRANSMISSION_SYNC, PdoSetting, predefined_cob
 
 IDENTITY = ((0x1000, 0, "device type"), (0x1018, 1, "vendor id"), (0x1018, 2, "product code"),
@@ -309,7 +309,8 @@ def pdo_dictionary(p: CanParams, node_id: int) -> canopen.ObjectDictionary:
                 table.add_member(_variable(f"entry {sub}", base + 0x200 + k, sub, od.UNSIGNED32))
             d.add_object(table)
     d.add_object(_variable("UNSIGNED8 (dummy)", DUMMY_UNSIGNED8, 0, od.UNSIGNED8))
-    mapped = [(ch.cob_id, ch.index, ch.subindex, ch.size, ch.signed) for ch in p.inputs + p.outputs]
+    mapped = [(ch.cob_id, ch.index, ch.subindex, ch.size, ch.signed)
+              for ch in tpdo_channels(p) + p.outputs]  # fmt: skip
     s = p.safety_output
     if s is not None:
         mapped.append((s.cob_id, s.index, s.subindex, 1, False))

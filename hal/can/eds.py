@@ -1,11 +1,12 @@
 """The rig file's PDO map against the nodes' EDS files (CiA 306), read through ``canopen``.
 
-:func:`check` says, for every channel of ``inputs``, ``outputs`` and ``safety_output`` that
-names its object (``index``), whether that object exists in the node's EDS, is PDO-mappable,
-has the channel's length and signedness and the access its direction needs, whether the node
-has that PDO and mapping entries enough, and, with ``guard_outputs``, whether each output
-node has the objects that guard the host (0x1016, 0x1029). The rig file's expected identity
-is compared with the EDS's (0x1000's default, DeviceInfo's vendor and product numbers).
+:func:`check` says, for every channel of ``inputs``, ``outputs``, ``pressures`` and
+``safety_output`` that names its object (``index``), whether that object exists in the
+node's EDS, is PDO-mappable, has the channel's length and signedness and the access its
+direction needs, whether the node has that PDO and mapping entries enough, and, with
+``guard_outputs``, whether each output node has the objects that guard the host (0x1016,
+0x1029). The rig file's expected identity is compared with the EDS's (0x1000's default,
+DeviceInfo's vendor and product numbers).
 
 :func:`map_section` writes the ``hal.can`` map of a rig file for CiA 401 I/O modules (0x6401
 analog inputs, 0x6411 analog outputs, 0x6200 digital outputs), CiA 406 position sensors
@@ -50,10 +51,10 @@ def check(p: CanParams, ods: Mapping[int, ObjectDictionary]) -> list[str]:
     ``hal.can.KEY: what is wrong`` lines; [] when it fits."""
     problems: list[str] = []
     items: list[tuple[str, int, int | None, int, int, bool | None, str]] = []
-    for name in ("inputs", "outputs"):
-        for k, ch in enumerate(getattr(p, name)):
+    for name in ("inputs", "outputs", "pressures"):
+        for k, ch in enumerate(getattr(p, name) or ()):
             items.append((f"{name}[{k}]", ch.cob_id, ch.index, ch.subindex, ch.size, ch.signed,
-                          "tpdo" if name == "inputs" else "rpdo"))  # fmt: skip
+                          "rpdo" if name == "outputs" else "tpdo"))  # fmt: skip
     if p.safety_output is not None:
         s = p.safety_output
         items.append(("safety_output", s.cob_id, s.index, s.subindex, 1, None, "rpdo"))

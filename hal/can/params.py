@@ -52,9 +52,48 @@ class PdoChannel:
     def end(self) -> int:
         return self.offset + self.size
 
+    @property
+    def scaling(self) -> tuple[float, float]:
+        """(per count, at raw 0) of the value decoded: volts."""
+        return self.scale_v, self.offset_v
+
     def raw_range(self) -> tuple[int, int]:
         bits = 8 * self.size
         return (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if self.signed else (0, (1 << bits) - 1)
+
+
+@dataclass(frozen=True)
+class PressureChannel:
+    """One chamber pressure in a TPDO (``pressures``): where its bytes are and how counts
+    become pascals, ``pa = raw · scale_pa + offset_pa`` (gauge). A CiA 401 analog input of a
+    0–10 V transducer (0x6401, 0…32767 over its range) or a CiA 404 transducer's process
+    value (0x7130 INTEGER16 / 0x9130 INTEGER32, in the unit of its 0x6131/0x6132)."""
+
+    cob_id: int = num(ge=0x001, le=0x7FF, doc="11-bit COB-ID of the TPDO")
+    offset: int = num(0, ge=0, le=7, doc="first byte in the PDO's data")
+    size: int = num(2, ge=1, le=4, doc="bytes: 1, 2 or 4, little-endian")
+    signed: bool = True
+    scale_pa: float = num(
+        1.5e7 / 32767, gt=0.0, le=1e6, unit="Pa/count",
+        doc="default: 0–150 bar over 0…32767 (a 0–10 V transducer on a CiA 401 input)",
+    )  # fmt: skip
+    offset_pa: float = num(0.0, ge=-1e7, le=1e7, unit="Pa", doc="pressure at raw 0 (gauge)")
+    index: int | None = field(default=None, metadata={"ge": 0x2000, "le": 0xFFFF})
+    """Object mapped (e.g. 0x6401, 0x7130), for the PDO mapping written by SDO; None: not
+    mapped."""
+    subindex: int = num(0, ge=0, le=255)
+
+    end = PdoChannel.end
+    raw_range = PdoChannel.raw_range
+
+    @property
+    def scaling(self) -> tuple[float, float]:
+        """(per count, at raw 0) of the value decoded: pascals."""
+        return self.scale_pa, self.offset_pa
+
+
+N_PRESSURES = 2 * N_CHANNELS
+"""Chamber pressures: the cap sides of legs 1–6, then the rod sides."""
 
 
 @dataclass(frozen=True)
@@ -139,6 +178,11 @@ class CanParams:
     safety_output: SafetyOutput | None = None
     sdo_writes: tuple[SdoWrite, ...] | None = None
     """Device-specific SDO downloads at open, after the generated PDO configuration."""
+    pressures: tuple[PressureChannel, ...] | None = None
+    """Twelve chamber pressure transducers (``pressure.transducers: true``) in TPDOs of input
+    nodes, the cap sides of legs 1–6, then the rod sides: extra objects in the sensors'
+    TPDOs, or nodes of their own (a CiA 401 input module, CiA 404 transducers); null: none.
+    No preset fills it."""
     configure_pdos: bool = True
     """At open, write by SDO each node's PDO mapping (where ``index`` is given), transmission
     type 1 (synchronous, every SYNC) and heartbeat producer time; false: the devices are
@@ -184,6 +228,8 @@ class CanParams:
         for name in ("nodes", "inputs", "outputs", "sdo_writes"):
             if getattr(self, name) is None:
                 object.__setattr__(self, name, ())
+        if self.pressures is not None:
+            object.__setattr__(self, "pressures", tuple(self.pressures))
         problems = _check(self)
         if problems:
             raise CrossFieldError(*problems)
@@ -194,6 +240,7 @@ _RECORD_OF = {
     "inputs": PdoChannel,
     "outputs": PdoChannel,
     "sdo_writes": SdoWrite,
+    "pressures": PressureChannel,
 }
 
 
@@ -252,6 +299,13 @@ def _check(p: CanParams) -> list[tuple[str, object, str]]:
         role = "input" if want == "tpdo" else "output"
         for i, ch in enumerate(channels):
             problems += _check_channel(f"{name}[{i}]", ch, p, roles, role, want)
+    if p.pressures is not None:
+        if len(p.pressures) != N_PRESSURES:
+            allowed = f"expected {N_PRESSURES} channels: cap sides of legs 1-6, then rod sides"
+            problems.append(("pressures", len(p.pressures), allowed))
+        else:
+            for i, ch in enumerate(p.pressures):
+                problems += _check_channel(f"pressures[{i}]", ch, p, roles, "input", "tpdo")
     problems += _check_overlaps(p)
     if p.safety_output is not None:
         s = p.safety_output
@@ -276,7 +330,12 @@ def _check(p: CanParams) -> list[tuple[str, object, str]]:
 
 
 def _check_channel(
-    path: str, ch: PdoChannel, p: CanParams, roles: dict[int, str], role: str, want: str
+    path: str,
+    ch: PdoChannel | PressureChannel,
+    p: CanParams,
+    roles: dict[int, str],
+    role: str,
+    want: str,
 ) -> list[tuple[str, object, str]]:
     out: list[tuple[str, object, str]] = []
     if ch.size not in (1, 2, 4):
@@ -329,6 +388,8 @@ def _check_overlaps(p: CanParams) -> list[tuple[str, object, str]]:
     out: list[tuple[str, object, str]] = []
     owners: dict[tuple[int, int], str] = {}
     items = [(f"inputs[{i}]", ch.cob_id, ch.offset, ch.end) for i, ch in enumerate(p.inputs)]
+    items += [(f"pressures[{i}]", ch.cob_id, ch.offset, ch.end)
+              for i, ch in enumerate(p.pressures or ())]  # fmt: skip
     items += [(f"outputs[{i}]", ch.cob_id, ch.offset, ch.end) for i, ch in enumerate(p.outputs)]
     if p.safety_output is not None:
         s = p.safety_output
@@ -345,12 +406,24 @@ def _check_overlaps(p: CanParams) -> list[tuple[str, object, str]]:
     ins, outs = {ch.cob_id for ch in p.inputs}, {ch.cob_id for ch in p.outputs}
     for cob in sorted(ins & outs):
         out.append(("outputs", hex(cob), f"COB-ID {cob:#05x} is both an input and an output"))
+    if p.safety_output is not None:
+        outs.add(p.safety_output.cob_id)
+    for i, ch in enumerate(p.pressures or ()):
+        if ch.cob_id in outs:
+            why = f"COB-ID {ch.cob_id:#05x} is an output's (RPDO); pressures come in TPDOs"
+            out.append((f"pressures[{i}].cob_id", hex(ch.cob_id), why))
+            break
     return out
+
+
+def tpdo_channels(p: CanParams) -> tuple[PdoChannel | PressureChannel, ...]:
+    """Every value the TPDOs carry: the six sensors, then the twelve pressures (if any)."""
+    return p.inputs + (p.pressures or ())
 
 
 def describe(p: CanParams) -> str:
     """One line: preset, nodes, PDO COB-IDs (for logs and the emulator)."""
-    ins = sorted({ch.cob_id for ch in p.inputs})
+    ins = sorted({ch.cob_id for ch in tpdo_channels(p)})
     outs = sorted(
         {ch.cob_id for ch in p.outputs} | ({p.safety_output.cob_id} if p.safety_output else set())
     )
@@ -358,15 +431,19 @@ def describe(p: CanParams) -> str:
         f"{p.interface}:{p.channel} @ {p.bitrate} bit/s, preset {p.preset}, "
         f"{len(p.nodes)} nodes, TPDOs {', '.join(f'{c:#05x}' for c in ins)}, "
         f"RPDOs {', '.join(f'{c:#05x}' for c in outs)}, SYNC {p.sync_cob_id:#05x}"
+        + ("" if p.pressures is None else ", 12 chamber pressures")
     )
 
 
 __all__ = [
+    "N_PRESSURES",
     "CanNode",
     "CanParams",
     "PdoChannel",
+    "PressureChannel",
     "SafetyOutput",
     "SdoWrite",
     "describe",
     "pdo_kind",
+    "tpdo_channels",
 ]

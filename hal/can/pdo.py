@@ -5,12 +5,13 @@
 ``struct`` per TPDO that unpacks all its channels in one call, and a route table indexed by
 COB-ID. :meth:`Cycle.send` packs six volts into the RPDOs in place and sends them, then
 SYNC; :meth:`Cycle.receive` takes the frames that arrived with non-blocking receives,
-decodes TPDOs into volts and hands heartbeats, EMCY and error frames to the node
-supervision (:class:`hal.can.watch.Watch`). Both are real-time safe: nothing is built,
-nothing logged (python-can allocates each received :class:`can.Message`; it is dropped at
-once).
+decodes TPDOs into volts (and chamber pressures) and hands heartbeats, EMCY and error
+frames to the node supervision (:class:`hal.can.watch.Watch`). Both are real-time safe:
+nothing is built, nothing logged (python-can allocates each received :class:`can.Message`;
+it is dropped at once).
 
-Scaling: inputs ``volts = raw · scale_v + offset_v``; outputs
+Scaling: inputs ``volts = raw · scale_v + offset_v``, pressures
+``pa = raw · scale_pa + offset_pa``; outputs
 ``raw = round((volts − offset_v) / scale_v)`` clamped to the integer's range, NaN → null.
 """
 
@@ -24,7 +25,15 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from hal.can.events import K_SHORT, EventRing
-from hal.can.params import EMCY_BASE, HEARTBEAT_BASE, CanParams, PdoChannel
+from hal.can.params import (
+    EMCY_BASE,
+    HEARTBEAT_BASE,
+    N_PRESSURES,
+    CanParams,
+    PdoChannel,
+    PressureChannel,
+    tpdo_channels,
+)
 from hal.can.protocol import OPERATIONAL
 
 if TYPE_CHECKING:
@@ -38,8 +47,9 @@ _CODES = {(1, True): "b", (1, False): "B", (2, True): "h", (2, False): "H", (4, 
 
 
 def input_cobs(p: CanParams) -> list[int]:
-    """The TPDO COB-IDs the sensors come in, sorted (their index is the PDO's slot)."""
-    return sorted({ch.cob_id for ch in p.inputs})
+    """The TPDO COB-IDs the sensors and pressures come in, sorted (their index is the PDO's
+    slot)."""
+    return sorted({ch.cob_id for ch in tpdo_channels(p)})
 
 
 def output_cobs(p: CanParams) -> list[int]:
@@ -52,7 +62,7 @@ def output_cobs(p: CanParams) -> list[int]:
 
 def pdo_length(p: CanParams, cob: int, *, inputs: bool) -> int:
     """Data bytes of PDO ``cob``: up to the end of its last mapped value."""
-    ends = [ch.end for ch in (p.inputs if inputs else p.outputs) if ch.cob_id == cob]
+    ends = [ch.end for ch in (tpdo_channels(p) if inputs else p.outputs) if ch.cob_id == cob]
     s = p.safety_output
     if not inputs and s is not None and s.cob_id == cob:
         ends.append(s.offset + 1)
@@ -64,7 +74,7 @@ def mapping(p: CanParams, cob: int, *, inputs: bool) -> list[int] | None:
     a value has no ``index`` (the device is mapped already)."""
     items = [
         (ch.offset, ch.size, ch.index, ch.subindex)
-        for ch in (p.inputs if inputs else p.outputs)
+        for ch in (tpdo_channels(p) if inputs else p.outputs)
         if ch.cob_id == cob
     ]
     s = p.safety_output
@@ -80,13 +90,16 @@ def mapping(p: CanParams, cob: int, *, inputs: bool) -> list[int] | None:
     return entries
 
 
-def _unpacker(channels: list[tuple[int, PdoChannel]]) -> tuple[Any, tuple]:
-    """One ``unpack_from`` for every channel of a TPDO, and (k, leg, scale, offset) each."""
+def _unpacker(
+    channels: list[tuple[list[float], int, PdoChannel | PressureChannel]],
+) -> tuple[Any, tuple]:
+    """One ``unpack_from`` for every value of a TPDO, and (k, into, n, scale, offset) each:
+    value k of the unpacked tuple goes to ``into[n]`` (the volts or the pressures)."""
     fmt, at, order = "<", 0, []
-    for leg, ch in sorted(channels, key=lambda item: item[1].offset):
+    for into, n, ch in sorted(channels, key=lambda item: item[2].offset):
         fmt += "x" * (ch.offset - at) + _CODES[(ch.size, ch.signed)]
         at = ch.end
-        order.append((len(order), leg, ch.scale_v, ch.offset_v))
+        order.append((len(order), into, n, *ch.scaling))
     return struct.Struct(fmt).unpack_from, tuple(order)
 
 
@@ -106,6 +119,8 @@ class Cycle:
         self.null_v = tuple(float(v) for v in null_v)
         self.volts = [0.0] * N_LEGS
         """The latest sensor volts per leg (a lost TPDO holds its last values)."""
+        self.pressures = [0.0] * N_PRESSURES
+        """The latest chamber pressures (Pa; cap sides, then rod sides), as ``volts``."""
         self.fresh = [False] * len(self.in_cobs)
         """Per TPDO slot: one arrived since the supervision last looked."""
         self.syncs = 0
@@ -114,7 +129,9 @@ class Cycle:
         self._decode = []
         for slot, cob in enumerate(self.in_cobs):
             self.route[cob] = R_TPDO << 8 | slot
-            chans = [(leg, ch) for leg, ch in enumerate(p.inputs) if ch.cob_id == cob]
+            chans = [(self.volts, leg, ch) for leg, ch in enumerate(p.inputs) if ch.cob_id == cob]
+            chans += [(self.pressures, n, ch) for n, ch in enumerate(p.pressures or ())
+                      if ch.cob_id == cob]  # fmt: skip
             self._decode.append(_unpacker(chans))
         for slot, node in enumerate(p.nodes):
             self.route[HEARTBEAT_BASE + node.node_id] = R_HEARTBEAT << 8 | slot
@@ -206,8 +223,9 @@ class Cycle:
         self.syncs += 1
 
     def receive(self, bus: can.BusABC, watch: Watch, limit: int) -> None:
-        """Every frame queued (at most ``limit``), dispatched: TPDOs into ``volts``."""
-        recv, route, fresh, volts = bus.recv, self.route, self.fresh, self.volts
+        """Every frame queued (at most ``limit``), dispatched: TPDOs into ``volts`` and
+        ``pressures``."""
+        recv, route, fresh = bus.recv, self.route, self.fresh
         decode, dlc = self._decode, self._dlc_in
         for _ in range(limit):
             msg = recv(0.0)
@@ -229,8 +247,8 @@ class Cycle:
                     continue
                 unpack, order = decode[slot]
                 values = unpack(data)
-                for k, leg, scale, offset_v in order:
-                    volts[leg] = values[k] * scale + offset_v
+                for k, into, n, scale, offset in order:
+                    into[n] = values[k] * scale + offset
                 fresh[slot] = True
             elif kind == R_HEARTBEAT:
                 watch.heartbeat(slot, data)

@@ -9,13 +9,23 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from controller.config.backend import rig_io
 from controller.emulate.can import VirtualPeer, plant_for
 from controller.ipc.protocol import COL_Y, COL_YM, Command, FaultCode, LoopState
 from controller.loop.cycle import Loop
 from controller.rig.motions import MOTION_NAMES
 from hal.can import CanBackend
 
-from canrig import CONFIG, NULL_V, RIG, PumpClock, can_params
+from canrig import (
+    CONFIG,
+    NULL_V,
+    PRESSURE_CONFIG,
+    PRESSURE_TPDOS,
+    RIG,
+    PumpClock,
+    can_params,
+    pressure_params,
+)
 
 SINE = MOTION_NAMES.index("sine_50mm_0.25hz")
 
@@ -135,3 +145,68 @@ def test_a_node_starved_past_stale_ticks_is_a_sensor_fault_not_a_leg_s():
         loop.run_for(0.3)
         assert loop.fault == FaultCode.HAL_READ and loop.supervisor.channel == 0
     assert "0x281" in loop.backend.last_error()
+
+
+# ---- chamber pressures on the CAN path (issue 27 §1) ---------------------------------------
+
+
+@contextlib.contextmanager
+def _pressure_loop(config=PRESSURE_CONFIG, **changes: object) -> Iterator[tuple[Loop, VirtualPeer]]:
+    """The loop on a rig with transducers, the twelve pressures from the emulated module."""
+    params = pressure_params(**changes)
+    peer = VirtualPeer(params, plant_for(config))
+    with peer.serving():
+        loop = Loop(config, CanBackend(params, rig_io(config)), PumpClock(peer),
+                    telemetry_rows=4096)  # fmt: skip
+    try:
+        yield loop, peer
+    finally:
+        loop.close()
+        peer.close()
+
+
+def test_a_leg_pushed_beyond_its_rating_latches_leg_force_from_can_pressures():
+    """As on the simulated rig (tests/closed_loop/test_leg_force.py): rated at 1.5 kN, a
+    3 kN push on leg 3 latches LEG_FORCE on leg 3, and the valves go to null."""
+    config = replace(PRESSURE_CONFIG,
+                     safety=replace(PRESSURE_CONFIG.safety, leg_force_max_n=1500.0))  # fmt: skip
+    with _pressure_loop(config) as (loop, peer):
+        _engage(loop)
+        loop.run_for(0.2)
+        assert loop.fault == FaultCode.NONE
+        peer.emulator.sim.faults.external_force(3, 3000.0)
+        assert loop.run_until(lambda: loop.fault != FaultCode.NONE, 2.0)
+        assert (loop.fault, loop.supervisor.channel) == (FaultCode.LEG_FORCE, 3)
+        assert loop.supervisor.value > 1500.0
+        loop.run_for(0.01)
+        assert peer.emulator.valve_v == pytest.approx(list(NULL_V), abs=1e-3)
+
+
+def test_lost_pressure_frames_latch_hal_read_naming_the_tpdo_and_null_the_valves():
+    with _pressure_loop() as (loop, peer):
+        _engage(loop)
+        loop.request(Command.PLAY, SINE)
+        loop.run_for(0.2)
+        peer.emulator.drop(PRESSURE_TPDOS[0], 100)
+        assert loop.run_until(lambda: loop.fault != FaultCode.NONE, 1.0)
+        assert loop.fault == FaultCode.HAL_READ
+        assert "TPDO1 0x183 of node 3" in loop.backend.last_error()
+        loop.run_for(0.01)
+        assert peer.emulator.valve_v == pytest.approx(list(NULL_V), abs=1e-3)
+
+
+def test_the_pressure_feedback_acts_on_the_can_pressures():
+    """``pressure.feedback_v_per_n`` > 0: the law's command gets the high-passed leg force of
+    the pressures the CAN backend reads, and the sine still tracks."""
+    config = replace(PRESSURE_CONFIG, pressure=replace(PRESSURE_CONFIG.pressure,
+                                                       feedback_v_per_n=5.0e-4))  # fmt: skip
+    with _pressure_loop(config) as (loop, _):
+        _engage(loop)
+        loop.telemetry()
+        loop.request(Command.PLAY, SINE)
+        loop.run_for(0.5)
+        rows = loop.telemetry()
+        assert loop.fault == FaultCode.NONE
+        assert max(abs(h) for h in loop.pressure_feedback._hp) > 1.0  # N of force change
+        error = np.abs(rows[:, COL_YM : COL_YM + 6] - rows[:, COL_Y : COL_Y + 6])
+        assert error.max() < 0.5 * CONFIG.safety.tracking_error_max_m
