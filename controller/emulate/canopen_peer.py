@@ -6,7 +6,10 @@ Node 1, analog inputs (``cia401-ai8.eds``): on each SYNC while Operational it sa
 into 0x6401 (0–10 V = 0…32767) and sends every TPDO whose COB-ID is valid, from the mapping
 the host wrote. Node 2, analog and digital outputs (``cia401-ao8-do8.eds``): its RPDOs are
 decoded by their mapping into 0x6411 (±10 V = ±32767) and 0x6200; at each SYNC while
-Operational they drive the rig's valves and the hydraulic enable (0x6200:1 bit 0).
+Operational they drive the rig's valves and the hydraulic enable (0x6200:1 bit 0). Where the
+rig file maps chamber pressures (``hal.can.pressures``), node 3 is the transducers' module
+(``cia401-ai16.eds``): on each SYNC while Operational it samples the plant's twelve chambers
+into 0x6401:1–12 (0–150 bar = 0…32767, 0–10 V transducers) and sends its TPDOs as node 1.
 
 It honours CiA 301's guard of the host: the heartbeat consumer (0x1016:1), the RPDO event
 timer as a deadline (0x140x:05, from the first RPDO; not judged while frames wait unread in
@@ -39,6 +42,7 @@ import struct
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import can
@@ -51,6 +55,8 @@ from hal.sim import SimBackend, SimParams
 
 EDS = Path(__file__).resolve().parents[2] / "config" / "eds"
 AI_PER_V, AO_PER_V = 32767 / 10.0, 32767 / 10.0
+AI_PER_PA = 32767 / 1.5e7  # a 0-10 V transducer of 0-150 bar on a 0-10 V input
+PRESSURE_NODE = 3
 OPERATIONAL, STOPPED, PRE_OPERATIONAL = 5, 4, 127
 MAX_CATCH_UP = 50
 _INT = {8: "<b", 16: "<h", 32: "<i"}
@@ -107,7 +113,8 @@ class Peer(can.Listener):
         self.null_v = [float(v) for v in args.null_v.split(",")]
         self.tol_v = args.tol_v
         self.period_s = config.loop.period_s
-        self.sim = SimBackend(SimParams(), rig_io(config))
+        rig = replace(rig_io(config), pressure_transducers=True)
+        self.sim = SimBackend(SimParams(fidelity=args.fidelity), rig)
         self.sim.open()
         self.sim.enable()
         self.network = canopen.Network()
@@ -119,6 +126,10 @@ class Peer(can.Listener):
             for k in range(4):
                 self.ai.node.object_dictionary[0x1A00 + k][0].access_type = "ro"
         self.ao = Module(self.network, 2, "cia401-ao8-do8.eds")
+        self.pm = None
+        if p.pressures is not None:
+            self.pm = Module(self.network, PRESSURE_NODE, "cia401-ai16.eds")
+        self.pa = np.zeros(12)
         self.lock = threading.Lock()
         self.volts = np.zeros(6)
         self.valve_v = list(self.null_v)
@@ -182,7 +193,15 @@ class Peer(can.Listener):
                 self.ai.put(0x6401, ch + 1, max(-32768, min(32767, raw)))
             for cob, trans, entries, _ in self.ai.pdos(0x1800, 0x1A00):
                 if 1 <= trans <= 240:
-                    self._send_tpdo(cob, entries)
+                    self._send_tpdo(self.ai, cob, entries)
+        if self.pm is not None and self.pm.state == OPERATIONAL:
+            self.sim.read_pressures(self.pa)
+            for ch in range(12):
+                raw = round(self.pa[ch] * AI_PER_PA)
+                self.pm.put(0x6401, ch + 1, max(-32768, min(32767, raw)))
+            for cob, trans, entries, _ in self.pm.pdos(0x1800, 0x1A00):
+                if 1 <= trans <= 240:
+                    self._send_tpdo(self.pm, cob, entries)
         if self.ao.state == OPERATIONAL:
             for ch in range(6):
                 self.valve_v[ch] = self.ao.get(0x6411, ch + 1) / AO_PER_V
@@ -193,14 +212,14 @@ class Peer(can.Listener):
             print(f"stats {self.syncs} TPDO={_counts(self.tpdo_count)} "
                   f"RPDO={_counts(self.rpdo_count)}", flush=True)  # fmt: skip
 
-    def _send_tpdo(self, cob: int, entries: list[int]) -> None:
+    def _send_tpdo(self, module: Module, cob: int, entries: list[int]) -> None:
         data = b""
         for entry in entries:
             index, sub, bits = entry >> 16, entry >> 8 & 0xFF, entry & 0xFF
             if index < 0x1000:
                 data += bytes(bits // 8)
             else:
-                data += self.ai.node.get_data(index, sub)[: bits // 8]
+                data += module.node.get_data(index, sub)[: bits // 8]
         self.tpdo_count[cob] = self.tpdo_count.get(cob, 0) + 1
         self.network.send_message(cob, data)
 
@@ -294,7 +313,9 @@ class Peer(can.Listener):
     # ---- life ----------------------------------------------------------------------------
 
     def boot(self) -> None:
-        for module in (self.ai, self.ao):
+        for module in (self.ai, self.ao, self.pm):
+            if module is None:
+                continue
             module.set_state(PRE_OPERATIONAL)
             self.network.send_message(0x700 + module.id, bytes((0,)))
         self.ao_state_seen = self.ao.state
@@ -314,6 +335,12 @@ def main(argv: list[str]) -> int:
     parser.add_argument("--tol-v", type=float, default=0.002)
     parser.add_argument("--stats", type=int, default=0, help="print frame counts every N SYNCs")
     parser.add_argument("--rt-priority", type=int, default=0)
+    parser.add_argument(
+        "--fidelity",
+        choices=("linear", "nonlinear"),
+        default="linear",
+        help="the plant's cylinder model (nonlinear: two chambers that carry the platform)",
+    )
     parser.add_argument(
         "--fixed-map-count",
         action="store_true",

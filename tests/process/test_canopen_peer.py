@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from controller.bench.can_kill import (
+    ROOT,
     Daemon,
     Kill,
     NotMovingError,
@@ -26,6 +27,7 @@ from controller.bench.can_kill import (
     netns,
     netns_problem,
     one_kill,
+    parse_outputs,
     parse_stats,
     rig_copy,
 )
@@ -95,6 +97,46 @@ def test_bring_up_motion_and_park_against_the_canopen_peer_with_only_the_map_s_p
     assert any("device name 'emulated CiA 401 analog input module, 8 x 16 bit'" in n
                for n in notes), notes  # a segmented SDO upload  # fmt: skip
     assert any("7 PDOs to disable do not exist on their node" in n for n in notes), notes
+
+
+PRESSURE_MODULE = (
+    "      - {node_id: 3, role: input, name: pressure input module (CiA 401), "
+    f"eds: {ROOT / 'config' / 'eds' / 'cia401-ai16.eds'}, product_code: 0x00040103}}\n"
+)
+
+
+def _with_pressures(rig: Path, leg_force_max_n: float) -> None:
+    """The rig copy with transducers: the peer's node 3 (16 analog inputs), twelve pressures
+    in its TPDO1-3, and the leg-force rating."""
+    text = rig.read_text().replace("    heartbeat_period_s:", PRESSURE_MODULE.rstrip("\n")
+                                   + "\n    heartbeat_period_s:", 1)  # fmt: skip
+    text = text.replace("safety:\n", f"safety:\n  leg_force_max_n: {leg_force_max_n}\n", 1)
+    entries = "".join(f"      - {{cob_id: {0x183 + 0x100 * (k // 4):#x}, offset: {2 * (k % 4)}, "
+                      f"index: 0x6401, subindex: {k + 1}}}\n" for k in range(12))  # fmt: skip
+    text = text.rstrip("\n") + "\n    pressures:\n" + entries
+    rig.write_text(text + "pressure:\n  transducers: true\n")
+
+
+def test_the_canopen_peer_s_chamber_pressures_latch_leg_force_over_the_rating(ns, rig):
+    """Node 3 of the peer (canopen LocalNode, its EDS) carries the plant's twelve chambers in
+    the TPDOs the backend mapped by PdoMap.save (its TPDO4 disabled); on the two-chamber
+    plant the platform's weight is in them, so a 1 kN rating, under the static leg load,
+    latches LEG_FORCE before the rig engages: the enable never rises, the valves stay null."""
+    _with_pressures(rig, 1000.0)
+    peer = Peer(ns, rig, 5, "--fidelity", "nonlinear")
+    try:
+        code, out = Daemon(ns, rig, "--motion", "demo", "--duration", "1").wait(120)
+        peer.wait_for(lambda line: line.startswith("stats "), 10.0)
+        stats = [parse_stats(x) for x in peer.seen if x.startswith("stats ")]
+    finally:
+        peer.close()
+    records = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
+    faults = [r for r in records if r.get("event") == "fault"]
+    assert faults and faults[0].get("code") == "LEG_FORCE", out[-3000:]
+    assert code != 0
+    assert stats and set(stats[-1]["TPDO"]) == {0x281, 0x381, 0x183, 0x283, 0x383}, peer.seen
+    outputs = [o for o in map(parse_outputs, peer.seen) if o is not None]
+    assert outputs and all(o.safe and not o.enable for o in outputs), peer.seen
 
 
 def test_open_refuses_the_peer_when_its_product_is_not_the_rig_file_s(ns, make_rig):

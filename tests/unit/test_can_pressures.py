@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import copy
 import tracemalloc
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +17,7 @@ from controller.config.load import load_text
 from controller.config.records import ConfigError
 from hal.base import HalInitializationError, Status
 from hal.can import CanBackend
+from hal.can import eds as can_eds
 from hal.can.events import K_SHORT
 from hal.sim import SimParams
 
@@ -25,6 +27,7 @@ from canrig import (
     PRESSURE_TPDOS,
     RIG,
     open_can_rig,
+    pressure_map,
     pressure_params,
 )
 
@@ -183,3 +186,21 @@ def test_reading_the_pressures_keeps_no_memory():
         assert after - before < 2048
     finally:
         rig.close()
+
+
+def _ods() -> dict:
+    eds = Path(__file__).resolve().parents[2] / "config" / "eds"
+    return {1: can_eds.load_eds(eds / "cia401-ai8.eds", 1),
+            2: can_eds.load_eds(eds / "cia401-ao8-do8.eds", 2),
+            3: can_eds.load_eds(eds / "cia401-ai16.eds", 3)}  # fmt: skip
+
+
+def test_the_pressure_map_fits_the_sixteen_input_module_s_eds():
+    assert can_eds.check(pressure_params(), _ods()) == []
+
+
+def test_can_map_names_a_pressure_the_module_s_eds_does_not_have():
+    wrong = replace(pressure_map()[11], subindex=17)  # the module has inputs 1-16
+    problems = can_eds.check(pressure_params(pressures=(*pressure_map()[:11], wrong)), _ods())
+    assert len(problems) == 1
+    assert problems[0].startswith("hal.can.pressures[11]: 0x6401:11 of node 3 "), problems
