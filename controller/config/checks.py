@@ -48,6 +48,7 @@ def rig_problems(config: RigConfig) -> list[Problem]:
         problems += _singularity(config, kin)
     problems += _sim(config)
     problems += _companion_guard(config)
+    problems += _transducer_map(config)
     problems += _commission(config)
     return problems
 
@@ -220,6 +221,26 @@ def _sim(config: RigConfig) -> list[Problem]:
         allowed = "each principal moment must be ≤ the sum of the other two (a physical body)"
         out.append(Problem(key, list(inertia), allowed))
     return out
+
+
+TRANSDUCER_KEYS = {"can": "pressures", "daq": "pressure_channels"}
+"""Per backend, the key of its section that maps the chamber pressure transducers."""
+
+
+def _transducer_map(config: RigConfig) -> list[Problem]:
+    """A rig file with ``pressure.transducers`` maps them in its backend's section (the
+    simulated rig reports its own): refused here, by check-config, not only at open."""
+    key = TRANSDUCER_KEYS.get(config.hal.backend)
+    params = config.hal.params
+    if not config.pressure.transducers or key is None or params is None:
+        return []
+    if getattr(params, key) is not None:
+        return []
+    allowed = (
+        "pressure.transducers is true: name the twelve chamber pressures (cap sides of legs "
+        f"1-6, then rod sides; docs/{config.hal.backend}.md), or set pressure.transducers: false"
+    )
+    return [Problem(f"hal.{config.hal.backend}.{key}", ABSENT, allowed)]
 
 
 def _companion_guard(config: RigConfig) -> list[Problem]:

@@ -5,11 +5,15 @@ the emulated cards with the nonlinear plant behind them."""
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from controller.config.backend import rig_io
+from controller.config.load import load_text
+from controller.config.records import ConfigError
 from controller.emulate.daq import EmulatedRig
 from hal.base import HalInitializationError, Status
 from hal.daq import DaqBackend
@@ -20,6 +24,7 @@ from hal.sim import SimParams
 from daqrig import daq_config
 
 CHANNELS = tuple(range(12))
+DAQ_YAML = Path(__file__).resolve().parents[2] / "config" / "daq.yaml"
 
 
 def _transducer_rig(tmp_path, **params):
@@ -59,3 +64,10 @@ def test_a_rig_with_transducers_but_no_channels_is_refused_at_open_naming_the_ke
 def test_transducer_channels_on_the_sensors_card_may_not_be_a_sensors() -> None:
     with pytest.raises(CrossFieldError, match="pressure_channels"):
         DaqParams(pressure_channels=(5, *range(6, 17)))
+
+
+def test_check_config_refuses_transducers_without_channels_naming_the_key():
+    data = yaml.safe_load(DAQ_YAML.read_text())
+    data["pressure"] = {"transducers": True}
+    with pytest.raises(ConfigError, match=r"^rig\.yaml: hal\.daq\.pressure_channels: pressure"):
+        load_text(yaml.safe_dump(data), "rig.yaml")

@@ -204,3 +204,15 @@ def test_can_map_names_a_pressure_the_module_s_eds_does_not_have():
     problems = can_eds.check(pressure_params(pressures=(*pressure_map()[:11], wrong)), _ods())
     assert len(problems) == 1
     assert problems[0].startswith("hal.can.pressures[11]: 0x6401:11 of node 3 "), problems
+
+
+def test_check_config_refuses_transducers_without_a_pressure_map_in_one_line():
+    data = copy.deepcopy(BASE)
+    data["pressure"] = {"transducers": True}
+    with pytest.raises(ConfigError) as err:
+        load_text(yaml.safe_dump(data), "rig.yaml")
+    assert err.value.lines == [
+        "rig.yaml: hal.can.pressures: pressure.transducers is true: name the twelve chamber "
+        "pressures (cap sides of legs 1-6, then rod sides; docs/can.md), or set "
+        "pressure.transducers: false"
+    ]
