@@ -70,10 +70,22 @@ def new_page(context: BrowserContext) -> Page:
     return page
 
 
-def browser_cpu_s() -> float:
-    """CPU seconds used so far by this process's chromium renderers and GPU process (what
-    drawing the page costs; the browser and its helpers are left out)."""
-    return _descendants_cpu_s(lambda cmd: b"--type=renderer" in cmd or b"--type=gpu-process" in cmd)
+def _drawing(cmd: bytes) -> bool:
+    return b"--type=renderer" in cmd or b"--type=gpu-process" in cmd
+
+
+def browser_cpu_s(skip: frozenset[int] = frozenset()) -> float:
+    """CPU seconds used so far by this process's chromium renderers and GPU processes (what
+    drawing the page costs; the browser and its helpers are left out), but those in ``skip``
+    (another browser's: :func:`browser_pids` before this one started)."""
+    return _descendants_cpu_s(_drawing, skip)
+
+
+def browser_pids() -> frozenset[int]:
+    """The PIDs of this process's chromium renderers and GPU processes now."""
+    found: set[int] = set()
+    _descendants_cpu_s(_drawing, frozenset(), found)
+    return frozenset(found)
 
 
 def console_cpu_s() -> float:
@@ -81,8 +93,13 @@ def console_cpu_s() -> float:
     return _descendants_cpu_s(lambda cmd: b"controller.cli\0console\0" in cmd)
 
 
-def _descendants_cpu_s(chosen: Callable[[bytes], bool]) -> float:
-    """CPU seconds of this process's descendants whose command line is ``chosen``."""
+def _descendants_cpu_s(
+    chosen: Callable[[bytes], bool],
+    skip: frozenset[int] = frozenset(),
+    found: set[int] | None = None,
+) -> float:
+    """CPU seconds of this process's descendants whose command line is ``chosen``, those in
+    ``skip`` left out; their PIDs are added to ``found``."""
     children: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -96,7 +113,9 @@ def _descendants_cpu_s(chosen: Callable[[bytes], bool]) -> float:
         pid = todo.pop()
         todo += children.get(pid, [])
         with contextlib.suppress(OSError, ValueError, IndexError):
-            if chosen(Path(f"/proc/{pid}/cmdline").read_bytes()):
+            if pid not in skip and chosen(Path(f"/proc/{pid}/cmdline").read_bytes()):
+                if found is not None:
+                    found.add(pid)
                 fields = Path(f"/proc/{pid}/stat").read_text()
                 fields = fields[fields.rfind(")") + 2 :].split()
                 total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")

@@ -12,6 +12,7 @@ simulated rig is tests/process/test_console_e2e.py.
 
 from __future__ import annotations
 
+import concurrent.futures
 import os
 import re
 import time
@@ -25,6 +26,7 @@ from controller.console.browser import (
     START_TIMEOUT_S,
     artifact,
     browser_cpu_s,
+    browser_pids,
     console_cpu_s,
     free_port,
     headless_browser,
@@ -331,44 +333,72 @@ def test_the_event_history_is_timestamped_and_survives_a_reload(fake_console, pa
     assert re.search(r"\d+:\d\d:\d\d", page.inner_text("#events"))
 
 
+FLOOR_FPS = 30.0
+FRAME_BUDGET_MS = 6.0
+"""CPU of chromium's renderer and GPU process a frame drawn: 30 frames/s in 18 % of a core.
+Main's page before the incremental drawing took 6.7-7.4 ms idle and 8-16 ms at load 12."""
+FPS_WINDOW_S = 3.0
+
+
 @pytest.mark.serial
-@pytest.mark.skipif(
-    not os.environ.get("STEWARTD_CONSOLE_FPS"),
-    reason="drawing-rate floor, judged on a machine with a core to spare: STEWARTD_CONSOLE_FPS=1 "
-    "(docs/console.md: the page's renderer gets 10-30 % of a core at load 12-25 on the 2-core VM)",
-)
 def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
-    fake_console, page, tmp_path
+    fake_console, tmp_path
 ) -> None:
-    """Frames drawn per second of wall time over 4 s of the fake daemon's 8 s sine, each frame
-    redrawing the charts on screen (six legs, errors, valves and the pose among them), against
-    the 30 Hz floor; also the telemetry's rows a second, the renderer's and GPU process's CPU
-    a frame, and the console server's share of a core."""
+    """Frames drawn per second over 3 s of the fake daemon's 8 s sine at the console's 60 Hz
+    telemetry (six legs, errors, valves and the pose on screen), in a browser of its own.
+
+    Judged on what the page does, not on the machine: 30 frames/s or more in the animation
+    frames the browser runs for it, each costing at most FRAME_BUDGET_MS of renderer and GPU
+    CPU. On a starved machine the browser runs fewer animation frames than that (the renderer
+    gets 10-30 % of a core at load 12-25 on the 2-core VM); the page must then draw in 90 % of
+    those that had new rows (it draws up to 40 a second), and its cost a frame stays judged.
+    """
     daemon, url = fake_console
     daemon.telemetry_hz = None  # the console's 60 Hz subscription
-    page.goto(url)
-    wait_text(page, "#state", "READY")
-    daemon.state = "ENGAGED"
-    page.evaluate("send({cmd: 'play', motion: 'sine_50mm_0.25hz'})")
-    wait_text(page, "#motion", "playing sine_50mm_0.25hz")
-    page.wait_for_function("() => window.stewartConsole.rows > 60")
-    drawn = page.evaluate("[...window.stewartConsole.visible]")
-    assert {f"leg{n}" for n in range(1, 7)} | {"position", "orientation"} <= set(drawn), drawn
-    probe = "[window.stewartConsole.frames, window.stewartConsole.rows]"
-    (frames0, rows0), cpu0, server0 = page.evaluate(probe), browser_cpu_s(), console_cpu_s()
-    start = time.monotonic()
-    page.wait_for_timeout(4000)
-    (frames1, rows1), cpu1, server1 = page.evaluate(probe), browser_cpu_s(), console_cpu_s()
-    seconds = time.monotonic() - start
-    fps, rows_s = (frames1 - frames0) / seconds, (rows1 - rows0) / seconds
-    cpu_ms = 1e3 * (cpu1 - cpu0) / max(1, frames1 - frames0)
-    said = (f"{fps:.1f} frames/s drawn, {rows_s:.1f} rows/s received, {cpu_ms:.1f} ms renderer "
-            f"CPU a frame, console server {100 * (server1 - server0) / seconds:.1f} % of a core, "
-            f"load {os.getloadavg()[0]:.1f}")  # fmt: skip
-    print(f"console: {said}")
-    page.screenshot(path=artifact("console-playing.png", tmp_path))
+    # A browser of its own, in a thread of its own (Playwright's sync API allows one a thread,
+    # and the module's browser may be open): no other page of the module draws beside it.
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        n = pool.submit(_count_frames, daemon, url, artifact("console-playing.png", tmp_path))
+        n = n.result()
+    fps, chances_s, rows_s = (n[k] / n["seconds"] for k in ("frames", "chances", "rows"))
+    cost_ms = 1e3 * n["cpu_s"] / max(1, n["frames"])
+    wanted = min(FLOOR_FPS, 0.9 * min(chances_s, n["draw_hz"]))
+    said = (f"{fps:.1f} frames/s drawn in {chances_s:.1f} animation frames/s with new rows, "
+            f"{rows_s:.1f} rows/s received, {cost_ms:.2f} ms renderer + GPU CPU a frame (budget "
+            f"{FRAME_BUDGET_MS:g}), console server {100 * n['server_s'] / n['seconds']:.1f} % of "
+            f"a core, load {os.getloadavg()[0]:.1f}")  # fmt: skip
+    print(f"console: {said}; {'met' if fps >= FLOOR_FPS else 'starved: judged'} at {wanted:.1f}")
     assert daemon.motion is not None, "the sine ended before the count did"
-    assert fps >= 30.0, said
+    assert rows_s > 50.0, said
+    assert cost_ms <= FRAME_BUDGET_MS, said
+    assert fps >= wanted, said
+
+
+def _count_frames(daemon: FakeDaemon, url: str, screenshot: str) -> dict[str, float]:
+    """Frames, chances to draw and rows over FPS_WINDOW_S of the sine in a new browser, with
+    its renderer and GPU CPU (only this browser's) and the console server's."""
+    others = browser_pids()
+    with headless_browser() as own:
+        page = new_page(own)
+        page.goto(url)
+        wait_text(page, "#state", "READY")
+        daemon.state = "ENGAGED"
+        page.evaluate("send({cmd: 'play', motion: 'sine_50mm_0.25hz'})")
+        wait_text(page, "#motion", "playing sine_50mm_0.25hz")
+        page.wait_for_function("() => window.stewartConsole.rows > 60")
+        drawn = page.evaluate("[...window.stewartConsole.visible]")
+        assert {f"leg{n}" for n in range(1, 7)} | {"position", "orientation"} <= set(drawn), drawn
+        probe = "(v => [v.frames, v.chances, v.rows])(window.stewartConsole)"
+        before = [*page.evaluate(probe), browser_cpu_s(skip=others), console_cpu_s()]
+        start = time.monotonic()
+        page.wait_for_timeout(FPS_WINDOW_S * 1000)
+        after = [*page.evaluate(probe), browser_cpu_s(skip=others), console_cpu_s()]
+        seconds = time.monotonic() - start
+        draw_hz = page.evaluate("window.stewartConsole.drawHz")
+        page.screenshot(path=screenshot)
+    names = ("frames", "chances", "rows", "cpu_s", "server_s")
+    return {"seconds": seconds, "draw_hz": draw_hz,
+            **{k: b - a for k, a, b in zip(names, before, after, strict=True)}}  # fmt: skip
 
 
 def test_adaptive_parameters_that_arrive_get_a_chart_with_one_series_per_leg(

@@ -1,7 +1,8 @@
 // stewartd operator console: renders the daemon's status and telemetry; the charts are uPlot.
 "use strict";
 
-const WINDOW_S = 10;          // seconds of trace shown
+const WINDOW_S = 10;          // seconds of trace shown, at least
+const STEP_S = 2;             // the time axis moves on this far at a time (12 s span)
 const STALE_MS = 1000;        // no message for this long: "disconnected"
 const CHECK_MS = 200;         // how often that is checked
 const RETRY_MS = 500;         // WebSocket reconnect delay
@@ -16,7 +17,7 @@ const DRAW_HZ = 40;           // the charts are drawn up to 40 times a second (t
 const FRAME_MS = 1000 / DRAW_HZ;
 const PANELS_MS = 200;        // the side panels are refreshed at most 5 times a second
 const STROKES_MS = 100;       // the stroke bars 10 times a second (each frame: 2 ms of 10 a frame)
-const MAX_POINTS = 1200;      // points kept per series: 10 s at the 60 Hz telemetry, twice
+const MAX_POINTS = 1440;      // points kept per series: the 12 s span at 120 rows a second
 const POSE_AXES = ["x", "y", "z", "roll", "pitch", "yaw"];
 const EVENTS_SHOWN = 300;     // the daemon's log records listed (the server keeps as many)
 const EVENT_SKIP = new Set(["event", "level", "ts", "logger", "timestamp"]);
@@ -25,9 +26,10 @@ const view = {
   status: null, connected: false, daemonStarted: undefined, lastMessageMs: 0, rows: 0, charts: {},
   buffers: {}, adaptiveKeys: "", motionsLoaded: false, panelsMs: -Infinity,
   frames: 0, drawMs: 0, nextDrawMs: -Infinity, framePending: false, lastRow: null,
-  strokesMs: -Infinity,
+  strokesMs: -Infinity, x0: null, redraws: 0, segments: 0, animationFrames: 0, chances: 0,
   visible: new Set(), stale: new Set(), events: [], pending: null, gains: null, motions: [],
 };
+view.drawHz = DRAW_HZ;
 window.stewartConsole = view;   // read by the browser test
 
 const $ = (id) => document.getElementById(id);
@@ -590,6 +592,21 @@ function axisWidth(u, values) {
   return Math.max(50, 14 + 7.5 * longest);
 }
 
+// The charts' canvases are opaque (white under the plot): chromium without a GPU then
+// composites them without blending and skips what lies under them.
+function opaqueCanvases(make) {
+  const getContext = HTMLCanvasElement.prototype.getContext;
+  HTMLCanvasElement.prototype.getContext = function (type, attributes) {
+    return getContext.call(this, type, { ...attributes, alpha: false });
+  };
+  try { return make(); } finally { HTMLCanvasElement.prototype.getContext = getContext; }
+}
+
+function paintBackground(u) {
+  u.ctx.fillStyle = "#fff";
+  u.ctx.fillRect(0, 0, u.ctx.canvas.width, u.ctx.canvas.height);
+}
+
 function makeChart(spec) {
   const box = document.createElement("div");
   box.className = "chart";
@@ -603,18 +620,22 @@ function makeChart(spec) {
     scales.z = { range: valueRange };
     axes.push({ scale: "z", side: 1, grid: { show: false }, size: axisWidth });
   }
-  // Lines 1 px wide: chromium without a GPU strokes them 3-4 times faster than 1.5 px ones
-  // (ten charts redrawn: 7-13 ms against 22-45 ms at load 13), which is what lets it draw
-  // 30 frames a second on a busy machine.
+  // Lines 1 px wide: chromium without a GPU strokes them 3-4 times faster than 1.5 px ones.
+  // The time axis is a page of WINDOW_S + STEP_S seconds that moves on by STEP_S when the
+  // newest row reaches its right edge: between those moves each frame draws only the new
+  // rows' segments onto the chart (drawSegments), not the whole chart again.
   const options = {
     width: Math.max(320, box.clientWidth - 8), height: 170, scales, axes, legend: { live: false },
+    cursor: { points: { show: false }, drag: { x: false, y: false, setScale: false } },
     series: [{ label: "t, s" }, ...spec.series.map(([label, stroke, , scale]) => ({
       label, stroke, width: 1, scale: scale || "mm", points: { show: false },
     }))],
   };
+  scales.x.range = () => view.x0 == null ? [0, WINDOW_S + STEP_S] : [view.x0, view.x0 + WINDOW_S + STEP_S];
   const data = [[], ...spec.series.map(() => [])];
-  view.buffers[spec.id] = { spec, data };
-  view.charts[spec.id] = new uPlot(options, data, box);
+  view.buffers[spec.id] = { spec, data, drawn: 0, full: true };
+  options.hooks = { drawClear: [paintBackground] };
+  view.charts[spec.id] = opaqueCanvases(() => new uPlot(options, data, box));
   seen.observe(box);
 }
 
@@ -632,28 +653,81 @@ function ensureAdaptiveCharts(row) {
 }
 
 function onTelemetry(rows) {
+  const span = WINDOW_S + STEP_S;
   for (const row of rows) {
     ensureAdaptiveCharts(row);
-    for (const { spec, data } of Object.values(view.buffers)) {
-      const t = data[0];
-      if (t.length && row.t_s < t[t.length - 1]) data.forEach((column) => { column.length = 0; });
+    // a row before the page (another daemon, a restarted clock): the traces start again
+    const back = view.x0 != null && row.t_s < view.x0;
+    if (view.x0 == null || back || row.t_s > view.x0 + span) {
+      view.x0 = back || view.x0 == null ? row.t_s : row.t_s - WINDOW_S;
+      for (const buffer of Object.values(view.buffers)) buffer.full = true;
+    }
+    for (const buffer of Object.values(view.buffers)) {
+      const { spec, data } = buffer, t = data[0];
+      if (back) { data.forEach((column) => { column.length = 0; }); buffer.drawn = 0; }
       t.push(row.t_s);
       spec.series.forEach((s, i) => data[i + 1].push(s[2](row)));
     }
     view.rows += 1;
   }
   if (!rows.length) return;
-  const now = rows[rows.length - 1].t_s;
-  for (const { data } of Object.values(view.buffers)) {   // trim once per message, not per row
-    const t = data[0];
+  for (const buffer of Object.values(view.buffers)) {   // trim once per message, not per row
+    const { data } = buffer, t = data[0];
     let old = 0;
-    while (old < t.length && t[old] < now - WINDOW_S) old++;
+    while (old + 1 < t.length && t[old + 1] <= view.x0) old++;   // keep the one before the page
     old = Math.max(old, t.length - MAX_POINTS);
-    if (old > 0) data.forEach((column) => column.splice(0, old));
+    if (old > 0) {
+      data.forEach((column) => column.splice(0, old));
+      buffer.drawn = Math.max(0, buffer.drawn - old);
+    }
   }
   view.lastRow = rows[rows.length - 1];
   for (const id of Object.keys(view.charts)) view.stale.add(id);
   requestFrame();
+}
+
+// The segments from the last point drawn to the newest, stroked onto the chart's canvas as
+// uPlot would (its colours, 1 px, on the pixel grid, inside the plotting area). False when
+// a new point is outside the chart's scales: then the chart is drawn again, rescaled.
+function drawSegments(chart, buffer) {
+  const { data } = buffer, t = data[0], n = t.length;
+  const from = Math.max(0, buffer.drawn - 1);
+  if (n - from < 2) { buffer.drawn = n; return true; }
+  for (let i = 1; i < chart.series.length; i++) {
+    const scale = chart.scales[chart.series[i].scale], column = data[i];
+    for (let k = buffer.drawn; k < n; k++) {
+      const v = column[k];
+      if (v != null && Number.isFinite(v) && (v < scale.min || v > scale.max)) return false;
+    }
+  }
+  const ctx = chart.ctx, box = chart.bbox;
+  ctx.save();
+  ctx.beginPath();
+  ctx.rect(box.left, box.top, box.width, box.height);
+  ctx.clip();
+  ctx.lineWidth = chart.series[1].width * (chart.pxRatio ?? devicePixelRatio);
+  ctx.lineJoin = "round";
+  const offset = (ctx.lineWidth % 2) / 2;
+  const xs = [];
+  for (let k = from; k < n; k++) xs.push(Math.round(chart.valToPos(t[k], "x", true)) + offset);
+  for (let i = 1; i < chart.series.length; i++) {
+    const series = chart.series[i], column = data[i];
+    if (!series.show) continue;
+    ctx.beginPath();
+    let pen = false;
+    for (let k = from; k < n; k++) {
+      const v = column[k];
+      if (v == null || !Number.isFinite(v)) { pen = false; continue; }
+      const x = xs[k - from], y = Math.round(chart.valToPos(v, series.scale, true)) + offset;
+      if (pen) ctx.lineTo(x, y); else { ctx.moveTo(x, y); pen = true; }
+    }
+    ctx.strokeStyle = series._stroke ?? series.stroke(chart, i);
+    ctx.stroke();
+  }
+  ctx.restore();
+  buffer.drawn = n;
+  view.segments += 1;
+  return true;
 }
 
 // Drawn in the browser's animation frames, DRAW_HZ of them a second on average (telemetry
@@ -670,14 +744,22 @@ function requestFrame() {
 
 function frame(nowMs) {
   view.framePending = false;
+  view.animationFrames += 1;
   flushEvents();
+  // an animation frame with new rows for a chart on screen: a chance to draw (for the test)
+  if ([...view.stale].some((id) => view.visible.has(id))) view.chances += 1;
   if (nowMs < view.nextDrawMs) { requestFrame(); return; }
   const start = performance.now();
   let drawn = 0;
   for (const id of view.stale) {
     if (!view.visible.has(id)) continue;   // drawn when scrolled into view
-    const chart = view.charts[id];
-    chart.batch(() => chart.setData(view.buffers[id].data));
+    const chart = view.charts[id], buffer = view.buffers[id];
+    if (buffer.full || !drawSegments(chart, buffer)) {
+      chart.batch(() => chart.setData(buffer.data));
+      buffer.full = false;
+      buffer.drawn = buffer.data[0].length;
+      view.redraws += 1;
+    }
     view.stale.delete(id);
     drawn += 1;
   }
@@ -698,6 +780,7 @@ const seen = new IntersectionObserver((entries) => {
     const id = entry.target.id.replace(/^chart-/, "");
     if (entry.isIntersecting) view.visible.add(id);
     else view.visible.delete(id);
+    if (view.buffers[id]) { view.buffers[id].full = true; view.stale.add(id); }
   }
   requestFrame();
 });
