@@ -30,3 +30,16 @@ def metering_gains(
         p1, p2, ku / g(supply_pa - p1), ku * a2_m2 / a1_m2 / g(p2 - tank_pa),
         ku / g(supply_pa - p2), ku * a1_m2 / a2_m2 / g(p1 - tank_pa),
     )  # fmt: skip
+
+
+def null_leak_coefficients(
+    p1_null_pa: float, p2_null_pa: float, supply_pa: float, tank_pa: float, leak_m3_s: float
+) -> tuple[float, float, float, float]:
+    """(c_PA, c_AT, c_PB, c_BT), m³/(s·Pa): the spool's null leakage ``leak_m3_s`` (both ports
+    together, at the null pressures) as four laminar paths, half through each port's two edges,
+    each c·Δp: a chamber then gets q0 − c·P with q0 = c_P·Ps + c_T·Pt, c = c_P + c_T."""
+    leak = 0.5 * leak_m3_s
+    return (
+        leak / (supply_pa - p1_null_pa), leak / (p1_null_pa - tank_pa),
+        leak / (supply_pa - p2_null_pa), leak / (p2_null_pa - tank_pa),
+    )  # fmt: skip

@@ -12,7 +12,10 @@ has them, else the paper's: 1200 kg, Table 1, 7 MPa):
    law, calibrated as the nonlinear model is: :func:`hal.metering.metering_gains`) pass A1·|v| and
    A2·|v|, which with F fixes P1, P2 and the spool opening s. Extending, with
    X = A1³/K_PA² + A2³/K_BT²: (v/s)²·X = A1·Ps − F, P1 = Ps − (A1·v/(K_PA·s))²,
-   P2 = (A2·v/(K_BT·s))²; retracting, mirrored (X = A1³/K_AT² + A2³/K_PB², F + A2·Ps).
+   P2 = (A2·v/(K_BT·s))²; retracting, mirrored (X = A1³/K_AT² + A2³/K_PB², F + A2·Ps). The
+   opening judged against the valve's limit is that closed form refined to the simulated
+   valve's own flow law and leakages (:func:`valve_opening_v`: within 0.5 % of the opening the
+   simulated leg takes, where the pure square root was 2–7 % short under load).
 3. **Limits.** The valve opening within ``valves.limit_v``; the force within what supply
    pressure gives (F < Ps·A1 extending, F > −Ps·A2 retracting: beyond, no opening moves the
    leg that way); every chamber pressure within [0, relief] (above: the relief opens and the
@@ -34,7 +37,7 @@ from typing import Any, Literal
 import numpy as np
 
 from hal.kinematics import Kinematics
-from hal.metering import metering_gains
+from hal.metering import metering_gains, null_leak_coefficients
 
 LoadKind = Literal["valve", "supply", "relief", "cavitation"]
 _REST_M_S = 1e-3
@@ -59,6 +62,9 @@ class LoadModel:
     coulomb_friction_n: float = 0.0
     coulomb_velocity_m_s: float = 1e-3
     valve_limit_v: float = 10.0
+    internal_leakage_m3_per_pa_s: float = 0.0
+    external_leakage_m3_per_pa_s: float = 0.0
+    valve_null_leakage_m3_s: float = 0.0
 
     @classmethod
     def of(cls, config: Any) -> LoadModel:
@@ -80,6 +86,9 @@ class LoadModel:
             damping_n_s_per_m=cyl.damping_n_s_per_m, coulomb_friction_n=float(fc),
             coulomb_velocity_m_s=cyl.coulomb_velocity_m_s,
             valve_limit_v=min(limit, cyl.input_limit_v),
+            internal_leakage_m3_per_pa_s=hyd.internal_leakage_m3_per_pa_s,
+            external_leakage_m3_per_pa_s=hyd.external_leakage_m3_per_pa_s,
+            valve_null_leakage_m3_s=hyd.valve_null_leakage_m3_s,
         )  # fmt: skip
 
 
@@ -370,8 +379,7 @@ class LoadTally:
         x = np.where(ext, x_ext, x_ret)
         with np.errstate(invalid="ignore", divide="ignore"):
             # beyond what supply pressure gives (drive ≤ 0) no opening suffices: "supply"
-            opening = np.where(ext | ret, np.abs(v) * np.sqrt(x / drive), 0.0)
-            opening = np.where(drive > 0.0, opening, np.nan)
+            opening = valve_opening_v(m, v, force)
             # chamber pressures: (A·v/(K·s))² = A²·drive/(K²·X)
             q1 = a1**2 * drive / x
             q2 = a2**2 * drive / x
@@ -461,6 +469,57 @@ class LoadTally:
             if not np.all(np.isnan(self._peak_opening)) else float("nan"),
             force_share=self._force_share,
         )  # fmt: skip
+
+
+METERING_ITERATIONS = 4
+"""Fixed-point passes of :func:`valve_opening_v` (each the closed form with the edges' laminar
+share at the pressures of the pass before)."""
+
+
+def valve_opening_v(m: LoadModel, v: np.ndarray, force: np.ndarray) -> np.ndarray:
+    """The spool opening (V, ≥ 0; 0 at rest, |v| < 1 mm/s; NaN beyond what supply pressure
+    gives) that moves each leg at ``v`` (m/s) against ``force`` (N, A1·P1 − A2·P2) through the
+    simulated valve's own edges. The closed form of the module docstring (flow K·s·√Δp, no
+    leakage), refined by :data:`METERING_ITERATIONS` passes of the same closed form with each
+    edge's K scaled by √(Δp/(Δp + p_tr)) (the plant's flow is K·s·Δp/√(|Δp| + p_tr),
+    :func:`hal.metering.metering_gains`) and with the flows that the valve must add for the
+    spool's null leakage and the piston and rod seals (:mod:`hal.sim.hydraulics`' chamber
+    equations at steady speed, at the closed form's pressures). Under load the pure square root
+    overstates an edge's flow: at 2.6 kN extending, 10 V moves the simulated leg at 0.0947 m/s,
+    where the closed form alone said 0.0975."""
+    v, force = np.asarray(v, dtype=float), np.asarray(force, dtype=float)
+    ext, ret = v > _REST_M_S, v < -_REST_M_S
+    a1, a2, ps, pt, ptr = m.a1_m2, m.a2_m2, m.supply_pa, m.tank_pa, m.laminar_pa
+    p1n, p2n, k_pa, k_bt, k_pb, k_at = metering_gains(a1, a2, m.ku_m3_per_v_s, ps, pt, ptr)
+    c_pa, c_at, c_pb, c_bt = null_leak_coefficients(p1n, p2n, ps, pt, m.valve_null_leakage_m3_s)
+    qa0, ca = c_pa * ps + c_at * pt, c_pa + c_at + m.external_leakage_m3_per_pa_s
+    qb0, cb = c_pb * ps + c_bt * pt, c_pb + c_bt + m.external_leakage_m3_per_pa_s
+    ci, speed = m.internal_leakage_m3_per_pa_s, np.abs(v)
+    drive = np.where(ext, a1 * ps - a2 * pt - force, force + a2 * ps - a1 * pt)
+    tiny = 1.0  # Pa: an edge's Δp is never taken below it (drive > 0 keeps Δp > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = np.where(ext, a1**3 / k_pa**2 + a2**3 / k_bt**2, a1**3 / k_at**2 + a2**3 / k_pb**2)
+        s = speed * np.sqrt(x / drive)
+        # the pressures of the pure square root at this opening, the first pass's
+        p1 = np.where(ext, ps - (a1 * speed / (k_pa * s)) ** 2, pt + (a1 * speed / (k_at * s)) ** 2)
+        p2 = np.where(ext, pt + (a2 * speed / (k_bt * s)) ** 2, ps - (a2 * speed / (k_pb * s)) ** 2)
+        # the leakages at those pressures, held (fed back, they make the passes diverge at
+        # creep speed, where they are as large as the flow the motion takes)
+        qi = ci * (p1 - p2)
+        q_a = np.where(ext, a1 * speed - qa0 + ca * p1 + qi, a1 * speed + qa0 - ca * p1 - qi)
+        q_b = np.where(ext, a2 * speed + qb0 - cb * p2 + qi, a2 * speed - qb0 + cb * p2 - qi)
+        q_a, q_b = np.maximum(q_a, 0.0), np.maximum(q_b, 0.0)
+        for _ in range(METERING_ITERATIONS):
+            dp_a = np.maximum(np.where(ext, ps - p1, p1 - pt), tiny)
+            dp_b = np.maximum(np.where(ext, p2 - pt, ps - p2), tiny)
+            k_a = np.where(ext, k_pa, k_at) * np.sqrt(dp_a / (dp_a + ptr))
+            k_b = np.where(ext, k_bt, k_pb) * np.sqrt(dp_b / (dp_b + ptr))
+            s = np.sqrt((a1 * (q_a / k_a) ** 2 + a2 * (q_b / k_b) ** 2) / drive)
+            ks_a = k_a * np.where(s > 0.0, s, np.inf)  # the leakages alone move it: s = 0
+            ks_b = k_b * np.where(s > 0.0, s, np.inf)
+            p1 = np.where(ext, ps - (q_a / ks_a) ** 2, pt + (q_a / ks_a) ** 2)
+            p2 = np.where(ext, pt + (q_b / ks_b) ** 2, ps - (q_b / ks_b) ** 2)
+    return np.where(ext | ret, np.where(drive > 0.0, s, np.nan), 0.0)
 
 
 def _pressures(

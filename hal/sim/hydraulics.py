@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from hal import native
-from hal.metering import metering_gains
+from hal.metering import metering_gains, null_leak_coefficients
 from hal.schema import N_CHANNELS, num
 from hal.sim.cylinder import CylinderParams, discretise
 
@@ -134,11 +134,10 @@ class Calibration:
         p1, p2, k_pa, k_bt, k_pb, k_at = metering_gains(
             a1, a2, cyl.ku_m3_per_v_s, ps, pt, hyd.laminar_pa
         )
-        leak = 0.5 * hyd.valve_null_leakage_m3_s
+        c_pa, c_at, c_pb, c_bt = null_leak_coefficients(p1, p2, ps, pt, hyd.valve_null_leakage_m3_s)
         return cls(
             p1_null_pa=p1, p2_null_pa=p2, k_pa=k_pa, k_bt=k_bt, k_pb=k_pb, k_at=k_at,
-            c_pa=leak / (ps - p1), c_at=leak / (p1 - pt), c_pb=leak / (ps - p2),
-            c_bt=leak / (p2 - pt),
+            c_pa=c_pa, c_at=c_at, c_pb=c_pb, c_bt=c_bt,
         )  # fmt: skip
 
 

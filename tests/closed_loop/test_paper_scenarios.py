@@ -122,7 +122,7 @@ def test_the_yaw_runs_at_the_largest_amplitude_check_motion_passes_to_a_tenth_of
     config = load(REALISTIC)
     assert paper.check_motion(config, paper._yaw_motion(config, deg, 10.0)).ok
     assert not paper.check_motion(config, paper._yaw_motion(config, deg + 0.1, 10.0)).ok
-    assert deg == pytest.approx(5.8) and why.startswith("5.9° refused: leg ")
+    assert deg == pytest.approx(5.6) and why.startswith("5.7° refused: leg ")
 
 
 def test_the_held_load_is_judged_on_its_peak_and_its_error_half_a_second_later() -> None:

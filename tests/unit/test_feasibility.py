@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 
 from controller.config.load import load
-from controller.rig.dynamics import LoadModel, check_load, leg_forces
+from controller.rig.dynamics import LoadModel, check_load, leg_forces, valve_opening_v
 from controller.rig.feasibility import SetpointCheck, check_motion, check_pose, check_trajectory
 from controller.rig.motions import make_motion
 from hal.kinematics import Kinematics
+from hal.sim.hydraulics import Hydraulics
 
 
 def test_home_pose_is_feasible(sim_config) -> None:
@@ -145,6 +146,24 @@ def test_the_load_check_names_the_valve_opening_a_fast_leg_needs_under_its_load(
     message = next(b for b in refused.load.breaches if b.kind == "valve").message()
     assert "V of valve opening, over the 10 V limit" in message
     assert "it would fit at ≤" in message
+
+
+@pytest.mark.parametrize(
+    ("command_v", "force_n"), [(10.0, 2590.0), (10.0, 9000.0), (-10.0, -2000.0), (5.0, 5000.0)]
+)
+def test_the_load_check_asks_the_valve_opening_the_simulated_leg_takes_at_that_speed_and_load(
+    command_v: float, force_n: float
+) -> None:
+    config = load("config/sim.yaml")
+    p, model = config.hal.params, LoadModel.of(config)
+    legs = Hydraulics(p.cylinder, p.hydraulics, 1e-3, config.stroke.hard_limit_m)
+    legs.reset([0.0] * 6, [force_n] * 6)
+    for _ in range(250):  # steady speed: the spool, the mass and the chambers settle
+        legs.step([command_v] * 6, [force_n] * 6)
+    v = legs.v_m_s[0]
+    cylinder_force = force_n + model.damping_n_s_per_m * v  # B·v is inside the cylinder model
+    opening = valve_opening_v(model, np.array([v]), np.array([cylinder_force]))
+    assert opening[0] == pytest.approx(abs(command_v), rel=5e-3)
 
 
 def test_unloaded_leg_speed_costs_the_papers_volts_per_metre_per_second() -> None:
