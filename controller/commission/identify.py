@@ -14,9 +14,10 @@ no loop, no rig: the same code judges a lockstep run and a real one. Every resul
   whose leg drags the platform through the leakage its lag makes ramps useless).
 - :func:`response`: a multisine's transfer function at its own frequencies (projection of
   whole periods, trends removed).
-- :func:`plant_fit`: K·e^(−jωτ)·S(jω)/(jω·(1 + jω/p)) fitted to the open-loop response, S
-  the valve's data-sheet second order: the lag τ, minus the zero-order hold's half period,
-  is the I/O delay.
+- :func:`plant_fit`: K·e^(−jωτ)·S(jω)/(jω·(1 + jω/p)·R(jω)) fitted to the open-loop
+  response, S the valve's data-sheet second order, R the hydraulic resonance's: R from the
+  magnitude, then the lag τ from the phase left over; τ minus the zero-order hold's half
+  period is the I/O delay.
 - :func:`bandwidth_hz`: where |T| falls below 1/√2 for good (log-log interpolation).
 """
 
@@ -33,12 +34,14 @@ __all__ = [
     "Estimate",
     "PlantFit",
     "VelocityLine",
+    "at_home",
     "bandwidth_hz",
     "hold_command",
     "plant_fit",
     "response",
     "speeds",
     "steady_speed",
+    "two_levels",
     "velocity_levels",
     "velocity_line",
 ]
@@ -240,6 +243,37 @@ def velocity_levels(u_v: Sequence[float], v: Sequence[Estimate], sign: float) ->
     )
 
 
+def two_levels(u_v: Sequence[Estimate], v: Sequence[Estimate], sign: float) -> VelocityLine:
+    """One direction's line v = gain·(u − sign·friction) through two points, each a mean
+    command ``u_v`` (relative to the hold command) and a speed ``v`` measured over the same
+    stretch of stroke: σ of the gain and the friction propagated from both points' σ."""
+    nan = Estimate(math.nan, math.nan)
+    (u1, u2), (v1, v2) = u_v, v
+    du, dv = u2.value - u1.value, v2.value - v1.value
+    if not (math.isfinite(du) and math.isfinite(dv)) or du == 0.0:
+        return VelocityLine(nan, nan, math.nan, math.nan, 2, np.array([u1.value, u2.value]),
+                            np.array([v1.value, v2.value]))  # fmt: skip
+    g = dv / du
+    sdu, sdv = math.hypot(u1.sigma, u2.sigma), math.hypot(v1.sigma, v2.sigma)
+    sg = abs(g) * math.hypot(sdv / dv if dv else math.inf, sdu / du)
+    f = sign * (u1.value - v1.value / g)
+    sf = math.hypot(u1.sigma, v1.sigma / abs(g), abs(v1.value) * sg / (g * g))
+    return VelocityLine(Estimate(g, sg), Estimate(f, sf), math.nan, math.nan, 2,
+                        np.array([u1.value, u2.value]), np.array([v1.value, v2.value]))  # fmt: skip
+
+
+def at_home(
+    t_s: np.ndarray, y_m: np.ndarray, u_v: np.ndarray, home_m: float, half_m: float
+) -> tuple[Estimate, Estimate] | None:
+    """(the mean command, the speed) over the samples within ``half_m`` of ``home_m`` of one
+    pass through it (the speed the least-squares slope, the command's σ from block means);
+    None if fewer than 50 samples are there."""
+    keep = np.abs(y_m - home_m) <= half_m
+    if keep.sum() < 50:
+        return None
+    return _blocks_mean(u_v[keep], 10), steady_speed(t_s[keep], y_m[keep], 0.0)
+
+
 def null_from_lines(extend: VelocityLine, retract: VelocityLine, area_ratio: float) -> Estimate:
     """The valve's null (V, relative to the ramps' start) from the two directions' command
     intercepts: seal friction costs the same flow Kc·Fc/Ap... each way, so its command is in
@@ -287,20 +321,28 @@ def response(
 @dataclass(frozen=True)
 class PlantFit:
     """The open loop, valve command to stroke: ``gain_m_v_s`` K, ``pole_rad_s`` p, the
-    lag ``lag_s`` τ, ``delay`` the I/O delay (τ − half a period, in periods), ``rms`` the
-    fit's residual (relative)."""
+    hydraulic resonance ``resonance_hz`` (its σ from the fit's cost profile) and its
+    ``damping`` ζ, the lag ``lag_s`` τ, ``delay`` the I/O delay (τ − half a period, in
+    periods), ``rms`` the fit's residual (relative)."""
 
     gain_m_v_s: float
     pole_rad_s: float
     lag_s: float
     delay: Estimate
     rms: float
+    resonance_hz: Estimate = Estimate(math.nan, math.nan)
+    damping: float = math.nan
 
 
 def _spool(w: np.ndarray, bandwidth_hz: float, damping: float) -> np.ndarray:
     wv = 2.0 * math.pi * bandwidth_hz
     s = 1j * w
     return wv * wv / (s * s + 2.0 * damping * wv * s + wv * wv)
+
+
+POLES_RAD_S = np.geomspace(3.0, 3000.0, 60)
+RESONANCES_HZ = np.geomspace(15.0, 150.0, 90)
+DAMPINGS = np.geomspace(0.03, 2.0, 40)
 
 
 def plant_fit(
@@ -311,33 +353,45 @@ def plant_fit(
     valve_bandwidth_hz: float,
     valve_damping: float,
 ) -> PlantFit:
-    """Fit K·e^(−jωτ)·S(jω)/(jω(1 + jω/p)) to ``h``: a grid over p, K and τ by weighted
-    least squares on log |h| and on the unwrapped phase for each p. The delay's σ comes from
-    the phase residual."""
+    """Fit K·e^(−jωτ)·S(jω)/(jω·(1 + jω/p)·(1 + 2ζ·jω/ω_h − ω²/ω_h²)) to ``h``, S the
+    valve's data-sheet second order: p, ω_h and ζ on a grid by weighted least squares on
+    log |h| alone (the magnitude of a minimum-phase model fixes its phase), then τ from the
+    phase left over (a delay changes the phase only: fitted together, the resonance's phase
+    and the delay trade against each other). σ of the delay from the phase residual, of
+    ω_h from the magnitude cost's profile (Δχ² = 1 at the residual's own variance)."""
     w = 2.0 * math.pi * np.asarray(freqs_hz, dtype=float)
-    weight = 1.0 / np.maximum(np.asarray(rel_err, dtype=float), 1e-4)
+    weight2 = 1.0 / np.maximum(np.asarray(rel_err, dtype=float), 1e-3) ** 2
     base = _spool(w, valve_bandwidth_hz, valve_damping) / (1j * w)
-    best = None
-    for p in np.geomspace(2.0, 5000.0, 400):
-        model = base / (1.0 + 1j * w / p)
-        ratio = h / model
-        logk = np.average(np.log(np.abs(ratio)), weights=weight**2)
-        phase = np.unwrap(np.angle(ratio))
-        phase -= 2.0 * math.pi * round(phase[0] / (2.0 * math.pi))
-        tau = -float(np.sum(weight**2 * w * phase) / np.sum(weight**2 * w * w))
-        mag_res = np.log(np.abs(ratio)) - logk
-        ph_res = phase + w * tau
-        cost = float(np.sum(weight**2 * (mag_res**2 + ph_res**2)))
-        if best is None or cost < best[0]:
-            best = (cost, p, math.exp(logk), tau, ph_res, mag_res)
-    _, p, k, tau, ph_res, mag_res = best
+    s = 1j * w[None, None, None, :]
+    p = POLES_RAD_S[:, None, None, None]
+    wh = 2.0 * math.pi * RESONANCES_HZ[None, :, None, None]
+    z = DAMPINGS[None, None, :, None]
+    model = base / ((1.0 + s / p) * (1.0 + 2.0 * z * s / wh + s * s / (wh * wh)))
+    logr = np.log(np.abs(h)) - np.log(np.abs(model))
+    logk = np.sum(logr * weight2, axis=-1, keepdims=True) / np.sum(weight2)
+    cost = np.sum(weight2 * (logr - logk) ** 2, axis=-1)
+    i = np.unravel_index(int(np.argmin(cost)), cost.shape)
+    ratio = h / model[i]
+    phase = np.unwrap(np.angle(ratio))
+    phase -= 2.0 * math.pi * round(float(phase[0]) / (2.0 * math.pi))
+    tau = -float(np.sum(weight2 * w * phase) / np.sum(weight2 * w * w))
+    ph_res = phase + w * tau
+    mag_res = logr[i] - logk[i][0]
     n = len(w)
-    dof = max(n - 3, 1)
-    s2 = float(np.sum(weight**2 * ph_res**2)) / dof
-    tau_sigma = math.sqrt(s2 / float(np.sum(weight**2 * w * w)))
+    dof = max(n - 5, 1)
+    s2 = float(np.sum(weight2 * ph_res**2)) / dof
+    tau_sigma = math.sqrt(s2 / float(np.sum(weight2 * w * w)))
     delay = Estimate((tau - 0.5 * period_s) / period_s, tau_sigma / period_s)
+    # ω_h's σ: the span of the resonances whose best cost is within Δχ² = 1 of the least
+    scale = max(float(cost[i]) / dof, 1e-12)
+    profile = cost.min(axis=(0, 2)) / scale
+    near = RESONANCES_HZ[profile <= profile.min() + 1.0]
+    fh = float(RESONANCES_HZ[i[1]])
+    sigma_fh = max(float(near.max() - near.min()) / 2.0, fh * (RESONANCES_HZ[1] / RESONANCES_HZ[0]
+                                                               - 1.0) / 2.0)  # fmt: skip
     rms = float(np.sqrt(np.mean(mag_res**2 + ph_res**2)))
-    return PlantFit(k, float(p), tau, delay, rms)
+    return PlantFit(math.exp(float(logk[i][0])), float(POLES_RAD_S[i[0]]), tau, delay, rms,
+                    Estimate(fh, sigma_fh), float(DAMPINGS[i[2]]))  # fmt: skip
 
 
 def bandwidth_hz(freqs_hz: Sequence[float], h: np.ndarray) -> float:

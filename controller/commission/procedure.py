@@ -10,12 +10,12 @@ turn while the others hold at home:
 2. ``null`` (all legs at once): holding still at true mid-stroke, the platform at its true
    home and so unloaded, the law adapting until it has converged: the mean command is the
    valve's null as the loop sees it;
-3. ``gain`` (open loop, each way): a probe (the command stepped from the hold command until
-   the leg moves: the breakaway), then two constant commands, each run from rest at the
-   same end of the window for the same time, their speeds from the stroke's least-squares
-   slope over the same late part of the run: velocity gain per direction (the null
-   removed: the commands are relative to the hold command) and the Coulomb friction as
-   the command intercept;
+3. ``gain`` (open loop, each way): four passes through home, each a constant command from
+   35 mm on one side to as far on the other (extending fast, retracting fast, extending
+   slow, retracting slow, at about :data:`GAIN_SPEEDS_M_S`), each measured over the 10 mm
+   either side of home (its speed, and the valve's mean command there, the pressure
+   feedback included): velocity gain per direction (the null removed: the commands are
+   relative to the hold command) and the Coulomb friction as the command intercept;
 4. ``delay``: a multisine of valve command on top of a steady extension (open loop, so the
    leg never stops and its friction is constant): the open loop's response, fitted with the
    valve's data-sheet dynamics: the I/O delay, the flow lag's pole;
@@ -69,10 +69,10 @@ class Plan:
     @staticmethod
     def of(quick: bool) -> Plan:
         if quick:
-            return Plan(5.0, 20.0, 0.5, (4, 8, 14, 20, 28, 38, 50), 0.3, 1.0,
-                        (1, 2, 3, 5, 8, 12, 18, 27, 40))  # fmt: skip
-        return Plan(8.0, 8.0, 1.0, (3, 6, 10, 15, 21, 28, 36, 45, 55), 0.8, 2.0,
-                    (0.5, 1, 1.5, 2.5, 4, 6, 9, 13, 19, 27, 40))  # fmt: skip
+            return Plan(5.0, 20.0, 0.5, (4, 8, 14, 20, 28, 38, 50, 64, 80), 0.3, 1.0,
+                        (1, 2, 3, 5, 8, 12, 18, 27, 40, 52, 64))  # fmt: skip
+        return Plan(8.0, 8.0, 1.0, (3, 6, 10, 15, 21, 28, 36, 45, 55, 64, 75, 90), 0.8, 2.0,
+                    (0.5, 1, 1.5, 2.5, 4, 6, 9, 13, 19, 27, 40, 52, 64))  # fmt: skip
 
 
 @dataclass
@@ -149,10 +149,7 @@ def commission(
     for res in results:
         n, centre, home = res.leg, res.hold_v.value, res.home_m
         if "gain" in tests:
-            res.extend, res.retract = (
-                _gain(session, res, config, plan, centre, sign) for sign in (1.0, -1.0)
-            )
-            session.move(n, home, settle_s=0.1)
+            res.extend, res.retract = _gain(session, res, config, centre)
         if "delay" in tests and res.extend is not None and math.isfinite(res.extend.gain.value):
             _delay(session, res, config, plan, centre, v_top, home)
         if "bandwidth" in tests:
@@ -176,170 +173,88 @@ def _null_hold(session, plan: Plan, legs: Sequence[int]) -> np.ndarray:
     return rows[-1]
 
 
-START_MARGIN_M = 0.013
-"""Open-loop levels start this far inside the window: the supervisor's guard-zone taper
-(limit_v over :data:`~excite.GUARD_M`, 400 V/m) cuts a few volts ~10 mm from its end."""
+GAIN_SPEEDS_M_S = (0.009, 0.005)
+"""The gain test's two speeds each way, fast first (the truth's, truth.TRUTH_SPEEDS_M_S)."""
+GAIN_LEAD_M, GAIN_FIT_M = 0.035, 0.010
+"""Each pass runs from ``GAIN_LEAD_M`` on one side of home to as far on the other; its speed
+and command are measured over the ``GAIN_FIT_M`` either side of home (the load the platform
+puts on the leg changes along the stroke: the truth's is at home)."""
 VELOCITY_SEED_M_V_S = (0.0107, 0.021)
-PROBE_STEP_V, PROBE_DWELL_S, PROBE_SPEED_M_S = 0.1, 0.3, 0.003
-PROBE_FROM = 0.25
-"""The probe starts at this share of the law's friction seed (1.5 × the nominal friction's
-command): below any leg's with friction ×0.5 and valve gain ×1.3."""
-BREAKAWAY_M_S = 0.0005
-LEVEL_SPEED_M_S = (0.0045, 0.009)
-"""The levels' speeds: above the friction's smoothing (tanh(4) = 0.9993), within the window."""
-LEVEL_RETRIES = 2
-LEVEL_FIRST_M_S = (0.0065, 0.0099, 0.0085)
-"""The first level is the fast one: accepted within these speeds, else run again aiming at
-the third (the second level is at ``LEVEL_SPEED_M_S[0]``)."""
-BRAKE_V, BRAKE_S = 2.0, 1.0
-"""After a level the command is this much the other way (relative to the hold command)
-until the leg stops: a leg handed to the law at 9 mm/s with a 3 s lag overshoots by
-over the tracking limit."""
-LEVEL_FROM = 0.6
-"""Each level's speed is fitted over the last 40 % of its run (the same for every level)."""
+BRAKE_V, BRAKE_MARGIN_M = 2.0, 0.003
+"""After an open-loop pass the command is this much the other way (relative to the hold
+command) until the leg stops; the law then holds it."""
 
 
-def _probe_stop(sign: float):
-    """Stop a probe once the leg moved ``PROBE_SPEED_M_S`` over a whole dwell."""
-    state = [0.0, -1.0]
-
-    def stop(t_s: float, y_m: float, speed_m_s: float) -> bool:
-        k = float(int(t_s / PROBE_DWELL_S))
-        if k == state[1]:
-            return False
-        moved = sign * (y_m - state[0])
-        state[0], state[1] = y_m, k
-        return k >= 2.0 and moved >= PROBE_SPEED_M_S * PROBE_DWELL_S
-
-    return stop
-
-
-def _gain(session, res: LegResult, config: RigConfig, plan: Plan, centre: float, sign: float):
-    """One direction's velocity line from two constant commands, each run from rest at the
-    same end of the window for the same time (see :func:`~identify.velocity_levels`): a
-    probe first (the command stepped until the leg moves), then the levels chosen from it
-    and the law's velocity seed."""
-    n, c, h = res.leg, config.commission, config.loop.period_s
-    reach = c.stroke_window_m - START_MARGIN_M
-    start = -sign * reach
-    limit = c.valve_limit_v - abs(centre) - 0.3
-    direction = "extend" if sign > 0 else "retract"
-    _travel(session, n, start, centre, limit, c.speed_max_m_s)
-    first = PROBE_FROM * _friction_seed(config, n, sign)
-    probe = Test("gain probe", n, OPEN, (limit - first) / PROBE_STEP_V * PROBE_DWELL_S + 1.0,
-                 lambda t: sign * min(first + PROBE_STEP_V * (1.0 + int(t / PROBE_DWELL_S)),
-                                      limit),
-                 stop=_probe_stop(sign), centre_v=centre)  # fmt: skip
-    rows, why = session.run(probe)
-    _, y, u = _leg_rows(rows, n)
-    if why != "stop":
-        res.notes.append(f"gain ({direction}): the leg did not move up to {limit:.2f} V")
-        return None
-    dwell = round(PROBE_DWELL_S / h)
-    breakaway = math.nan
-    for k in range(dwell, len(y), dwell):
-        if sign * (y[k] - y[k - dwell]) >= BREAKAWAY_M_S * PROBE_DWELL_S:
-            breakaway = float(abs(u[k - 1] - centre))
-            break
-    seed = _velocity_seed(config, n, sign)
-    duration = plan.gain_extend_s if sign > 0 else plan.gain_retract_s
-    lo = LEVEL_SPEED_M_S[0]
-
-    def level(u_rel: float, from_m: float = start):
-        _travel(session, n, from_m, centre, limit, c.speed_max_m_s)
-        signal, stop, watch, braked = _level(sign * u_rel, duration, sign, reach)
-        rows, _ = session.run(Test("gain", n, OPEN, duration + BRAKE_S, signal, stop=stop,
-                                   centre_v=centre, turn=watch))  # fmt: skip
-        t, y, _ = _leg_rows(rows, n)
-        span = min(duration, braked[0] if braked[0] >= 0.0 else t[-1] - t[0])
-        keep = t - t[0] <= span
-        t, y = t[keep], y[keep] * res.scale
-        return u_rel, (t, y, span), sign * idf.steady_speed(t, y, LEVEL_FROM * span).value
-
-    u1, run1, v1 = level(min(abs(u[-1] - centre), limit))
-    for _ in range(LEVEL_RETRIES):  # the probe sees the lagged speed: bring level 1 inside
-        if LEVEL_FIRST_M_S[0] <= v1 <= LEVEL_FIRST_M_S[1] or not math.isfinite(v1):
-            break
-        u1, run1, v1 = level(min(max(u1 + (LEVEL_FIRST_M_S[2] - v1) / seed, 0.0), limit))
-    # the slower level starts further in, so that both runs' fitted stretches (the same
-    # elapsed time) are centred on the same stroke: the load the platform puts on the leg
-    # changes along it (the weight's share, nonlinear hydraulics: +8 % retracting without)
-    shift = sign * (0.5 * (1.0 + LEVEL_FROM)) * run1[2] * max(0.0, v1 - lo)
-    start2 = max(-reach, min(reach, start + shift))
-    u2, run2, _ = level(min(max(u1 + (lo - v1) / seed, 0.0), limit), start2)
-    levels, runs = [u1, u2], [run1, run2]
-    common = min(r[2] for r in runs)
-    speeds = [idf.steady_speed(t[t - t[0] <= common], y[t - t[0] <= common],
-                               LEVEL_FROM * common) for t, y, _ in runs]  # fmt: skip
-    if common < 0.95 * duration:
-        res.notes.append(f"gain ({direction}): a level reached the window after {common:.1f} s"
-                         f" of {duration:g}")  # fmt: skip
-    line = idf.velocity_levels([sign * x for x in levels], speeds, sign)
-    return idf.VelocityLine(line.gain, line.friction_v, breakaway, line.nonlinearity,
-                            line.samples, line.u_v, line.v_m_s, line.lag_s)  # fmt: skip
+def _gain(session, res: LegResult, config: RigConfig, centre: float):
+    """Both directions' velocity lines from open-loop passes through home at about the two
+    :data:`GAIN_SPEEDS_M_S`: a constant command each (the first from the rig file's seed,
+    the retracting from the extending gain and the file's ratio of the seeds, each second
+    corrected from its first), its speed and the valve's mean command (the pressure
+    feedback included) over the stretch about home. In closed loop at these speeds a leg
+    retracting rode a ~36 Hz oscillation of the pressure feedback (its mean command 2-8 %
+    off), and a leg extending drove a held leg into an OSCILLATION fault (rig seed 1)."""
+    n, home = res.leg, res.home_m
+    lo, hi = home - GAIN_LEAD_M, home + GAIN_LEAD_M
+    limit = config.commission.valve_limit_v - abs(centre) - 0.3
+    points: dict[float, list] = {1.0: [], -1.0: []}
+    ratio = _velocity_seed(config, n, -1.0) / _velocity_seed(config, n, 1.0)
+    g = {1.0: _velocity_seed(config, n, 1.0), -1.0: _velocity_seed(config, n, -1.0)}
+    session.move(n, lo, settle_s=0.1)
+    for v in GAIN_SPEEDS_M_S:
+        for sign, start, end in ((1.0, lo, hi), (-1.0, hi, lo)):
+            if abs(float(session.loop.y[n]) - start) > BRAKE_MARGIN_M:
+                session.move(n, start, settle_s=0.1)
+            u_rel = min(v / g[sign], limit)
+            rows, _ = session.run(_open_pass(n, sign * u_rel, end, centre,
+                                             4.0 * GAIN_LEAD_M / v))  # fmt: skip
+            point = _pass(rows, n, res, home, centre)
+            points[sign].append(point)
+            if _slope_guess(point):
+                g[sign] = _slope_guess(point)
+                if sign > 0 and len(points[-1.0]) == 0:
+                    g[-1.0] = g[1.0] * ratio
+    session.move(n, home, settle_s=0.1)
+    lines = []
+    for sign, name in ((1.0, "extend"), (-1.0, "retract")):
+        fast, slow = points[sign]
+        if fast is None or slow is None:
+            res.notes.append(f"gain ({name}): a pass did not reach home")
+            lines.append(None)
+            continue
+        lines.append(idf.two_levels([slow[0], fast[0]], [slow[1], fast[1]], sign))
+    return lines[0], lines[1]
 
 
-def _level(value_v: float, duration_s: float, sign: float, reach_m: float):
-    """A constant command for ``duration_s`` or until the leg is ``reach_m`` out, then the
-    brake (:data:`BRAKE_V` the other way) until the leg stops (the law then holds it);
-    returns (the test's signal, stop and turn, and a list whose item is when it braked)."""
-    brake = -sign * BRAKE_V
-    braked = [-1.0]
+def _slope_guess(point) -> float:
+    """|v / u| of one pass (0 if it has none): the friction costs ~no command."""
+    if point is None or not point[0].value:
+        return 0.0
+    return abs(point[1].value / point[0].value)
+
+
+def _pass(rows: np.ndarray, leg: int, res: LegResult, home: float, centre: float):
+    t, y, u = _leg_rows(rows, leg)
+    return idf.at_home(t, y * res.scale, u - centre, home * res.scale, GAIN_FIT_M * res.scale)
+
+
+def _open_pass(leg: int, u_rel: float, end_m: float, centre: float, duration_s: float) -> Test:
+    """A constant command ``u_rel`` (relative to the hold command) until the leg is past
+    ``end_m``, then :data:`BRAKE_V` the other way until it stops."""
+    sign = 1.0 if u_rel > 0 else -1.0
+    braked = [False]
 
     def watch(t_s: float, y_m: float, speed_m_s: float) -> bool:
-        if braked[0] < 0.0 and (t_s >= duration_s or sign * y_m >= reach_m):
-            braked[0] = t_s
+        if sign * (y_m - end_m) >= 0.0:
+            braked[0] = True
         return False
 
     def signal(t_s: float) -> float:
-        return value_v if braked[0] < 0.0 else brake
+        return -sign * BRAKE_V if braked[0] else u_rel
 
     def stop(t_s: float, y_m: float, speed_m_s: float) -> bool:
-        return braked[0] >= 0.0 and sign * speed_m_s <= 0.0
+        return braked[0] and sign * speed_m_s <= 0.0
 
-    return signal, stop, watch, braked
-
-
-TRAVEL_V, TRAVEL_MIN_M, BRAKE_LEAD_S, BRAKE_MARGIN_M = 3.5, 0.015, 0.5, 0.005
-"""Between the gain test's runs the leg travels back open loop at :data:`TRAVEL_V` from the
-hold command and brakes (:data:`BRAKE_V`) when the distance left is what ``BRAKE_LEAD_S`` at
-its speed and ``BRAKE_MARGIN_M`` cover; the law then moves it the last millimetres. A move
-under the law at the commissioning speed takes 13 s for the 130 mm."""
-
-
-def _travel(
-    session, leg: int, target_m: float, centre: float, limit_v: float, speed_max_m_s: float
-) -> None:
-    """Take ``leg`` to ``target_m`` quickly (see :data:`TRAVEL_V`); it brakes early rather than
-    pass ``speed_max_m_s``."""
-    y0 = float(session.loop.y[leg])
-    window = session.channels.window_m
-    if abs(y0) > window - BRAKE_MARGIN_M:  # at the window's end (a test stopped there)
-        session.move(leg, math.copysign(window - 2.0 * BRAKE_MARGIN_M, y0), settle_s=0.0)
-    d = target_m - float(session.loop.y[leg])
-    if abs(d) > TRAVEL_MIN_M:
-        sign = 1.0 if d > 0 else -1.0
-        drive, brake = sign * min(TRAVEL_V, limit_v), -sign * BRAKE_V
-        state = [0.0]
-
-        def watch(t_s: float, y_m: float, speed_m_s: float) -> bool:
-            left = sign * (target_m - y_m)
-            v = sign * speed_m_s
-            if state[0] == 0.0 and (left <= v * BRAKE_LEAD_S + BRAKE_MARGIN_M
-                                    or v > speed_max_m_s):  # fmt: skip
-                state[0] = 1.0
-            return False
-
-        def signal(t_s: float) -> float:
-            return brake if state[0] else drive
-
-        def stop(t_s: float, y_m: float, speed_m_s: float) -> bool:
-            stuck = t_s > 3.0 and abs(speed_m_s) < 0.001 and not state[0]
-            return stuck or (state[0] == 1.0 and sign * speed_m_s <= 0.0)
-
-        session.run(Test("travel", leg, OPEN, 30.0, signal, stop=stop, centre_v=centre,
-                         turn=watch))  # fmt: skip
-    session.move(leg, target_m, settle_s=0.2)
+    return Test("gain", leg, OPEN, duration_s, signal, stop=stop, centre_v=centre, turn=watch)
 
 
 def _friction_seed(config: RigConfig, leg: int, sign: float) -> float:
@@ -421,18 +336,25 @@ def _delay(
     res.plant = idf.plant_fit(freqs, hf, rel, h, c.valve_bandwidth_hz, c.valve_damping)
 
 
+BANDWIDTH_AMP_M = 0.1e-3
+"""The bandwidth test's multisine: this over √f (m) at each frequency f (Hz). The law's
+margin watch (``margin_amplitude_v``, 2 V) must not see it as a limit cycle: at 0.3 mm/√f
+the command swung ±3.2-3.5 V and the watch cut legs 1-3's feedback to 0.40-0.48 for good
+(rig seed 1), which later left held legs ringing at ~36 Hz; at 0.12 mm/√f ±1.7-1.8 V."""
+
+
 def _bandwidth(session, res: LegResult, config: RigConfig, plan: Plan, gf: float, of: float):
     n, h = res.leg, config.loop.period_s
     freqs = plan.bandwidth_freqs_hz
-    amps = [min(0.3e-3 / math.sqrt(f), 0.5e-3) for f in freqs]
+    amps = [min(BANDWIDTH_AMP_M / math.sqrt(f), 0.5e-3) for f in freqs]
     fade = 0.2
     excite = multisine(amps, freqs, fade)
     home = res.home_m
     test = Test("bandwidth", n, CLOSED, fade + 0.1 + plan.bandwidth_window_s,
                 lambda t: home + excite(t))  # fmt: skip
-    session.channels.adapt = True  # the closed loop as the rig runs it
+    # the law frozen, as in every test: adapting through the multisine moved rig seed 1's
+    # law until later legs' open-loop retracting passes rode a ~36 Hz, 1.2 V ripple
     rows, _ = session.run(test)
-    session.channels.adapt = False
     session.move(n, home, settle_s=0.05)
     first = round((fade + 0.1) / h)
     last = first + round(plan.bandwidth_window_s / h)

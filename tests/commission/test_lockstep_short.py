@@ -15,8 +15,8 @@ from controller.config.load import derive, load
 from controller.ipc.protocol import LoopState
 from tests.conftest import SIM_YAML as _DEFAULT
 
-# The rig the commissioning floors were measured on (issue 31): the upright linear rig; on the
-# docking rig's closed chambers the null test is 0.08 V off (floor 0.02 V): not yet ported.
+# The sensor, gain and bandwidth tests run on the docking rig (config/sim.yaml, where the
+# floors are judged); the null test here on the upright linear rig (its short form).
 SIM_YAML = _DEFAULT.with_name("sim-upright.yaml")
 
 SEED = 3  # leg 4's sensor is 2 % off in gain, leg 1's 0.5 mm in offset; nulls -0.29…+0.30 V
@@ -25,11 +25,12 @@ SEED = 3  # leg 4's sensor is 2 % off in gain, leg 1's 0.5 mm in offset; nulls -
 @pytest.fixture(scope="module")
 def sensor_run():
     short = {"commission": {"confirm_positions_m": [-0.010, 0.010]}}  # half the moves
-    config = perturbed(derive(load(SIM_YAML), short), SEED)
+    config = perturbed(derive(load(_DEFAULT), short), SEED)  # the docking rig
     with LockstepSession(config) as session:
         result = commission(session, config, (0, 3), ("sensor", "bandwidth"), quick=True)
         state = session.loop.state
-    return config, result, state
+        scale = list(session.channels.inner.feedback_scale)
+    return config, result, state, scale
 
 
 @pytest.fixture(scope="module")
@@ -44,33 +45,34 @@ def null_run():
 
 @pytest.fixture(scope="module")
 def gain_run():
-    """The gain test on leg 4 (valve gain ×1.02, friction 92 N, null -0.16 V): its levels
-    are relative to the null hold's command, so the null test runs first (exact sensors)."""
-    config = perturbed(load(SIM_YAML), SEED, sensors=False)
+    """The gain test on the docking rig's leg 4 (valve gain ×1.02, friction 92 N, null
+    -0.16 V): its passes are relative to the null hold's command, so the null test runs
+    first (exact sensors)."""
+    config = perturbed(load(_DEFAULT), SEED, sensors=False)
     with LockstepSession(config) as session:
         result = commission(session, config, (3,), ("null", "gain"), quick=True)
     return config, result
 
 
-def test_the_velocity_gain_meets_its_floor_each_way_from_steady_levels(gain_run):
+def test_the_velocity_gain_meets_its_floor_each_way_from_two_passes_through_home(gain_run):
     config, result = gain_run
     rows = [r for r in judge(result, truth(config)) if r.name.startswith("gain")]
     assert [r.name for r in rows] == ["gain_extend", "gain_retract"]
-    assert all(r.met for r in rows), rows
+    assert all(abs(r.error) <= r.floor / 3 for r in rows), rows  # 0.3 % on the rigs measured
     leg = result.legs[0]
-    assert all(line.samples == 2 and min(abs(line.v_m_s)) >= 0.0035
+    assert all(line.samples == 2 and 0.003 <= min(abs(line.v_m_s)) < 0.007 < max(abs(line.v_m_s))
                for line in (leg.extend, leg.retract))  # fmt: skip
 
 
 def test_the_perturbed_rig_has_the_sensor_errors_the_test_is_for(sensor_run):
-    config, _, _ = sensor_run
+    config, *_ = sensor_run
     t = truth(config)
     assert t[3].sensor_gain_m_per_v == pytest.approx(0.028 * 0.98)
     assert t[0].sensor_offset_m == pytest.approx(-0.1405)
 
 
 def test_sensor_gain_and_offset_meet_their_floors_from_two_confirmed_strokes(sensor_run):
-    config, result, _ = sensor_run
+    config, result, *_ = sensor_run
     rows = [r for r in judge(result, truth(config)) if r.name.startswith("sensor")]
     assert [r.name for r in rows] == ["sensor_gain", "sensor_offset_m"] * 2
     assert all(r.met for r in rows), rows
@@ -79,9 +81,9 @@ def test_sensor_gain_and_offset_meet_their_floors_from_two_confirmed_strokes(sen
 
 
 def test_the_closed_loop_bandwidth_meets_its_floor_against_the_true_stroke(sensor_run):
-    config, result, _ = sensor_run
+    config, result, *_ = sensor_run
     rows = [r for r in judge(result, truth(config)) if r.name == "bandwidth"]
-    assert len(rows) == 2 and all(1.0 < r.truth < 20.0 for r in rows), rows
+    assert len(rows) == 2 and all(20.0 < r.truth < 60.0 for r in rows), rows
     assert all(r.met for r in rows), rows
 
 
@@ -95,6 +97,11 @@ def test_the_valve_nulls_meet_their_floor_where_the_rig_file_is_far_off(null_run
 
 def test_the_loop_stays_engaged_and_unfaulted_through_the_tests(sensor_run):
     assert sensor_run[2] == LoopState.ENGAGED
+
+
+def test_the_bandwidth_multisine_does_not_trip_the_laws_margin_watch(sensor_run):
+    # at 0.3 mm/sqrt(f) the watch took it for a limit cycle and cut the feedback for good
+    assert sensor_run[3] == [1.0] * 6
 
 
 def test_a_leg_number_out_of_range_is_a_usage_error(capsys):
