@@ -7,6 +7,14 @@ counts the loop's overruns and missed deadlines (status ``loop`` deltas), so bot
 the same machine in the same run, interleaved against drift. Set-up and tear-down of the
 console happen between windows, outside the counts. Default: 10 windows of 60 s (10 min).
 
+``--draw``: the drawing rate instead. One console and one browser stay up; the windows
+alternate between a blank page that only counts its animation frames (what the machine gives
+a page that draws nothing) and the console page, each opened before its window and closed
+after it. The console's windows count frames drawn, animation frames with new rows, rows
+received and chromium's renderer and GPU CPU a frame drawn; the floor is a median of 30
+frames/s or more at 6 ms or less a frame (``tests/process/test_console_browser.py`` judges the
+same page against the fake daemon). Default: 10 windows of 10 s.
+
 The rig file's ``loop.overrun_fault_ms`` is raised to 1000 ms in a copy, so that a stall of the
 shared machine does not end the run in FAULT. Needs the ``test`` extra and chromium.
 """
@@ -15,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import statistics
 import tempfile
@@ -25,6 +34,7 @@ from typing import Any
 import yaml
 
 from controller.console.browser import (
+    browser_cpu_s,
     free_port,
     headless_browser,
     missing_browser,
@@ -34,6 +44,13 @@ from controller.console.browser import (
 )
 
 ENGAGE_TIMEOUT_S = 90.0
+FLOOR_FPS = 30.0
+FRAME_BUDGET_MS = 6.0  # renderer + GPU CPU a frame drawn: 30 frames/s in 18 % of a core
+BLANK_PAGE = """<!doctype html><title>blank</title><script>
+window.stewartConsole = { frames: 0, chances: 0, rows: 0 };
+const tick = () => { window.stewartConsole.chances += 1; requestAnimationFrame(tick); };
+requestAnimationFrame(tick);
+</script>"""
 
 
 class _Control:
@@ -54,6 +71,8 @@ class _Control:
 
 def run(config_path: str, argv: list[str]) -> int:
     args = _parser().parse_args(argv)
+    if args.seconds is None:
+        args.seconds = 10.0 if args.draw else 60.0
     why = missing_browser()
     if why:
         print(f"stewartd bench console: {why}")
@@ -64,6 +83,8 @@ def run(config_path: str, argv: list[str]) -> int:
         with running_daemon(rig, socket_path):
             control = _Control(socket_path)
             _engage(control)
+            if args.draw:
+                return _draw(control, rig, socket_path, args)
             print(f"stewartd bench console: {args.windows} windows of {args.seconds:g} s, "
                   f"motion {args.motion} on repeat, real time")  # fmt: skip
             print(HEADER, flush=True)
@@ -78,9 +99,97 @@ def run(config_path: str, argv: list[str]) -> int:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="stewartd bench console")
     parser.add_argument("--windows", type=int, default=10, help="alternating windows (even)")
-    parser.add_argument("--seconds", type=float, default=60.0, help="length of each window")
+    parser.add_argument(
+        "--seconds",
+        type=float,
+        default=None,
+        help="length of each window (default 60 s; with --draw, 10 s)",
+    )
+    parser.add_argument(
+        "--draw",
+        action="store_true",
+        help="the console's drawing rate against a blank page's animation frames",
+    )
     parser.add_argument("--motion", default="sine_50mm_0.25hz", help="motion played on repeat")
     return parser
+
+
+def _draw(control: _Control, rig: Path, sock: Path, args: Any) -> int:
+    print(f"stewartd bench console --draw: {args.windows} windows of {args.seconds:g} s, a "
+          f"blank page and the console in turn, {args.motion} on repeat, real time")  # fmt: skip
+    print(DRAW_HEADER, flush=True)
+    windows = []
+    with running_console(rig, sock, free_port()) as url, headless_browser() as browser:
+        for n in range(args.windows):
+            page = new_page(browser)
+            console = n % 2 == 1
+            if console:
+                page.goto(url)
+                page.wait_for_function("() => window.stewartConsole.rows > 60", timeout=60_000)
+            else:
+                page.set_content(BLANK_PAGE)
+            windows.append({"console": console, **_count_frames(control, args, page)})
+            page.close()
+            print(_draw_line(n + 1, windows[-1]), flush=True)
+    return draw_verdict(windows)
+
+
+def _count_frames(control: _Control, args: Any, page: Any) -> dict[str, Any]:
+    """Frames drawn, animation frames (with new rows), rows and renderer + GPU CPU over one
+    window, the motion kept playing (the bench's one browser shows one page at a time)."""
+    probe = "(v => [v.frames, v.chances, v.rows])(window.stewartConsole)"
+    (frames0, chances0, rows0), cpu0 = page.evaluate(probe), browser_cpu_s()
+    start, t_end = time.monotonic(), time.monotonic() + args.seconds
+    while time.monotonic() < t_end:
+        status = control.status()
+        if status["state"] == "ENGAGED" and status["motion"] is None:
+            control.ask("play", motion=args.motion)
+        page.wait_for_timeout(500)
+    (frames1, chances1, rows1), cpu1 = page.evaluate(probe), browser_cpu_s()
+    seconds = time.monotonic() - start
+    frames = frames1 - frames0
+    return {
+        "fps": frames / seconds,
+        "animation_fps": (chances1 - chances0) / seconds,
+        "rows_s": (rows1 - rows0) / seconds,
+        "ms_a_frame": 1e3 * (cpu1 - cpu0) / frames if frames else None,
+        "load": os.getloadavg()[0],
+    }
+
+
+DRAW_HEADER = " window  page     animation frames/s  frames drawn/s  rows/s  ms a frame  load"
+
+
+def _draw_line(n: int, w: dict[str, Any]) -> str:
+    ms = "—" if w["ms_a_frame"] is None else f"{w['ms_a_frame']:.2f}"
+    fps = f"{w['fps']:14.1f}" if w["console"] else f"{'—':>14s}"
+    return (f"  {n:5d}  {'console' if w['console'] else 'blank':7s}  {w['animation_fps']:18.1f}  "
+            f"{fps}  {w['rows_s']:6.1f}  {ms:>10s}  {w['load']:4.1f}")  # fmt: skip
+
+
+def draw_verdict(windows: list[dict[str, Any]]) -> int:
+    """Print the drawing rate's medians, worst and ratio to the blank page; 1 if NOT MET."""
+    pages = [w for w in windows if w["console"]]
+    blank = [w["animation_fps"] for w in windows if not w["console"]]
+    if not pages:
+        print("drawing rate: no console window: NOT MET")
+        return 1
+    fps = [w["fps"] for w in pages]
+    costs = [w["ms_a_frame"] for w in pages if w["ms_a_frame"] is not None]
+    loads = [w["load"] for w in windows]
+    median_fps = statistics.median(fps)
+    median_ms = statistics.median(costs) if costs else float("inf")
+    blank_fps = statistics.median(blank) if blank else 0.0
+    ratio = (f", {median_fps / blank_fps:.2f}× the blank page's animation frames "
+             f"({blank_fps:.1f}/s)") if blank_fps else ""  # fmt: skip
+    met = median_fps >= FLOOR_FPS and median_ms <= FRAME_BUDGET_MS
+    print(f"drawing rate: median {median_fps:.1f} frames/s, worst {min(fps):.1f} over {len(fps)} "
+          f"windows{ratio}; {median_ms:.2f} ms renderer + GPU CPU a frame (median, worst "
+          f"{max(costs, default=float('inf')):.2f}); load {min(loads):.1f}–{max(loads):.1f}"
+          )  # fmt: skip
+    print(f"floor: median ≥ {FLOOR_FPS:g} frames/s at ≤ {FRAME_BUDGET_MS:g} ms a frame: "
+          f"{'MET' if met else 'NOT MET'}")  # fmt: skip
+    return 0 if met else 1
 
 
 def _tolerant_copy(config: Path, tmp: Path) -> Path:

@@ -51,3 +51,20 @@ def test_the_console_bench_counts_overruns_with_and_without_the_page_drawing(
             side: sum(int(r[2]) for r in rows if r[0] == side) for side in ("with", "without")
         }
         assert overruns["with"] <= overruns["without"], out
+
+
+def test_the_drawing_bench_says_not_met_and_exits_non_zero_below_30_frames_a_second(
+    capsys,
+) -> None:
+    def window(console: bool, fps: float, ms: float | None) -> dict:
+        return {"console": console, "fps": fps, "animation_fps": 60.0, "rows_s": 60.0,
+                "ms_a_frame": ms, "load": 12.0}  # fmt: skip
+
+    fast = [window(False, 0.0, None), window(True, 39.0, 3.5), window(True, 31.0, 4.0)]
+    assert bench.draw_verdict(fast) == 0
+    assert "median 35.0 frames/s, worst 31.0" in capsys.readouterr().out
+    slow = [window(False, 0.0, None), window(True, 29.0, 3.5), window(True, 22.0, 3.5)]
+    assert bench.draw_verdict(slow) == 1
+    assert "NOT MET" in capsys.readouterr().out
+    costly = [window(False, 0.0, None), window(True, 39.0, 7.0)]
+    assert bench.draw_verdict(costly) == 1

@@ -26,7 +26,7 @@ const view = {
   status: null, connected: false, daemonStarted: undefined, lastMessageMs: 0, rows: 0, charts: {},
   buffers: {}, adaptiveKeys: "", motionsLoaded: false, panelsMs: -Infinity,
   frames: 0, drawMs: 0, nextDrawMs: -Infinity, framePending: false, lastRow: null,
-  strokesMs: -Infinity, x0: null, redraws: 0, segments: 0, animationFrames: 0, chances: 0,
+  strokesMs: -Infinity, panelsDue: false, x0: null, redraws: 0, segments: 0, animationFrames: 0, chances: 0,
   visible: new Set(), stale: new Set(), events: [], pending: null, gains: null, motions: [],
 };
 view.drawHz = DRAW_HZ;
@@ -61,9 +61,9 @@ setInterval(() => {
 function setLink(up, why) {
   view.connected = up;
   const link = $("link");
-  link.textContent = up ? "connected" : `disconnected${why ? ": " + why : ""}`;
-  link.className = "link " + (up ? "up" : "down");
-  if (!up) $("state").textContent = "—";
+  setText(link, up ? "connected" : `disconnected${why ? ": " + why : ""}`);
+  setClass(link, "link " + (up ? "up" : "down"));
+  if (!up) setText($("state"), "—");
   updateButtons();
 }
 
@@ -79,31 +79,44 @@ function onStatus(message) {
   if (view.daemonStarted !== undefined && s.started_s !== view.daemonStarted) onDaemonBack();
   view.daemonStarted = s.started_s;
   view.status = s;
-  $("rig").textContent = `rig ${s.rig ?? "—"} · backend ${s.backend ?? "—"} · law ${s.law ?? "—"}`;
+  setText($("rig"), `rig ${s.rig ?? "—"} · backend ${s.backend ?? "—"} · law ${s.law ?? "—"}`);
   const state = $("state");
-  state.textContent = s.state;
-  state.className = "state " + s.state;
-  $("since").textContent = s.since_engage_s == null ? "since engage —"
-    : `since engage ${formatDuration(s.since_engage_s)}`;
-  $("motion").textContent = s.motion ? `playing ${s.motion.name} ${s.motion.t_s.toFixed(1)} / ${s.motion.duration_s.toFixed(1)} s` : "";
-  $("rig-recording").textContent = s.recording ? `● recording ${s.recording.file}` : "";
+  setText(state, s.state);
+  setClass(state, "state " + s.state);
+  setText($("rig-recording"), s.recording ? `● recording ${s.recording.file}` : "");
   showFault(s.fault);
   const warnings = $("warnings");
   warnings.hidden = !(s.warnings && s.warnings.length);
-  warnings.textContent = (s.warnings || []).join(" · ");
+  setText(warnings, (s.warnings || []).join(" · "));
   updateButtons();
-  const now = performance.now();
-  if (now - view.panelsMs >= PANELS_MS) {   // the tables at 5 Hz, whatever the status rate
-    view.panelsMs = now;
-    showLoop(s.loop);
-    showStrokeLimits(s.legs);
-    showPose(s);
-    showTracking(s);
-    showSafety(s);
-    showStream(s.stream);
-    showAdaptive(s.adaptive, s.adaptive_bounds);
-  }
+  view.panelsDue = true;   // the clocks and tables: in an animation frame, at most at 5 Hz
+  requestFrame();
   if (!view.motionsLoaded) { loadMotions(); loadRecordings(); loadGains(); }
+}
+
+// What changes with every status (the clocks, the tables), written in the animation frame
+// that also moves the stroke bars: one style, layout and paint for all of them.
+function showPanels(s) {
+  setText($("since"), s.since_engage_s == null ? "since engage —"
+    : `since engage ${formatDuration(s.since_engage_s)}`);
+  setText($("motion"), s.motion ? `playing ${s.motion.name} ${s.motion.t_s.toFixed(1)} / ${s.motion.duration_s.toFixed(1)} s` : "");
+  showLoop(s.loop);
+  showStrokeLimits(s.legs);
+  showPose(s);
+  showTracking(s);
+  showSafety(s);
+  showStream(s.stream);
+  showAdaptive(s.adaptive, s.adaptive_bounds);
+}
+
+// A text or class written only when it changed: writing the same text again still costs a
+// layout (a new text node).
+function setText(element, text) {
+  if (element.textContent !== text) element.textContent = text;
+}
+
+function setClass(element, name) {
+  if (element.className !== name) element.className = name;
 }
 
 function onDaemonBack() {
@@ -124,7 +137,7 @@ function showFault(fault) {
   box.hidden = !fault;
   if (fault) {
     const leg = fault.leg ? ` (leg ${fault.leg})` : "";
-    box.textContent = `FAULT ${fault.name}${leg}: ${fault.message} — latched until acknowledged`;
+    setText(box, `FAULT ${fault.name}${leg}: ${fault.message} — latched until acknowledged`);
   }
 }
 
@@ -153,7 +166,7 @@ function fillTable(table, rows) {
   }
   rows.forEach((cells, i) => cells.forEach((value, j) => {
     const td = table.rows[i].cells[j], text = String(value ?? "—");
-    if (td.textContent !== text) td.textContent = text;
+    setText(td, text);
   }));
 }
 
@@ -191,11 +204,13 @@ function showTracking(s) {
     const row = box.children[i];
     const pct = limit && Number.isFinite(tracked) ? Math.max(-50, Math.min(50, 50 * tracked / limit)) : 0;
     const bar = row.querySelector(".err");
-    bar.style.left = `${pct < 0 ? 50 + pct : 50}%`;
-    bar.style.width = `${Math.abs(pct)}%`;
-    row.classList.toggle("near", Math.abs(pct) > 35);
-    row.querySelector(".value").textContent = `${fmt(leg.y_minus_r_m, 1e3, 2)} / ${
-      fmt(leg.y_minus_ym_m, 1e3, 2)} of ±${fmt(limit, 1e3, 0)} mm`;
+    const left = `${(pct < 0 ? 50 + pct : 50).toFixed(1)}%`, width = `${Math.abs(pct).toFixed(1)}%`;
+    if (bar.style.left !== left) bar.style.left = left;
+    if (bar.style.width !== width) bar.style.width = width;
+    const near = Math.abs(pct) > 35;
+    if (row.classList.contains("near") !== near) row.classList.toggle("near", near);
+    setText(row.querySelector(".value"), `${fmt(leg.y_minus_r_m, 1e3, 2)} / ${
+      fmt(leg.y_minus_ym_m, 1e3, 2)} of ±${fmt(limit, 1e3, 0)} mm`);
   });
 }
 
@@ -520,9 +535,10 @@ function showStrokes(y_m) {
   const rows = $("strokes").children;
   for (let i = 0; i < rows.length && i < y_m.length; i++) {
     const hard = Number(rows[i].dataset.hard);
-    const pct = Math.max(0, Math.min(100, 50 + 50 * y_m[i] / hard));
-    rows[i].querySelector(".pos").style.left = `${pct}%`;
-    rows[i].querySelector(".value").textContent = `${(y_m[i] * 1e3).toFixed(1)} mm`;
+    const left = `${Math.max(0, Math.min(100, 50 + 50 * y_m[i] / hard)).toFixed(1)}%`;
+    const pos = rows[i].querySelector(".pos");
+    if (pos.style.left !== left) pos.style.left = left;
+    setText(rows[i].querySelector(".value"), `${(y_m[i] * 1e3).toFixed(1)} mm`);
   }
 }
 
@@ -626,7 +642,7 @@ function makeChart(spec) {
   // rows' segments onto the chart (drawSegments), not the whole chart again.
   const options = {
     width: Math.max(320, box.clientWidth - 8), height: 170, scales, axes, legend: { live: false },
-    cursor: { points: { show: false }, drag: { x: false, y: false, setScale: false } },
+    cursor: { show: false },
     series: [{ label: "t, s" }, ...spec.series.map(([label, stroke, , scale]) => ({
       label, stroke, width: 1, scale: scale || "mm", points: { show: false },
     }))],
@@ -763,10 +779,15 @@ function frame(nowMs) {
     view.stale.delete(id);
     drawn += 1;
   }
-  if (view.lastRow && nowMs - view.strokesMs >= STROKES_MS) {
+  if (nowMs - view.strokesMs >= STROKES_MS && (view.lastRow || view.panelsDue)) {
     view.strokesMs = nowMs;
-    showStrokes(view.lastRow.y_m);
+    if (view.lastRow) showStrokes(view.lastRow.y_m);
     view.lastRow = null;
+    if (view.panelsDue && view.status && nowMs - view.panelsMs >= PANELS_MS) {
+      view.panelsMs = nowMs;
+      view.panelsDue = false;
+      showPanels(view.status);
+    }
   }
   if (!drawn) return;
   // the next slot one period on, or half a period from now after a stall (no catching up)
