@@ -24,7 +24,7 @@ from controller.commission.args import parse_legs, parse_tests
 from controller.commission.lockstep import CommissionAbortedError, LockstepSession
 from controller.commission.patch import PATCH_KEY, patch_text
 from controller.commission.procedure import commission
-from controller.commission.report import judge, verdict_lines
+from controller.commission.report import figure_lines, judge, verdict_lines
 from controller.commission.truth import perturbed, truth
 from controller.config.load import derive, load
 from controller.config.records import RigConfig
@@ -107,6 +107,7 @@ def run(config_path: str, argv: Sequence[str]) -> int:
         print(f"## rig {seed} ({result.ticks * config.loop.period_s:.1f} s of loop time, "
               f"{time.process_time() - cpu:.1f} s CPU)")  # fmt: skip
         print("\n".join(verdict_lines(rows)))
+        print("\n".join(figure_lines(result)))
         if args.sine:
             shipped, mended = worst_error_m(config), worst_error_m(patched(config, result))
             cut = 1.0 - mended / shipped

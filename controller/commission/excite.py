@@ -11,9 +11,11 @@ One :class:`Test` runs at a time on one leg (:meth:`CommissionChannels.start`); 
 (its time, its stop condition, or the leg leaving the window) the leg holds where it is until
 the next. A test is either open loop (the valve command is the test's, relative to the
 leg's centre command ``centre_v``: the command that held it still) or closed loop (the
-reference is the test's, the law drives). In open loop the supervisor's tracking check sees
-the leg's position clamped to the window, so a leg that runs past the window by more than
-``safety.tracking_error_max_m`` latches TRACKING_ERROR like any other.
+reference is the test's, the law drives, and ``Test.inject`` may add a signal to the law's
+command: the open loop broken at the valve, for the phase margin). In open loop the
+supervisor's tracking check sees the leg's position clamped to the window, so a leg that
+runs past the window by more than ``safety.tracking_error_max_m`` latches TRACKING_ERROR
+like any other.
 
 Per tick: plain floats and preallocated lists, no allocation (the tests' signals are
 closures over floats, built before they start).
@@ -56,6 +58,9 @@ class Test:
     turn: Callable[[float, float, float], bool] | None = None
     """Once true, the signal runs back in time (a ramp up becomes the same ramp down) and the
     test ends when it is back at its start."""
+    inject: Callable[[float], float] | None = None
+    """``CLOSED`` only: added to the law's command (V) ``t_s`` after the start, before the
+    pressure feedback and the supervisor's clamp (the open loop broken at the valve)."""
 
 
 def commission_config(config: RigConfig) -> RigConfig:
@@ -185,6 +190,8 @@ class CommissionChannels:
             y = y_m[leg]
             self.tracked_m[leg] = w if y > w else (-w if y < -w else y)
             out_u_v[leg] = test.centre_v + value
+        elif test.inject is not None:
+            out_u_v[leg] += test.inject(ts)
         self.ticks += 1
         if self.ended:
             self.test = None

@@ -36,7 +36,9 @@ __all__ = [
     "VelocityLine",
     "at_home",
     "bandwidth_hz",
+    "delay_from_force",
     "hold_command",
+    "phase_margin_deg",
     "plant_fit",
     "response",
     "speeds",
@@ -352,13 +354,16 @@ def plant_fit(
     period_s: float,
     valve_bandwidth_hz: float,
     valve_damping: float,
+    delay: Estimate | None = None,
 ) -> PlantFit:
     """Fit K·e^(−jωτ)·S(jω)/(jω·(1 + jω/p)·(1 + 2ζ·jω/ω_h − ω²/ω_h²)) to ``h``, S the
     valve's data-sheet second order: p, ω_h and ζ on a grid by weighted least squares on
     log |h| alone (the magnitude of a minimum-phase model fixes its phase), then τ from the
     phase left over (a delay changes the phase only: fitted together, the resonance's phase
-    and the delay trade against each other). σ of the delay from the phase residual, of
-    ω_h from the magnitude cost's profile (Δχ² = 1 at the residual's own variance)."""
+    and the delay trade against each other). With ``delay`` (periods, measured otherwise:
+    :func:`delay_from_force`) τ is fixed and the grid fits magnitude and phase together.
+    σ of the delay from the phase residual, of ω_h from the cost's profile (Δχ² = 1 at
+    the residual's own variance)."""
     w = 2.0 * math.pi * np.asarray(freqs_hz, dtype=float)
     weight2 = 1.0 / np.maximum(np.asarray(rel_err, dtype=float), 1e-3) ** 2
     base = _spool(w, valve_bandwidth_hz, valve_damping) / (1j * w)
@@ -370,18 +375,24 @@ def plant_fit(
     logr = np.log(np.abs(h)) - np.log(np.abs(model))
     logk = np.sum(logr * weight2, axis=-1, keepdims=True) / np.sum(weight2)
     cost = np.sum(weight2 * (logr - logk) ** 2, axis=-1)
+    if delay is not None:
+        tau = (delay.value + 0.5) * period_s
+        ph = np.angle(h * np.exp(1j * w * tau) / model)  # wrapped: the model's own branch
+        cost = cost + np.sum(weight2 * ph**2, axis=-1)
     i = np.unravel_index(int(np.argmin(cost)), cost.shape)
     ratio = h / model[i]
     phase = np.unwrap(np.angle(ratio))
     phase -= 2.0 * math.pi * round(float(phase[0]) / (2.0 * math.pi))
-    tau = -float(np.sum(weight2 * w * phase) / np.sum(weight2 * w * w))
+    if delay is None:
+        tau = -float(np.sum(weight2 * w * phase) / np.sum(weight2 * w * w))
     ph_res = phase + w * tau
     mag_res = logr[i] - logk[i][0]
     n = len(w)
     dof = max(n - 5, 1)
     s2 = float(np.sum(weight2 * ph_res**2)) / dof
     tau_sigma = math.sqrt(s2 / float(np.sum(weight2 * w * w)))
-    delay = Estimate((tau - 0.5 * period_s) / period_s, tau_sigma / period_s)
+    if delay is None:
+        delay = Estimate((tau - 0.5 * period_s) / period_s, tau_sigma / period_s)
     # ω_h's σ: the span of the resonances whose best cost is within Δχ² = 1 of the least
     scale = max(float(cost[i]) / dof, 1e-12)
     profile = cost.min(axis=(0, 2)) / scale
@@ -392,6 +403,71 @@ def plant_fit(
     rms = float(np.sqrt(np.mean(mag_res**2 + ph_res**2)))
     return PlantFit(math.exp(float(logk[i][0])), float(POLES_RAD_S[i[0]]), tau, delay, rms,
                     Estimate(fh, sigma_fh), float(DAMPINGS[i[2]]))  # fmt: skip
+
+
+def delay_from_force(
+    freqs_hz: Sequence[float],
+    h_feedback: np.ndarray,
+    period_s: float,
+    valve_bandwidth_hz: float,
+    valve_damping: float,
+    highpass_hz: float,
+) -> Estimate:
+    """The I/O delay (periods) from the pressure feedback's share of the valve command over
+    the valve command, ``h_feedback`` at ``freqs_hz`` (far above the hydraulic resonance).
+
+    There the leg hardly moves, so the chamber force is the valve's flow integrated by the
+    oil spring: F/u = G·e^(−jω(d + ½)T)·S(jω)/(jω), S the data-sheet spool. The feedback is
+    −K·HP(F) through the discrete high-pass α(1 − z⁻¹)/(1 − α·z⁻¹) of
+    :mod:`controller.law.pressure_feedback`; what is left of the phase after those is the
+    delay's (unwrapped up from the lowest frequency, taken in (−360°, 0°] there). What the
+    platform's modes still add falls as 1/f²: d(f) = d + c/f² fitted, d the delay; σ from
+    the fit's residual."""
+    f = np.asarray(freqs_hz, dtype=float)
+    w = 2.0 * math.pi * f
+    z = np.exp(1j * w * period_s)
+    alpha = 1.0 / (1.0 + 2.0 * math.pi * highpass_hz * period_s)
+    hp = alpha * (1.0 - 1.0 / z) / (1.0 - alpha / z)
+    rest = -np.asarray(h_feedback) / hp / (_spool(w, valve_bandwidth_hz, valve_damping) / (1j * w))
+    phase = np.unwrap(np.angle(rest))
+    phase -= 2.0 * math.pi * math.ceil(float(phase[0]) / (2.0 * math.pi))  # (−2π, 0]
+    d = -phase / (w * period_s) - 0.5
+    a = np.vstack([np.ones_like(f), (f[0] / f) ** 2]).T
+    coef, *_ = np.linalg.lstsq(a, d, rcond=None)
+    resid = d - a @ coef
+    dof = max(len(f) - 2, 1)
+    cov = np.linalg.pinv(a.T @ a) * float(np.dot(resid, resid)) / dof
+    return Estimate(float(coef[0]), math.sqrt(max(float(cov[0, 0]), 0.0)))
+
+
+def phase_margin_deg(
+    freqs_hz: Sequence[float], loop: np.ndarray, rel_err: np.ndarray
+) -> tuple[Estimate, Estimate]:
+    """(the phase margin in degrees, the crossover in Hz) of the open loop ``loop`` (L at
+    ``freqs_hz``, negative feedback: 1 + L = 0 at the stability limit): where |L| crosses 1
+    for the last time going up in frequency (log-log between the two points around it),
+    180° + ∠L there; σ from the two points' relative errors (the phase's σ is the relative
+    error in radians). NaNs if |L| never crosses 1 in the band."""
+    f = np.asarray(freqs_hz, dtype=float)
+    mag = np.abs(loop)
+    above = np.nonzero(mag >= 1.0)[0]
+    nan = Estimate(math.nan, math.nan)
+    if len(above) == 0 or above[-1] == len(f) - 1:
+        return nan, nan
+    k = int(above[-1])
+    x0, x1 = math.log(f[k]), math.log(f[k + 1])
+    y0, y1 = math.log(mag[k]), math.log(mag[k + 1])
+    a = (0.0 - y0) / (y1 - y0)
+    fc = math.exp(x0 + a * (x1 - x0))
+    ph = np.unwrap(np.angle(loop))
+    ph -= 2.0 * math.pi * round(float(ph[0]) / (2.0 * math.pi))
+    phase = float(ph[k] + a * (ph[k + 1] - ph[k]))
+    margin = math.degrees(phase) + 180.0
+    margin -= 360.0 * round(margin / 360.0)
+    r0, r1 = float(rel_err[k]), float(rel_err[k + 1])
+    sigma = math.degrees(math.hypot((1.0 - a) * r0, a * r1))
+    sf = fc * abs(x1 - x0) * math.hypot(r0, r1) / abs(y1 - y0) if y1 != y0 else math.nan
+    return Estimate(margin, sigma), Estimate(fc, sf)
 
 
 def bandwidth_hz(freqs_hz: Sequence[float], h: np.ndarray) -> float:

@@ -43,7 +43,7 @@ from hal.schema import N_CHANNELS
 
 __all__ = ["TESTS", "LegResult", "Plan", "Result", "commission"]
 
-TESTS = ("null", "gain", "delay", "sensor", "bandwidth")
+TESTS = ("null", "gain", "delay", "sensor", "bandwidth", "margin")
 NULL_SETTLED_V = 0.004  # the null hold ends when a second's mean command moved less than this
 SETTLE_S = 0.3  # the hold before the tests when the null is not measured
 MOVING_M_S = 0.003  # a leg moving faster than this is past its friction's smoothing
@@ -88,11 +88,17 @@ class LegResult:
     sensor_gain_m_per_v: idf.Estimate | None = None
     sensor_offset_m: idf.Estimate | None = None
     load_sensitivity_v_per_m: float | None = None
+    load_sensitivity: idf.Estimate | None = None
+    """The hold command's change per newton of the leg's static load (V/N), from the null
+    hold at home and the hold at the second pose (``load`` test)."""
     bandwidth_hz: idf.Estimate | None = None
     bandwidth_true_hz: float | None = None
     home_m: float = 0.0
     """The leg's true mid-stroke as its sensor reads it through the rig file (m): 0 until
     the sensor test, then through the identified calibration."""
+    phase_margin_deg: idf.Estimate | None = None
+    crossover_hz: idf.Estimate | None = None
+    loop_gain: tuple[np.ndarray, np.ndarray] | None = None
     closed_loop: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     open_loop: tuple[np.ndarray, np.ndarray] | None = None
     notes: list[str] = field(default_factory=list)
@@ -154,6 +160,8 @@ def commission(
             _delay(session, res, config, plan, centre, v_top, home)
         if "bandwidth" in tests:
             _bandwidth(session, res, config, plan, gf[n], of[n])
+        if "margin" in tests:
+            _margin(session, res, config, quick)
     return Result(config, quick, tuple(tests), results, getattr(session, "ticks", 0))
 
 
@@ -296,6 +304,12 @@ def _sensor(session, res: LegResult, config: RigConfig, plan: Plan, gf: float, o
     res._scale = gain / gf
 
 
+DELAY_FORCE_HZ = (110, 140, 180, 230, 290)
+"""The delay test's frequencies for the delay itself (whole periods of the quick form's
+0.5 s): far above the hydraulic resonance, where the chamber force is the valve's flow
+integrated (:func:`~identify.delay_from_force`); one tick is 40-104° there."""
+
+
 def _delay(
     session,
     res: LegResult,
@@ -305,12 +319,19 @@ def _delay(
     v_top: float,
     home: float,
 ) -> None:
+    """Open loop, a multisine on top of a steady extension: the plant's response (position
+    over valve command) at ``plan.delay_freqs_hz`` for its fit and the resonance, and, where
+    the rig has the pressure feedback, the delay from its share of the command at
+    :data:`DELAY_FORCE_HZ` (else from the fit: the platform's modes bias it by a tick)."""
     n, c, h = res.leg, config.commission, config.loop.period_s
     line = res.extend
     speed = 0.4 * v_top
     u0 = line.friction_v.value + speed / line.gain.value
-    freqs = plan.delay_freqs_hz
-    amps = [f / freqs[0] for f in freqs]
+    feedback = config.pressure.transducers and config.pressure.feedback_v_per_n > 0.0
+    low = tuple(plan.delay_freqs_hz)
+    high = DELAY_FORCE_HZ if feedback else ()
+    freqs = low + high
+    amps = [f / low[0] for f in low] + [low[-1] / low[0]] * len(high)
     probe = multisine(amps, freqs, 1e-9)
     peak = max(abs(probe(k * h)) for k in range(round(1.0 / h)))
     room = min(2.0, c.valve_limit_v - abs(centre) - u0 - 0.3, 0.8 * u0)
@@ -331,9 +352,49 @@ def _delay(
         res.notes.append(f"delay: the test ended early ({why})")
         return
     t, y, u = _leg_rows(rows[first:last], n)
-    hf, rel = idf.response(t, y * res.scale, u, freqs)
-    res.open_loop = (np.asarray(freqs, dtype=float), hf)
-    res.plant = idf.plant_fit(freqs, hf, rel, h, c.valve_bandwidth_hz, c.valve_damping)
+    hf, rel = idf.response(t, y * res.scale, u, low)
+    res.open_loop = (np.asarray(low, dtype=float), hf)
+    delay = None
+    if high:
+        # the feedback's share: the valve's command less the one the test asked for
+        asked = np.array([centre + u0 + excite(k * h) for k in range(first, last)])
+        hfb, _ = idf.response(t, u - asked, u, high)
+        delay = idf.delay_from_force(high, hfb, h, c.valve_bandwidth_hz, c.valve_damping,
+                                     config.pressure.feedback_highpass_hz)  # fmt: skip
+    res.plant = idf.plant_fit(low, hf, rel, h, c.valve_bandwidth_hz, c.valve_damping, delay)
+
+
+MARGIN_FREQS_HZ = (4, 7, 10, 14, 18, 23, 28, 34, 41, 50, 61, 75)
+MARGIN_AMP_V, MARGIN_WINDOW_S = 0.08, (1.0, 3.0)
+"""The margin test: a multisine of this amplitude (V, each frequency) added to the law's
+command for the window (quick, full) after a fade, the leg held at home: kept small for the
+law's margin watch, as the bandwidth test's."""
+
+
+def _margin(session, res: LegResult, config: RigConfig, quick: bool) -> None:
+    """Closed loop at home, a multisine added to the law's command (the open loop broken at
+    the valve): L = −(u − e)/u at each frequency, u the valve's command and e the
+    injected signal; the phase margin at |L| = 1."""
+    n, h = res.leg, config.loop.period_s
+    freqs = MARGIN_FREQS_HZ
+    window = MARGIN_WINDOW_S[0 if quick else 1]
+    fade = 0.2
+    excite = multisine([MARGIN_AMP_V] * len(freqs), freqs, fade)
+    home = res.home_m
+    test = Test("margin", n, CLOSED, fade + 0.1 + window, lambda t: home, inject=excite)
+    rows, _ = session.run(test)
+    session.move(n, home, settle_s=0.05)
+    first = round((fade + 0.1) / h)
+    last = first + round(window / h)
+    if len(rows) < last:
+        res.notes.append("margin: the test ended early")
+        return
+    t, _, u = _leg_rows(rows[first:last], n)
+    e = np.array([excite(k * h) for k in range(first, last)])
+    back, rel = idf.response(t, u - e, u, freqs)
+    loop = -back
+    res.loop_gain = (np.asarray(freqs, dtype=float), loop)
+    res.phase_margin_deg, res.crossover_hz = idf.phase_margin_deg(freqs, loop, rel)
 
 
 BANDWIDTH_AMP_M = 0.1e-3

@@ -15,7 +15,7 @@ from controller.commission.plots import write_plots
 from controller.commission.procedure import LegResult, Result
 from controller.commission.truth import LegTruth
 
-__all__ = ["FLOORS", "Row", "judge", "write"]
+__all__ = ["FLOORS", "Row", "figure_lines", "judge", "write"]
 
 FLOORS = {
     "null_v": 0.02,
@@ -73,7 +73,7 @@ def judge(result: Result, truths: list[LegTruth]) -> list[Row]:
             add("sensor_offset_m", r.sensor_offset_m, t.sensor_offset_m, False)
         if "delay" in result.tests:
             d = r.plant.delay if r.plant else None
-            value = nan if d is None else float(round(d.value))
+            value = nan if d is None else d.value  # not rounded: within one tick of the truth
             err = value - t.delay_ticks
             rows.append(Row(r.leg, "delay_ticks", value, nan if d is None else d.sigma,
                             t.delay_ticks, err, FLOORS["delay_ticks"]))  # fmt: skip
@@ -111,12 +111,32 @@ def leg_json(r: LegResult) -> dict[str, Any]:
         "sensor_offset_m": _est(r.sensor_offset_m),
         "load_sensitivity_v_per_m": r.load_sensitivity_v_per_m,
         "bandwidth_hz": _est(r.bandwidth_hz),
+        "phase_margin_deg": _est(r.phase_margin_deg),
+        "crossover_hz": _est(r.crossover_hz),
+        "resonance_hz": None if r.plant is None else _est(r.plant.resonance_hz),
+        "resonance_damping": None if r.plant is None else r.plant.damping,
         "notes": r.notes,
     }  # fmt: skip
 
 
 def _fmt(x: float) -> str:
     return "—" if not math.isfinite(x) else f"{x:.6g}"
+
+
+def figure_lines(result: Result) -> list[str]:
+    """The identified figures without a floor in issue 31, each ± 1σ, one line a leg."""
+    out = []
+    for r in result.legs:
+        parts = []
+        if r.phase_margin_deg is not None:
+            parts.append(f"phase margin {_pm(r.phase_margin_deg)} ° at {_pm(r.crossover_hz)} Hz")
+        if r.plant is not None:
+            parts.append(f"resonance {_pm(r.plant.resonance_hz)} Hz (ζ {r.plant.damping:.2g})")
+        if r.load_sensitivity is not None:
+            parts.append(f"load sensitivity {_pm(r.load_sensitivity, 1e6)} µV/N")
+        if parts:
+            out.append(f"leg {r.leg + 1}: " + "; ".join(parts))
+    return out
 
 
 def verdict_lines(rows: list[Row]) -> list[str]:
@@ -158,8 +178,9 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
         f"{', '.join(result.tests)}; {data['loop_time_s']:.1f} s of loop time.",
         "",
         "| leg | null V | ext. gain mm/(V·s) | ret. gain mm/(V·s) | friction ext/ret V | "
-        "sensor gain mm/V | sensor offset mm | delay ticks | bandwidth Hz |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "sensor gain mm/V | sensor offset mm | delay ticks | bandwidth Hz | phase margin ° | "
+        "resonance Hz |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result.legs:
         md.append(
@@ -168,7 +189,8 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
             f"{_pm(r.extend.friction_v if r.extend else None)} / "
             f"{_pm(r.retract.friction_v if r.retract else None)} | "
             f"{_pm(r.sensor_gain_m_per_v, 1e3)} | {_pm(r.sensor_offset_m, 1e3)} | "
-            f"{_pm(r.plant.delay if r.plant else None)} | {_pm(r.bandwidth_hz)} |"
+            f"{_pm(r.plant.delay if r.plant else None)} | {_pm(r.bandwidth_hz)} | "
+            f"{_pm(r.phase_margin_deg)} | {_pm(r.plant.resonance_hz if r.plant else None)} |"
         )
     notes = [f"- leg {r.leg + 1}: {n}" for r in result.legs for n in r.notes]
     if notes:

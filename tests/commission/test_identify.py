@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.commission.identify import Estimate, steady_speed, velocity_levels
+from controller.commission.identify import (
+    Estimate,
+    _spool,
+    delay_from_force,
+    steady_speed,
+    velocity_levels,
+)
 
 
 def test_the_steady_speed_is_the_slope_after_the_transient_not_the_mean_speed():
@@ -30,3 +36,16 @@ def test_two_levels_give_the_gain_and_the_friction_command_each_way():
 def test_levels_at_one_command_identify_nothing():
     line = velocity_levels([1.0, 1.0], [Estimate(0.004, 1e-6)] * 2, 1.0)
     assert np.isnan(line.gain.value)
+
+
+@pytest.mark.parametrize("ticks", [0, 1, 3])
+def test_the_delay_is_the_phase_of_the_integrated_flow_left_after_valve_and_high_pass(ticks):
+    f = np.array([110.0, 140.0, 180.0, 230.0, 290.0])
+    w, h = 2 * np.pi * f, 0.001
+    z = np.exp(1j * w * h)
+    alpha = 1.0 / (1.0 + 2 * np.pi * h)
+    hp = alpha * (1 - 1 / z) / (1 - alpha / z)
+    modes = 1.0 / (1.0 - (70.0 / f) ** 2 * (1 + 0.2j))  # a resonance below: falls as 1/f^2
+    force = 3e4 * np.exp(-1j * w * (ticks + 0.5) * h) * _spool(w, 40.0, 0.7) / (1j * w) * modes
+    d = delay_from_force(f, -5e-4 * hp * force, h, 40.0, 0.7, 1.0)
+    assert d.value == pytest.approx(ticks, abs=0.1)

@@ -4,6 +4,7 @@ rigs; the delay test does not meet its floor yet, docs/commissioning.md)."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from controller.cli import main
@@ -27,7 +28,8 @@ def sensor_run():
     short = {"commission": {"confirm_positions_m": [-0.010, 0.010]}}  # half the moves
     config = perturbed(derive(load(_DEFAULT), short), SEED)  # the docking rig
     with LockstepSession(config) as session:
-        result = commission(session, config, (0, 3), ("sensor", "bandwidth"), quick=True)
+        result = commission(session, config, (0, 3), ("sensor", "bandwidth", "margin"),
+                            quick=True)  # fmt: skip
         state = session.loop.state
         scale = list(session.channels.inner.feedback_scale)
     return config, result, state, scale
@@ -50,7 +52,7 @@ def gain_run():
     first (exact sensors)."""
     config = perturbed(load(_DEFAULT), SEED, sensors=False)
     with LockstepSession(config) as session:
-        result = commission(session, config, (3,), ("null", "gain"), quick=True)
+        result = commission(session, config, (3,), ("null", "gain", "delay"), quick=True)
     return config, result
 
 
@@ -62,6 +64,12 @@ def test_the_velocity_gain_meets_its_floor_each_way_from_two_passes_through_home
     leg = result.legs[0]
     assert all(line.samples == 2 and 0.003 <= min(abs(line.v_m_s)) < 0.007 < max(abs(line.v_m_s))
                for line in (leg.extend, leg.retract))  # fmt: skip
+
+
+def test_the_io_delay_is_within_a_fifth_of_a_tick_from_the_chamber_force(gain_run):
+    config, result = gain_run
+    (row,) = [r for r in judge(result, truth(config)) if r.name == "delay_ticks"]
+    assert row.truth == 1 and abs(row.error) < 0.2 and row.sigma < 0.2, row
 
 
 def test_the_perturbed_rig_has_the_sensor_errors_the_test_is_for(sensor_run):
@@ -97,6 +105,17 @@ def test_the_valve_nulls_meet_their_floor_where_the_rig_file_is_far_off(null_run
 
 def test_the_loop_stays_engaged_and_unfaulted_through_the_tests(sensor_run):
     assert sensor_run[2] == LoopState.ENGAGED
+
+
+def test_the_phase_margin_is_read_at_the_open_loops_crossover_with_its_uncertainty(sensor_run):
+    _, result, *_ = sensor_run
+    for leg in result.legs:
+        pm, fc = leg.phase_margin_deg, leg.crossover_hz
+        assert 40.0 < pm.value < 120.0 and 0.0 < pm.sigma < 5.0, pm
+        assert 5.0 < fc.value < 40.0, fc
+        f, loop = leg.loop_gain
+        k = np.searchsorted(f, fc.value)
+        assert abs(loop[k - 1]) >= 1.0 > abs(loop[k])
 
 
 def test_the_bandwidth_multisine_does_not_trip_the_laws_margin_watch(sensor_run):
