@@ -133,6 +133,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"stewartctl: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    starting = args.command == "commission" and args.action == "start"
+    if starting and not _commission_confirmed(args, request):
+        return EXIT_USAGE
     try:
         if args.command == "estop":
             return _estop(args)
@@ -223,7 +226,27 @@ def _parser() -> argparse.ArgumentParser:
     record.add_argument("file", nargs="?")
     subscribe = sub.add_parser("subscribe", help="print telemetry and log lines (JSON)")
     subscribe.add_argument("--rate", type=float, default=10.0, metavar="HZ")
+    _commission_parser(sub)
     return p
+
+
+def _commission_parser(sub: Any) -> None:
+    """``commission start|status|confirm|abort|stop`` (docs/commissioning.md)."""
+    c = sub.add_parser("commission", help="identify the legs (start in READY): start | "
+                       "status | confirm LEG STROKE_MM | abort | stop")  # fmt: skip
+    c.add_argument("action", choices=("start", "status", "confirm", "abort", "stop"))
+    c.add_argument("values", nargs="*", metavar="LEG STROKE_MM",
+                   help="confirm: the leg (1-6), its stroke from mid-stroke (mm)")  # fmt: skip
+    c.add_argument("--legs", default=None, metavar="1,3", help="start: legs (default all six)")
+    c.add_argument("--tests", default=None, metavar="all|quick|null,gain,...",
+                   help="start: the tests (default all)")  # fmt: skip
+    c.add_argument("--out", default=None, metavar="DIR",
+                   help="start: the report's new directory in the daemon's record_dir")  # fmt: skip
+    c.add_argument("--quick", action="store_true", help="start: the short form of each test")
+    c.add_argument("--yes", action="store_true",
+                   help="start: do not ask (the rig moves, one leg at a time)")  # fmt: skip
+    c.add_argument("--wait", action="store_true",
+                   help="start, abort: until it ended and the daemon is READY again")  # fmt: skip
 
 
 def _request_of(args: argparse.Namespace) -> dict[str, Any]:
@@ -253,7 +276,67 @@ def _request_of(args: argparse.Namespace) -> dict[str, Any]:
         return {"cmd": "record", "action": args.action}
     if cmd == "subscribe":
         return {"cmd": "subscribe", "rate_hz": args.rate}
+    if cmd == "commission":
+        return _commission_request(args)
     return {"cmd": cmd}
+
+
+def _commission_request(args: argparse.Namespace) -> dict[str, Any]:
+    action = args.action
+    given = [n for n in ("legs", "tests", "out") if getattr(args, n) is not None]
+    given += ["quick"] if args.quick else []
+    if action != "start" and given:
+        raise ValueError(f"commission {action}: --{given[0]} is for start only")
+    if action != "confirm" and args.values:
+        raise ValueError(f"commission {action}: takes no values ({' '.join(args.values)})")
+    if action == "confirm":
+        return {"cmd": "commission", "action": "confirm", **_confirmed(args.values)}
+    if action != "start":
+        return {"cmd": "commission", "action": action}
+    request: dict[str, Any] = {"cmd": "commission", "action": "start"}
+    if args.legs is not None:
+        legs = [x.strip() for x in args.legs.split(",") if x.strip()]
+        if not legs or not all(x.isdigit() and 1 <= int(x) <= 6 for x in legs):
+            raise ValueError(f"commission start: --legs {args.legs!r}: expected leg numbers "
+                             "1-6, e.g. 1,3")  # fmt: skip
+        request["legs"] = sorted({int(x) for x in legs})
+    if args.tests is not None:
+        request["tests"] = args.tests
+    if args.out is not None:
+        request["out"] = args.out
+    if args.quick:
+        request["quick"] = True
+    return request
+
+
+def _confirmed(values: list[str]) -> dict[str, Any]:
+    """``LEG STROKE_MM`` of ``commission confirm``."""
+    usage = "commission confirm: expected LEG (1-6) and STROKE_MM (a number)"
+    if len(values) != 2:
+        raise ValueError(f"{usage}, got {' '.join(values) or 'nothing'}")
+    leg, stroke = values
+    try:
+        number = float(stroke)
+    except ValueError:
+        raise ValueError(f"{usage}, got {stroke!r} for STROKE_MM") from None
+    if not leg.isdigit() or not 1 <= int(leg) <= 6 or not math.isfinite(number):
+        raise ValueError(f"{usage}, got {leg} {stroke}")
+    return {"leg": int(leg), "stroke_mm": number}
+
+
+def _commission_confirmed(args: argparse.Namespace, request: dict[str, Any]) -> bool:
+    """``commission start`` asks the operator first (``--yes``: already asked)."""
+    if args.yes:
+        return True
+    legs = ",".join(str(n) for n in request.get("legs", range(1, 7)))
+    what = f"legs {legs}, tests {request.get('tests', 'all')}"
+    if not sys.stdin.isatty():
+        print(f"stewartctl: commission start ({what}) moves the rig: confirm with --yes",
+              file=sys.stderr)  # fmt: skip
+        return False
+    answer = input(f"Commission {what}: each leg in turn moves in the commissioning window "
+                   "while the others hold; the e-stop stays armed. Start? [y/N] ")  # fmt: skip
+    return answer.strip().lower() in ("y", "yes")
 
 
 @contextlib.contextmanager
@@ -303,6 +386,8 @@ def _show(reply: dict[str, Any], args: argparse.Namespace) -> int:
 
 def _wait_for(client: Client, args: argparse.Namespace) -> int:
     """--wait: poll status until the command's end state (or a fault)."""
+    if args.command == "commission":
+        return _wait_commission(client, args)
     target = {"engage": "ENGAGED", "park": "READY"}.get(args.command)
     while True:
         status = client.request("status")["result"]
@@ -317,6 +402,22 @@ def _wait_for(client: Client, args: argparse.Namespace) -> int:
                 print(f"{args.command}: done ({status['state']})")
             return EXIT_OK
         time.sleep(0.1)
+
+
+def _wait_commission(client: Client, args: argparse.Namespace) -> int:
+    """commission --wait: until the daemon is READY with no commissioning running; its end."""
+    shown = None
+    while True:
+        status = client.request("status")["result"]
+        c = status.get("commission") or {}
+        line = render_commission(c)
+        if line != shown and not args.json:
+            print(line, flush=True)
+            shown = line
+        if not c.get("active") and status["state"] in ("READY", "FAULT"):
+            last = c.get("last") or {}
+            return EXIT_OK if last.get("outcome") == "done" else EXIT_REFUSED
+        time.sleep(0.2)
 
 
 def _watch(client: Client, args: argparse.Namespace) -> int:
@@ -364,6 +465,8 @@ def render(command: str, result: dict[str, Any]) -> str:
         return "\n".join(lines)
     if command == "stream":
         return render_stream(result)
+    if command == "commission":
+        return f"state {result.get('state')}\n" + render_commission(result.get("commission"))
     if command == "record":
         if "file" in result:
             return f"recording {result['file']}: {result['rows']} rows, {result['lost']} lost"
@@ -375,6 +478,32 @@ def render(command: str, result: dict[str, Any]) -> str:
     pending = result.get("pending")
     later = "; no loop ticked since: it latches at its next tick" if pending else ""
     return f"{command}{extra}: accepted; state {result.get('state')}{later}"
+
+
+def render_commission(c: dict[str, Any] | None) -> str:
+    """The commissioning's status: phase, test, leg, progress; or how the last one ended."""
+    if not c:
+        return "commissioning: none since the daemon started"
+    last = c.get("last")
+    ended = ""
+    if last:
+        floors = last.get("floors")
+        met = f"; floors {floors['met']}/{floors['of']} met" if floors else ""
+        ended = f"last commissioning: {last['outcome']}: {last['detail']}{met}"
+    if not c.get("active"):
+        return ended
+    legs = ",".join(str(n) for n in c.get("legs") or []) or "?"
+    lines = [f"commissioning ({c['phase']}): legs {legs}, tests {', '.join(c.get('tests') or [])}",
+             f"  now: {c.get('test') or '-'}" + (f" on leg {c['leg']}" if c.get("leg") else "")
+             + f", step {c.get('steps', 0)}, {c.get('loop_time_s', 0.0):.1f} s of loop time,"
+             f" {c.get('elapsed_s', 0.0):.0f} s since start",
+             f"  report: {c.get('out')}"]  # fmt: skip
+    asked = c.get("waiting_for_confirm")
+    if asked:
+        lines.append(f"  WAITING: measure leg {asked['leg']}'s stroke from mid-stroke (about "
+                     f"{asked['near_mm']:+.1f} mm) and run: stewartctl commission confirm "
+                     f"{asked['leg']} STROKE_MM")  # fmt: skip
+    return "\n".join(lines + ([ended] if ended else []))
 
 
 def _motion_line(m: dict[str, Any]) -> str:

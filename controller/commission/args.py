@@ -43,8 +43,8 @@ def add_parser(sub, handler: Callable[..., int]) -> None:
     p.add_argument("patch", nargs="?", default=None, help="apply: the patch file")
     p.add_argument("--config", default="config/sim.yaml", metavar="RIG")
     p.add_argument("--lockstep", action="store_true",
-                   help="on the simulated rig, simulated clock (the real-time form needs the "
-                   "daemon: not built yet)")  # fmt: skip
+                   help="on the simulated rig, simulated clock (the real-time form: "
+                   "stewartctl commission start on a running daemon)")  # fmt: skip
     p.add_argument("--out", default="commissioning", metavar="DIR")
     p.add_argument("--legs", default="1,2,3,4,5,6")
     p.add_argument("--tests", default="all", help=f"all, quick, or some of {', '.join(TESTS)}")

@@ -36,8 +36,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.lockstep:
         print(
-            "stewartd commission: only --lockstep is built (the daemon's COMMISSIONING state "
-            "and stewartctl commission are not); see docs/commissioning.md",
+            "stewartd commission: give --lockstep (the simulated rig); on a running daemon, "
+            "stewartctl commission start (docs/commissioning.md)",
             file=sys.stderr,
         )
         return EXIT_USAGE

@@ -43,6 +43,7 @@ import yaml
 
 from controller.companion import logs
 from controller.companion.adaptation import save_adaptation, seeded
+from controller.companion.commissioning import Commissioning
 from controller.companion.estop import EstopPath
 from controller.companion.estop_socket import EstopSocket
 from controller.companion.events import enum_name
@@ -266,6 +267,10 @@ class Companion:
         self.fanout = Fanout(shared, self.view, self.hal, self.summary, self.recordings,
                              self.subscribers, notifier, log, config.hal.backend)  # fmt: skip
         self.streaming = Streaming(config, shared, log)
+        self.commissioning = Commissioning(
+            config, shared, self.view, self.commands,
+            lambda c, gains: self.supervisor.begin_restart(c, gains, source="commission"), log,
+        )  # fmt: skip
         self.server: ControlServer | None = None
         self.estop_socket: EstopSocket | None = None
         self._served_at = -math.inf
@@ -287,6 +292,7 @@ class Companion:
             restart_timeout_s=30.0,
             lockstep=False,
             log=log,
+            commissioning=self.commissioning,
         )
 
     # ---- start and the two modes --------------------------------------------------------
@@ -309,6 +315,7 @@ class Companion:
             self.view.fault_text = exc.fault_text
             code = EXIT_FAULT
         finally:
+            self.commissioning.close()
             self.supervisor.reap()
         self._drain()
         self.view.flush_overruns()
@@ -411,8 +418,10 @@ class Companion:
 
     def _poll(self) -> None:
         """One companion step: sleep ≤ 20 ms, then signals, the fan-out, the supervisor, the
-        socket. First, a lockstep loop waiting at its gate gets what was decided and runs on."""
-        self.commands.open_gate()
+        socket. First, a lockstep loop waiting at its gate gets what was decided and runs on
+        (unless a commissioning process has not yet acted on all it published)."""
+        if not self.commissioning.holds_gate():
+            self.commands.open_gate()
         server, sup = self.server, self.supervisor
         readers: list[Any] = [self.signals, *sup.readers()]
         if self.estop_socket is not None:
@@ -434,6 +443,7 @@ class Companion:
         self.streaming.poll()
         sup.watch()
         sup.step_restart(self.view.state, self._applied)
+        self.commissioning.poll()
         if serve:
             self._served_at = time.monotonic()
             server.service(readable, writable)
@@ -442,7 +452,11 @@ class Companion:
         self.fanout.drain()
 
     def _applied(self, restart: GainsRestart) -> None:
-        """set_gains: the old loop is gone; its successor runs ``restart.config``."""
+        """set_gains: the old loop is gone; its successor runs ``restart.config``. The
+        commissioning's restarts (no gains) leave the companion's rig file as it is."""
+        if restart.gains is None:
+            self.view.loop_restarting()
+            return
         config = self.config = restart.config
         self.feeder.config = config
         self.gains_editor.commit(config, restart.gains)

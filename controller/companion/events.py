@@ -34,7 +34,7 @@ __all__ = [
 ]
 
 # The run plan, a stop signal, the operator socket, a restart of the loop for new gains.
-COMMAND_SOURCES = ("run", "signal", "socket", "set_gains")
+COMMAND_SOURCES = ("run", "signal", "socket", "set_gains", "commission")
 
 Record = tuple[str, str, dict[str, Any]]
 

@@ -23,7 +23,7 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
-__all__ = ["FileAccessError", "FileRoots", "open_in", "state_dir"]
+__all__ = ["FileAccessError", "FileRoots", "make_dir_in", "open_in", "state_dir"]
 
 MOTIONS, RECORDINGS = "motions", "recordings"
 SERVICE_STATE = Path("/var/lib/stewartd")
@@ -129,6 +129,33 @@ def open_in(root: Path, name: str, what: str, *, create: bool = False) -> tuple[
         os.close(fd)
         raise
     return fd, shown
+
+
+def make_dir_in(root: Path, name: str, what: str) -> Path:
+    """Create the new directory ``name`` inside ``root`` (mode 0750; its parents must be
+    there), walked as :func:`open_in` walks: no ``..``, no link. FileAccessError if not."""
+    parts = _parts(root, name, what)
+    shown = Path(root, *parts)
+    try:
+        dir_fd = os.open(root, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except OSError as exc:
+        raise FileAccessError(f"{what}: cannot open the directory {root}: {exc.strerror}") from None
+    try:
+        for part in parts[:-1]:
+            try:
+                fd = os.open(part, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC,
+                             dir_fd=dir_fd)  # fmt: skip
+            except OSError as exc:
+                raise FileAccessError(_why(what, shown, part, exc)) from None
+            os.close(dir_fd)
+            dir_fd = fd
+        try:
+            os.mkdir(parts[-1], 0o750, dir_fd=dir_fd)
+        except OSError as exc:
+            raise FileAccessError(_why(what, shown, parts[-1], exc, create=True)) from None
+    finally:
+        os.close(dir_fd)
+    return shown
 
 
 def _why(what: str, shown: Path, part: str, exc: OSError, create: bool = False) -> str:

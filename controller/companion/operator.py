@@ -15,13 +15,14 @@ Not real-time.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from controller.companion.events import enum_name
-from controller.companion.files import FileAccessError, close_quietly, open_in
+from controller.companion.files import FileAccessError, close_quietly, make_dir_in, open_in
 from controller.companion.gains import gains_of
 from controller.companion.motion_check import TIMEOUT_S as MOTION_CHECK_TIMEOUT_S
 from controller.companion.motion_check import MotionCheck, cache_file
@@ -49,6 +50,7 @@ from controller.rig.motions import MOTION_NAMES, all_motions, motion_index
 
 if TYPE_CHECKING:
     from controller.companion.commands import LoopCommands
+    from controller.companion.commissioning import Commissioning
     from controller.companion.estop import EstopPath
     from controller.companion.fanout import Recordings
     from controller.companion.feeder import MotionFeeder
@@ -74,6 +76,7 @@ _LOOP_COMMANDS = {
     "play": Command.PLAY,
 }
 _READ_ONLY = {"status", "motions", "gains", "subscribe"}
+COMMISSION_OUT = "commissioning-%Y%m%d-%H%M%S"  # the report's directory in record_dir
 VERDICT_TICKS = 3  # heartbeats after a send by which the loop has taken it (≤ 4 a tick)
 
 
@@ -100,6 +103,7 @@ class Operator:
         restart_timeout_s: float,
         lockstep: bool,
         log: Any,
+        commissioning: Commissioning | None = None,
     ) -> None:
         self.config, self.shared, self.view, self.commands = config, shared, view, commands
         self.estop, self.recordings, self.streaming = estop, recordings, streaming
@@ -107,6 +111,7 @@ class Operator:
         self.hal, self.roots, self.log, self.lockstep = hal, roots, log, lockstep
         self._restart, self._restarting = restart, restarting
         self.restart_timeout_s = restart_timeout_s
+        self.commissioning = commissioning
         self.motion_check: MotionCheck | None = None  # a motion file being checked
         self._pose = PoseTracker(config)  # forward kinematics of y
         self._commanded = PoseTracker(config)  # forward kinematics of r
@@ -147,8 +152,9 @@ class Operator:
         recording = self.recordings.current
         pose = self._pose.update(row[COL_Y : COL_Y + 6]) if row is not None else None
         commanded = self._commanded.update(row[COL_R : COL_R + 6]) if row is not None else None
+        state = self.state()
         return {
-            "state": enum_name(LoopState, v.state),
+            "state": enum_name(LoopState, state),
             "fault": fault_info(v.fault, v.fault_leg, v.fault_value, v.fault_detail),
             "fault_text": v.fault_text,
             "since_engage_s": v.since_engage_s(),
@@ -186,8 +192,17 @@ class Operator:
             "backend": config.hal.backend,
             "started_s": self.started_s,
             "hydraulics": hydraulics_info(config, v.state, v.fault),
-            "accepts": accepts(v.state),
+            "accepts": accepts(state),
+            "commission": None if self.commissioning is None else self.commissioning.status(),
         }
+
+    def state(self) -> int:
+        """The daemon's state: the loop's, or COMMISSIONING while that runs (unless the
+        loop latched a fault meanwhile: FAULT, as in any state)."""
+        v, c = self.view, self.commissioning
+        if c is not None and c.active and v.state != LoopState.FAULT:
+            return LoopState.COMMISSIONING
+        return v.state
 
     def workspace(self) -> dict[str, list[float]]:
         """The single-axis workspace limits of the rig (computed at the first status)."""
@@ -357,13 +372,79 @@ class Operator:
         return result
 
     def _check_state(self, name: str) -> None:
-        state, restarting = self.view.state, self._restarting()
+        state, restarting = self.state(), self._restarting()
         if restarting or name not in accepts(state):
             which = [s.name for s, cmds in _accepting(name)]
-            now = "restarting the loop" if restarting else enum_name(LoopState, state)
+            now = enum_name(LoopState, state)
+            if restarting and state != LoopState.COMMISSIONING:
+                now = "restarting the loop"
             raise ProtocolError(
                 "wrong_state", f"{name}: not in {now}; allowed in {', '.join(which) or 'no state'}"
             )
+
+    # ---- commissioning ------------------------------------------------------------------
+
+    def _do_commission(self, request: Request, peer: Peer) -> dict[str, Any] | Deferred:
+        """start (READY only), status (any state), confirm, abort or stop (while it runs)."""
+        c, args = self.commissioning, request.args
+        action = args["action"]
+        if c is None:
+            raise ProtocolError("wrong_state", "commission: not available in this daemon")
+        if action == "status":
+            return {"state": enum_name(LoopState, self.state()), "commission": c.status()}
+        if action == "start":
+            return self._commission_start(c, args, peer)
+        if not c.active:
+            raise ProtocolError("wrong_state", f"commission {action}: no commissioning runs")
+        if action == "confirm":
+            return self._commission_confirm(c, args)
+        c.abort(f"commission {action} by the operator", **peer.fields())
+        return {"state": enum_name(LoopState, self.state()), "commission": c.status()}
+
+    def _commission_start(self, c: Commissioning, args: dict[str, Any], peer: Peer) -> Deferred:
+        if c.active:
+            raise ProtocolError("busy", "commission start: a commissioning already runs")
+        self._check_state("commission")
+        if args.get("from_truth") and self.config.hal.backend != "sim":
+            backend = self.config.hal.backend
+            raise ProtocolError("out_of_range", "commission start: from_truth: only on a "
+                                f"simulated rig (hal.backend sim), not {backend!r}")  # fmt: skip
+        name = args.get("out") or time.strftime(COMMISSION_OUT, time.gmtime())
+        try:
+            out = make_dir_in(self.roots.record_dir, name, "commission start: out")
+        except FileAccessError as exc:
+            raise ProtocolError("bad_request", str(exc)) from None
+        legs = ",".join(str(n) for n in args.get("legs", range(1, 7)))
+        tests = args.get("tests", "all")
+        request = {"legs": legs, "tests": tests, "quick": args.get("quick", tests == "quick"),
+                   "from_truth": bool(args.get("from_truth"))}  # fmt: skip
+        run = c.start(request, out, **peer.fields())
+
+        def poll() -> dict[str, Any] | None:
+            if run.plan is not None:
+                return {"state": enum_name(LoopState, self.state()), "commission": c.status()}
+            if c.run is run:
+                return None
+            with contextlib.suppress(OSError):
+                out.rmdir()  # refused: nothing was written
+            raise ProtocolError("out_of_range", run.refused or "commission start: refused")
+
+        return Deferred(poll, timeout_s=60.0)
+
+    def _commission_confirm(self, c: Commissioning, args: dict[str, Any]) -> dict[str, Any]:
+        leg, stroke_mm = args["leg"], args["stroke_mm"]
+        limit_mm = 1e3 * (self.config.commission.stroke_window_m + 0.05)
+        if abs(stroke_mm) > limit_mm:
+            allowed = f"allowed ±{limit_mm:g} mm from mid-stroke"
+            raise ProtocolError(
+                "out_of_range", f"commission confirm: stroke_mm: got {stroke_mm:g}; {allowed}"
+            )
+        if not c.confirm(leg, stroke_mm * 1e-3):
+            asked = c.run.waiting
+            now = f"leg {asked['leg']}'s" if asked else "no"
+            raise ProtocolError("wrong_state", f"commission confirm: leg {leg}: {now} stroke "
+                                "is waiting to be confirmed")  # fmt: skip
+        return {"state": enum_name(LoopState, self.state()), "commission": c.status()}
 
     # ---- gains, stream, record ----------------------------------------------------------
 

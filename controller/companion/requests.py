@@ -129,6 +129,44 @@ def _action(name: str, value: Any) -> str:
     return value
 
 
+COMMISSION_ACTIONS = ("start", "status", "confirm", "abort", "stop")
+MAX_TESTS_TEXT = 200
+
+
+def _commission_action(name: str, value: Any) -> str:
+    if value not in COMMISSION_ACTIONS:
+        allowed = ", ".join(repr(a) for a in COMMISSION_ACTIONS)
+        raise ProtocolError("out_of_range", f"{name}: got {_show(value)}; allowed {allowed}")
+    return value
+
+
+def _legs(name: str, value: Any) -> list[int]:
+    """Distinct leg numbers 1-6, at least one."""
+    ok = isinstance(value, list) and 0 < len(value) <= 6
+    ok = ok and all(isinstance(n, int) and not isinstance(n, bool) for n in value)
+    if not ok or not all(1 <= n <= 6 for n in value) or len(set(value)) != len(value):
+        raise ProtocolError(
+            "out_of_range", f"{name}: got {_show(value)}; allowed distinct leg numbers 1-6"
+        )
+    return sorted(value)
+
+
+def _leg(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 6:
+        raise ProtocolError("out_of_range", f"{name}: got {_show(value)}; allowed 1 to 6")
+    return value
+
+
+def _tests(name: str, value: Any) -> str:
+    """'all', 'quick' or test names separated by commas (the names are checked by the
+    commissioning process, which knows them)."""
+    text = _text(name, value)
+    if len(text) > MAX_TESTS_TEXT or not all(c.isalpha() or c in ", " for c in text):
+        allowed = "allowed all, quick or names like null,gain"
+        raise ProtocolError("out_of_range", f"{name}: got {_show(value)}; {allowed}")
+    return text
+
+
 Check = Callable[[str, Any], Any]
 # command → {field: (check, required)}
 COMMANDS: dict[str, dict[str, tuple[Check, bool]]] = {
@@ -146,6 +184,15 @@ COMMANDS: dict[str, dict[str, tuple[Check, bool]]] = {
     "stream": {"enable": (_flag, True), "source": (_text, False), "new_clock": (_flag, False)},
     "record": {"action": (_action, True), "file": (_text, False)},
     "subscribe": {"rate_hz": (_rate, False)},
+    "commission": {
+        "action": (_commission_action, True), "legs": (_legs, False), "tests": (_tests, False),
+        "out": (_text, False), "quick": (_flag, False), "from_truth": (_flag, False),
+        "leg": (_leg, False), "stroke_mm": (_number, False),
+    },
+}  # fmt: skip
+_COMMISSION_FIELDS = {
+    "start": {"legs", "tests", "out", "quick", "from_truth"},
+    "confirm": {"leg", "stroke_mm"},
 }
 _ENVELOPE = ("v", "id", "cmd")
 
@@ -200,4 +247,21 @@ def _check(data: dict[str, Any], req_id: Any) -> Request:
             raise ProtocolError("bad_request", f"{cmd}: missing field {name!r}")
     if cmd == "record" and args["action"] == "start" and "file" not in args:
         raise ProtocolError("bad_request", "record start: missing field 'file'")
+    if cmd == "commission":
+        _check_commission(args)
     return Request(cmd, req_id, args)
+
+
+def _check_commission(args: dict[str, Any]) -> None:
+    """Each action takes only its own fields; confirm needs both of its."""
+    action = args["action"]
+    allowed = _COMMISSION_FIELDS.get(action, set())
+    extra = sorted(set(args) - {"action"} - allowed)
+    if extra:
+        shown = ", ".join(map(repr, sorted(allowed))) or "none"
+        names = ", ".join(map(repr, extra))
+        raise ProtocolError(
+            "bad_request", f"commission {action}: field(s) {names} not taken; allowed: {shown}"
+        )
+    if action == "confirm" and not {"leg", "stroke_mm"} <= set(args):
+        raise ProtocolError("bad_request", "commission confirm: give both 'leg' and 'stroke_mm'")

@@ -38,7 +38,7 @@ class GainsRestart:
     """One restart: the configuration it applies, the gains as asked, where it stands."""
 
     config: RigConfig
-    gains: dict[str, Any]
+    gains: dict[str, Any] | None  # None: a commissioning restart (the rig file unchanged)
     phase: Phase = Phase.STOPPING
     error: str | None = field(default=None)
 

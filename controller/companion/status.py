@@ -47,12 +47,13 @@ ALWAYS = ("status", "estop", "motions", "gains", "record", "subscribe")
 # Commands that change the rig, by the state that accepts them.
 ACCEPTS: dict[int, tuple[str, ...]] = {
     LoopState.OFF: (),
-    LoopState.READY: ("engage", "park", "set_gains"),
+    LoopState.READY: ("engage", "park", "set_gains", "commission"),
     LoopState.ENGAGING: ("park",),
     LoopState.ENGAGED: ("park", "play", "stop", "home", "stream"),
     LoopState.PARKING: ("park",),
     LoopState.FAULT: ("ack",),
     LoopState.EXITED: (),
+    LoopState.COMMISSIONING: ("commission",),  # status, confirm, abort (or stop)
 }
 _BASE_COLUMNS = {
     "t_s", "tick", "state", "fault", "motion", "wake_latency_s", "compute_s",

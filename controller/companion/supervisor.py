@@ -239,11 +239,14 @@ class LoopSupervisor:
 
     # ---- set_gains: the restart ---------------------------------------------------------
 
-    def begin_restart(self, config: RigConfig, gains: dict[str, Any]) -> GainsRestart:
-        """Stop the loop (READY: it ends at once) to start it again on ``config``."""
+    def begin_restart(
+        self, config: RigConfig, gains: dict[str, Any] | None, source: str = "set_gains"
+    ) -> GainsRestart:
+        """Stop the loop (READY: it ends at once) to start it again on ``config``
+        (``gains`` None: commissioning's restarts, ``source`` says whose)."""
         self.restart = GainsRestart(config, gains)
         self.estop.loop_stopping()
-        self.send_shutdown("set_gains")
+        self.send_shutdown(source)
         return self.restart
 
     def step_restart(self, state: int, applied: Callable[[GainsRestart], None]) -> None:

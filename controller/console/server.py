@@ -8,7 +8,8 @@ Routes:
 - ``GET /api/gains`` the law, every registered law's gains and their names (``laws``: what
   ``set_gains``' optional ``law`` may name); ``GET /api/events`` the daemon's last log records.
 - ``POST /api/command`` ``{"cmd": "engage"|"park"|"stop"|"home"|"estop"|"ack"|"play"|"record"|
-  "set_gains", ...}``:
+  "set_gains"|"commission", ...}`` (commission: ``action`` ``abort`` or ``status`` only; a
+  commissioning is started with ``stewartctl commission start``):
   forwarded to the daemon; the reply is ``{"sent": ..., "reply": ...}``, status 200 when the
   daemon accepted it, 409 when it refused (``reply.error`` names why), 400 for a request the
   console itself refuses, 503 when the daemon is not connected.
@@ -58,8 +59,10 @@ COMMANDS: dict[str, tuple[str, ...]] = {
         "gains",
         "law",
     ),  # law: a name of the gains reply's "laws" (the daemon's registry)
+    "commission": ("action",),
 }
 RECORD_ACTIONS = ("start", "stop")
+COMMISSION_ACTIONS = ("abort", "status")
 LINK_KEY = web.AppKey("link", DaemonLink)
 HUB_KEY = web.AppKey("hub", Hub)
 SETTINGS_KEY = web.AppKey("settings", "Settings")
@@ -241,6 +244,10 @@ def _validated_command(body: Any) -> dict[str, Any]:
             raise BadRequestError(f"record.action: got {body.get('action')!r}; expected {actions}")
         if body["action"] == "start" and "file" not in body:
             raise BadRequestError("record start: missing field 'file'")
+    if cmd == "commission" and body.get("action") not in COMMISSION_ACTIONS:
+        actions = ", ".join(COMMISSION_ACTIONS)
+        raise BadRequestError(f"commission.action: got {body.get('action')!r}; expected {actions}"
+                              " (start it with stewartctl commission start)")  # fmt: skip
     return dict(body)
 
 

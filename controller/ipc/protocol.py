@@ -20,6 +20,7 @@ class LoopState(IntEnum):
     PARKING = 4
     FAULT = 5
     EXITED = 6
+    COMMISSIONING = 7  # the daemon's, never published by the loop (companion/commissioning.py)
 
 
 class LoopExit(IntEnum):

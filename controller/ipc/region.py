@@ -26,7 +26,9 @@ Parts of the region:
 - a telemetry ring (loop → companion; the loop never waits: old rows are overwritten and
   the reader counts what it lost, detecting torn rows by re-reading the head);
 - the loop statistics block (:mod:`controller.ipc.stats`), read by the companion in place;
-- a message area for start-up text (real-time set-up warnings, errors), not real-time.
+- a message area for start-up text (real-time set-up warnings, errors), not real-time;
+- the commissioning table (companion → loop, :mod:`controller.ipc.commission_table`): a
+  test's excitation, one value a tick, and its control words.
 
 Every ring has a single producer and a single consumer. Each index is an aligned 8-byte word
 written by one side only; on x86-64 (total store order) a reader that sees a head also sees
@@ -52,13 +54,14 @@ from typing import Any
 
 import numpy as np
 
+from controller.ipc import commission_table as _commission
 from controller.ipc import kernel
 from controller.ipc import stats as _stats
 from controller.ipc.protocol import COL_ADAPT, COL_R, COL_TRUE_STROKE, N_COLUMNS, LoopState
 from hal.schema import N_CHANNELS
 
 MAGIC = 0x5354_4557_4152_5444  # "STEWARTD"
-VERSION = 4
+VERSION = 5
 
 
 EVENT_FIELDS = 5  # tick, code, a, b, value (stored as float64)
@@ -316,8 +319,11 @@ class Shared:
         self._hal = buf[layout["hal"] : layout["hal"] + 8 * HAL_FIELDS * HAL_SLOTS].cast("q")
         self.stats_block = _stats.Stats(buf[layout["stats"] : layout["stats"] + _stats.NBYTES])
         self._msg = buf[layout["msg"] : layout["msg"] + MESSAGE_BYTES]
+        self._com = buf[layout["com"] : layout["com"] + _commission.BYTES].cast("d")
+        self.commission = _commission.CommissionTable(self._com, self._hdr, H_STATE, H_TICK)
+        """The commissioning table (:mod:`controller.ipc.commission_table`)."""
         self._views = [self._hdr, self._cmd, self._sp, self._trj, self._ev, self._hal,
-                       self._tel_flat, self._tel_bytes, self._msg]  # fmt: skip
+                       self._tel_flat, self._tel_bytes, self._msg, self._com]  # fmt: skip
         self._k_row: Any = None
         self.set_compiled(True)
         self._sp_seen = 0
@@ -366,6 +372,7 @@ class Shared:
         if self._shm is None:
             return
         self._tel = self._ev_np = self._trj_np = None
+        self.commission.release()
         # BufferError: a caller still holds a view; the mapping goes when that view does.
         with contextlib.suppress(BufferError):
             self.stats_block.release()
@@ -814,6 +821,7 @@ def _layout(rows: int, slots: int) -> dict[str, int]:
         ("tel", 8 * N_COLUMNS * rows),
         ("stats", _stats.NBYTES),
         ("msg", MESSAGE_BYTES),
+        ("com", _commission.BYTES),
     )
     out, at = {}, 0
     for name, size in parts:

@@ -3,7 +3,8 @@
 The companion parses and validates the rig file once and hands the resulting
 :class:`~controller.config.records.RigConfig` over (pickled by multiprocessing "spawn"), so
 both processes see the same configuration and the loop never reads a file. Here: attach the
-shared region, build the backend and the loop, enter real time (skipped in lockstep), run
+shared region, build the backend and the loop (its channels under the commissioning table
+when the companion enabled it: :mod:`.commission`), enter real time (skipped in lockstep), run
 until SHUTDOWN. Problems before the first tick are posted as text
 (``Shared.read_messages``); the exit code (:class:`~controller.ipc.protocol.LoopExit`) is
 also stored in the region. The valves are never left anywhere but null.
@@ -22,8 +23,10 @@ from controller.config.backend import make_backend
 from controller.config.records import RigConfig
 from controller.ipc.protocol import EventCode, LoopExit, kernels_line
 from controller.ipc.region import Shared
+from controller.law.channels import make_channels
 from controller.loop import rt
 from controller.loop.clock import RealClock, SimClock
+from controller.loop.commission import TableChannels
 from controller.loop.cycle import Loop
 from controller.loop.gate import GatedClock
 from hal.base import HalError
@@ -88,8 +91,11 @@ def _run(config: RigConfig, shared: Shared, lockstep: bool, gate: tuple | None, 
         clock = SimClock() if gate is None else GatedClock(*gate)
     else:
         clock = RealClock(config.loop.spin_s)
+    channels = None
+    if shared.commission.enabled:  # COMMISSIONING: the companion drives the table
+        channels = TableChannels(make_channels(config), config, shared.commission)
     try:
-        loop = Loop(config, make_backend(config), clock, shared=shared)
+        loop = Loop(config, make_backend(config), clock, shared=shared, channels=channels)
     except HalError as exc:
         shared.post_message(f"loop: cannot start the {config.hal.backend!r} backend: {exc}")
         return LoopExit.BACKEND

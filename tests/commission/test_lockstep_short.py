@@ -128,6 +128,6 @@ def test_a_leg_number_out_of_range_is_a_usage_error(capsys):
     assert "--legs '7': expected leg numbers 1-6" in capsys.readouterr().err
 
 
-def test_without_lockstep_it_says_the_real_time_form_is_not_built(capsys):
+def test_without_lockstep_it_points_to_stewartctl_commission_on_a_running_daemon(capsys):
     assert main(["commission"]) == 2
-    assert "only --lockstep is built" in capsys.readouterr().err
+    assert "stewartctl commission start" in capsys.readouterr().err

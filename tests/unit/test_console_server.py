@@ -165,6 +165,8 @@ BAD_COMMANDS = [
     ('{"cmd": "play", "motion": 3}', "expected a non-empty string"),
     ('{"cmd": "record", "action": "erase"}', "record.action"),
     ('{"cmd": "record", "action": "start"}', "missing field 'file'"),
+    ('{"cmd": "commission", "action": "start"}', "start it with stewartctl commission start"),
+    ('{"cmd": "commission", "action": "abort", "legs": "1"}', "unknown field 'legs'"),
 ]
 
 

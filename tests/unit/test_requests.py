@@ -156,3 +156,58 @@ def test_fuzzed_objects_are_either_fully_checked_or_refused_with_a_code(data):
 @given(st.binary(max_size=200))
 def test_fuzzed_bytes_never_raise_anything_but_a_protocol_error(raw):
     _checked_or_refused(raw)
+
+
+# ---- commission -------------------------------------------------------------------------
+
+
+def test_commission_start_takes_its_legs_tests_and_out_directory():
+    req = parse_request(line(cmd="commission", action="start", legs=[3, 1], tests="null,gain",
+                             out="run1", quick=True))  # fmt: skip
+    assert req.args == {"action": "start", "legs": [1, 3], "tests": "null,gain", "out": "run1",
+                        "quick": True}  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("legs", "shown"),
+    [([0], "[0]"), ([7], "[7]"), ([1, 1], "[1, 1]"), ("1,3", "'1,3'"), ([], "[]"),
+     ([True], "[true]"), ([1.5], "[1.5]")],
+)  # fmt: skip
+def test_commission_start_refuses_legs_that_are_not_distinct_numbers_1_to_6(legs, shown):
+    err = refused(line(cmd="commission", action="start", legs=legs))
+    assert err.code == "out_of_range"
+    assert "legs" in err.message and "distinct leg numbers 1-6" in err.message
+
+
+@pytest.mark.parametrize("tests", ["null;rm -rf", "../x", "null\ngain", "x" * 300])
+def test_commission_start_refuses_tests_that_are_not_names(tests):
+    err = refused(line(cmd="commission", action="start", tests=tests))
+    assert (
+        err.code == "out_of_range"
+        and "tests" in err.message
+        and "allowed all, quick" in err.message
+    )
+
+
+def test_commission_refuses_an_unknown_action_naming_the_allowed_ones():
+    err = refused(line(cmd="commission", action="begin"))
+    assert err.code == "out_of_range" and '"begin"' in err.message
+    assert "'start', 'status', 'confirm', 'abort', 'stop'" in err.message
+
+
+def test_commission_actions_take_only_their_own_fields():
+    err = refused(line(cmd="commission", action="status", legs=[1]))
+    assert (
+        err.code == "bad_request" and "'legs'" in err.message and "commission status" in err.message
+    )
+    err = refused(line(cmd="commission", action="confirm", leg=2))
+    assert err.code == "bad_request" and "'stroke_mm'" in err.message
+
+
+def test_commission_confirm_takes_a_leg_1_to_6_and_a_finite_stroke():
+    ok = parse_request(line(cmd="commission", action="confirm", leg=2, stroke_mm=-19.98))
+    assert ok.args == {"action": "confirm", "leg": 2, "stroke_mm": -19.98}
+    assert refused(line(cmd="commission", action="confirm", leg=0, stroke_mm=1.0)).code == (
+        "out_of_range")  # fmt: skip
+    assert "finite" in refused(b'{"v":1,"cmd":"commission","action":"confirm","leg":1,'
+                               b'"stroke_mm":1e999}').message  # fmt: skip

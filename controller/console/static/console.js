@@ -85,6 +85,7 @@ function onStatus(message) {
   setClass(state, "state " + s.state);
   setText($("rig-recording"), s.recording ? `● recording ${s.recording.file}` : "");
   showFault(s.fault);
+  showCommission(s.commission);
   const warnings = $("warnings");
   warnings.hidden = !(s.warnings && s.warnings.length);
   setText(warnings, (s.warnings || []).join(" · "));
@@ -140,6 +141,37 @@ function showFault(fault) {
     setText(box, `FAULT ${fault.name}${leg}: ${fault.message} — latched until acknowledged`);
   }
 }
+
+// Commissioning (stewartctl commission start): which test, which leg, what it waits for.
+function showCommission(c) {
+  const box = $("commission");
+  const last = c && c.last;
+  box.hidden = !c || (!c.active && !last);
+  box.classList.toggle("waiting", !!(c && c.waiting_for_confirm));
+  $("btn-commission-abort").hidden = !(c && c.active);
+  $("btn-commission-abort").disabled = !(c && c.active && view.connected);
+  if (!c) return;
+  let text = "";
+  if (c.active) {
+    const on = c.leg ? ` on leg ${c.leg}` : "";
+    text = `COMMISSIONING (${c.phase}): legs ${(c.legs || []).join(",")}, tests ` +
+      `${(c.tests || []).join(", ")} — now ${c.test || "—"}${on}, step ${c.steps}, ` +
+      `${Number(c.loop_time_s || 0).toFixed(1)} s of loop time; report ${c.out}`;
+    const asked = c.waiting_for_confirm;
+    if (asked) {
+      text += `\nWAITING: measure leg ${asked.leg}'s stroke from mid-stroke (about ` +
+        `${asked.near_mm.toFixed(1)} mm), then: stewartctl commission confirm ${asked.leg} STROKE_MM`;
+    }
+  } else if (last) {
+    const floors = last.floors ? `; floors ${last.floors.met}/${last.floors.of} met` : "";
+    text = `last commissioning: ${last.outcome}: ${last.detail}${floors}`;
+  }
+  $("commission-text").textContent = text;
+}
+
+$("btn-commission-abort").addEventListener("click", () => {
+  send({ cmd: "commission", action: "abort" });   // safe: the test ends, legs home, park
+});
 
 function showLoop(loop) {
   if (!loop) return;
