@@ -63,7 +63,7 @@ pressure:                  # chamber pressure transducers (controller/law/pressu
   transducers: true
   cap_area_m2: 1.96e-3
   rod_area_m2: 1.00e-3
-  feedback_v_per_n: 5.0e-4     # dynamic pressure feedback: damps the 59 Hz closed-chamber
+  feedback_v_per_n: 2.75e-4    # dynamic pressure feedback: damps the 59 Hz closed-chamber
   feedback_highpass_hz: 1.0    # mode (docs/control.md); held loads pass by the high-pass
   feedback_dead_volume_m3: 3.0e-5  # the gain scheduled with stroke by the oil stiffness
 
@@ -79,11 +79,11 @@ controller:
   # fuzzy_mrac: the T-S fuzzy model-reference adaptive law (docs/control.md), tuned by
   # tools/tune_control.py --robustness on this realistic rig.
   fuzzy_mrac:
-    kp_v_per_m: 4000.0          # feedback slope at e = 0 (the bounded local slope)
-    kp_far_v_per_m: 7000.0      # slope of the large-error rule
+    kp_v_per_m: 2400.0          # feedback slope at e = 0 (the bounded local slope)
+    kp_far_v_per_m: 4200.0      # slope of the large-error rule
     far_error_m: 0.0001         # |e| at which the two feedback rules weigh equally
     error_filter_hz: 450.0      # low-pass on the e the two rules see
-    kd_v_s_per_m: 40.0          # feedback on the filtered ė
+    kd_v_s_per_m: 24.0          # feedback on the filtered ė
     edot_filter_hz: 32.8        # two first-order stages
     feedforward_lead_s: 0.00774 # w = ẏ_m + τ_ff·ÿ_m: leads the valve, delay and fluid lag
     prefilter: true             # r̃ = Gm⁻¹ on the feasible part of r, so y_m ≈ r
@@ -113,6 +113,7 @@ controller:
     gamma_friction: 30000.0     # adaptation gain of k_c±
     friction_differential_ratio: 0.0097
     friction_direction_ratio: 0.4
+    margin_amplitude_v: 1.0     # the margin watch: a swing of the band's command past ±1 V counts
   paper:                   # the paper's law (controller.law: paper), literal; tuned on
     kp_v_per_m: 445.0      # the ideal rig of config/paper.yaml (docs/tuning.md)
     ke_per_m: 46500.0      # 129 µm of error reaches the edge of the fuzzy domain (±6)

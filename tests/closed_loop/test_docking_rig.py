@@ -74,10 +74,14 @@ def test_the_legs_ramp_down_to_park_and_hold_there_without_a_limit_cycle():
 
 
 def test_one_feedback_gain_everywhere_rings_on_the_parking_ramp():
-    """The park ramp's 0.02 m/s (stroke.ramp_speed_m_s) down from mid-stroke."""
+    """The same ramp and hold as above with the mid-stroke gain everywhere: it rings at park
+    (0.72 V RMS at 2.75e-4 V/N; at 0.02 m/s it latches LEG_FORCE 5.7 s down the ramp)."""
     config = replace(CONFIG, pressure=replace(CONFIG.pressure, feedback_dead_volume_m3=0.0))
-    trace = harness.run(config, _to_park(0.02), 2.0)
-    assert trace.fault.startswith(("OSCILLATION", "LEG_FORCE"))
+    seconds = -CONFIG.stroke.park_m / 0.05 + 0.6
+    trace = harness.run(config, _to_park(0.05), seconds)
+    holding = trace.t_s > seconds - 0.4
+    ripple = float(np.max(np.std(trace.u_v[holding], axis=0)))
+    assert trace.fault.startswith(("OSCILLATION", "LEG_FORCE")) or ripple > 0.3
 
 
 @pytest.mark.xfail(

@@ -16,16 +16,18 @@ from pathlib import Path
 import pytest
 
 from controller.bench import closed_loop as cl
-from controller.bench.robustness import GRID_CELLS, grid_checks, sine, variants
+from controller.bench.robustness import GRID_CELLS, grid_cell, grid_checks, sine, variants
 from controller.config.backend import make_backend
 from controller.config.load import load
 from controller.ipc.protocol import Command, FaultCode, LoopState, SetpointMode
 from controller.loop.clock import SimClock
 from controller.loop.cycle import Loop
+from controller.rig.motions import make_motion
 
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 
 CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim-upright.yaml")  # as tuned
+DOCKING = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")  # the default rig
 
 
 def slow_valve(config=CONFIG):
@@ -88,8 +90,8 @@ def test_holding_a_minute_on_a_robustness_row_latches_nothing(row: str) -> None:
     _hold(row, 60.0)
 
 
-def _grid(cells) -> None:
-    failed = [c.line() for c in grid_checks(cl.with_gains(CONFIG, "fuzzy_mrac"), cells) if not c.ok]
+def _grid(cells, config=CONFIG) -> None:
+    failed = [c.line() for c in grid_checks(cl.with_gains(config, "fuzzy_mrac"), cells) if not c.ok]
     assert failed == []
 
 
@@ -101,3 +103,18 @@ def test_the_grids_slowest_cell_steps_sine_and_demo_latch_nothing() -> None:
 @pytest.mark.skipif(not SOAK, reason="12 cells of 21.5 s: STEWARTD_SOAK=1 (short form above)")
 def test_no_cell_of_the_valve_and_delay_grid_latches() -> None:
     _grid(GRID_CELLS)
+
+
+def test_on_the_docking_rig_the_slowest_cell_plays_the_demo_without_latching() -> None:
+    """The pressure feedback's own loop (force → valve → flow → force) with the 16 Hz valve
+    and 3 ticks: at 5e-4 V/N and the feedback ×1/0.6 it latched LEG_FORCE 3.0 s into the demo."""
+    cell = grid_cell(cl.with_gains(DOCKING, "fuzzy_mrac"), 16.0, 3)
+    demo = make_motion("demo", DOCKING)
+    trace = cl.run(cell, demo, demo.duration_s)
+    assert not trace.fault, trace.fault
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SOAK, reason="12 cells of 21.5 s: STEWARTD_SOAK=1 (short form above)")
+def test_no_cell_of_the_valve_and_delay_grid_latches_on_the_docking_rig() -> None:
+    _grid(GRID_CELLS, DOCKING)

@@ -3,6 +3,7 @@ checks, so a gain out of its bounds is refused whichever way it comes in."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
@@ -29,7 +30,7 @@ def test_a_config_derived_with_no_change_is_the_config_it_came_from(name: str):
 
 
 def _through_the_yaml() -> None:
-    text = SIM.read_text().replace("kp_v_per_m: 4000.0", "kp_v_per_m: 2.0e6", 1)
+    text = re.sub(r"kp_v_per_m: [0-9.e+-]+", "kp_v_per_m: 2.0e6", SIM.read_text(), count=1)
     assert text != SIM.read_text()
     load_text(text, str(SIM))
 
