@@ -39,8 +39,9 @@ stroke:
   park_m: -0.120           # leg output at the park position
 
 sensors:                   # stroke_m = gain_m_per_v * volts + offset_m, per channel
-  gain_m_per_v: [0.02801, 0.02799, 0.02800, 0.02802, 0.02798, 0.02800]
-  offset_m: [-0.1403, -0.1398, -0.1400, -0.1401, -0.1399, -0.1402]
+  # 0-10 V over ~300 mm, past the stops (±140 mm): a leg resting on a stop reads in range
+  gain_m_per_v: [0.03001, 0.02999, 0.03000, 0.03002, 0.02998, 0.03000]
+  offset_m: [-0.1503, -0.1498, -0.1500, -0.1501, -0.1499, -0.1502]
 
 valves:                    # volts = polarity * (command + null_offset_v), within ±limit_v
   polarity: 1

@@ -34,8 +34,9 @@ stroke:
   park_m: -0.120           # leg output at the park position
 
 sensors:                   # stroke_m = gain_m_per_v * volts + offset_m, per channel
-  gain_m_per_v: [0.02801, 0.02799, 0.02800, 0.02802, 0.02798, 0.02800]
-  offset_m: [-0.1403, -0.1398, -0.1400, -0.1401, -0.1399, -0.1402]
+  # 0-10 V over ~300 mm, past the stops (±140 mm): a leg resting on a stop reads in range
+  gain_m_per_v: [0.03001, 0.02999, 0.03000, 0.03002, 0.02998, 0.03000]
+  offset_m: [-0.1503, -0.1498, -0.1500, -0.1501, -0.1499, -0.1502]
 
 valves:                    # volts = polarity * (command + null_offset_v), within ±limit_v
   polarity: 1
@@ -67,7 +68,7 @@ controller:
   reference_model: {wn_rad_s: 15.0, zeta: 1.0}
   # Starting point: the gains tuned on the simulated rig (docs/tuning.md); retune on the rig.
   fuzzy_mrac:
-    adaptation_dead_zone_m: 7.0e-5  # one count of the 12-bit card (68 µm): k± and k_c± learn
+    adaptation_dead_zone_m: 7.4e-5  # one count of the 12-bit card (73 µm): k± and k_c± learn
                                     # from errors beyond it only (docs/control.md)
   paper:                   # the paper's law: u = sat(Kp·(r − y) + Kc·f(Ke·e, Kė·ė)), e = y_m − y
     kp_v_per_m: 445.0

@@ -37,8 +37,8 @@ stroke:
   park_m: -0.120           # leg output at the park position
 
 sensors:                   # stroke_m = gain_m_per_v * volts + offset_m
-  gain_m_per_v: 0.028      # 0-10 V over 280 mm
-  offset_m: -0.140
+  gain_m_per_v: 0.030      # 0-10 V over 300 mm: a leg on its stop (±140 mm) reads in range
+  offset_m: -0.150
 
 valves:                    # volts = polarity * (command + null_offset_v), within ±limit_v
   polarity: 1
@@ -127,9 +127,9 @@ hal:
                            # docs/control.md "The nonlinear cylinder"), the hydraulics below
     coupling: true         # false: six independent paper cylinders (single-channel studies)
     initial_stroke_m: 0.0  # legs at rest here on open()
-    sensor_noise_v: 0.0005 # Gaussian noise σ per channel, V (0.5 mV ≈ 14 µm)
-    adc_bits: 16           # 16-bit A/D, 4.3 µm a count; the DAQ example card (PCI-1710) is
-                           # 12-bit, 68 µm a count: `bench robustness`'s "12-bit sensors" row
+    sensor_noise_v: 0.000467  # Gaussian noise σ per channel, V (≈ 14 µm over the 300 mm span)
+    adc_bits: 16           # 16-bit A/D, 4.6 µm a count; the DAQ example card (PCI-1710) is
+                           # 12-bit, 73 µm a count: `bench robustness`'s "12-bit sensors" row
     delay_ticks: 1         # write → effect: one period (synchronous fieldbus / D/A at SYNC)
     cylinder:              # PAPER Table 1, SI units
       ku_m3_per_v_s: 2.10e-5

@@ -391,6 +391,7 @@ def summary(config: RigConfig) -> str:
         f"{config.motion.retract_speed_max_m_s:g} m/s, ramps {config.motion.ramp_speed_m_s:g} m/s",
         f"sensors    gain {_vec(config.sensors.gain_m_per_v, 1e3)} mm/V, offset "
         f"{_vec(config.sensors.offset_m, 1e3)} mm, valid {lo:g}–{hi:g} V",
+        _stops_line(config),
         f"valves     polarity {list(config.valves.polarity)}, null "
         f"{_vec(config.valves.null_offset_v, 1)} V, limit {_vec(config.valves.limit_v, 1)} V",
         f"safety     tracking ≤ {config.safety.tracking_error_max_m * 1e3:g} mm, jump ≤ "
@@ -403,6 +404,18 @@ def summary(config: RigConfig) -> str:
         ),
     ]  # fmt: skip
     return "\n".join(lines)
+
+
+def _stops_line(config: RigConfig) -> str:
+    """What a leg resting on its stops reads, and whether that is inside the valid band."""
+    hard, (lo, hi) = config.stroke.hard_limit_m, config.safety.sensor_valid_v
+    pairs = zip(config.sensors.gain_m_per_v, config.sensors.offset_m, strict=True)
+    volts = [(y - offset) / gain for gain, offset in pairs for y in (-hard, hard)]
+    low, high = min(volts), max(volts)
+    ok = lo <= low and high <= hi
+    verdict = "in range, it engages from there" if ok else "out of range, SENSOR_RANGE there"
+    where = f"on the stops (±{hard * 1e3:g} mm)"
+    return f"           {where} a leg reads {low:.3g}–{high:.3g} V: {verdict}"
 
 
 def _accuracy_line(config: RigConfig, kin: Kinematics) -> str:

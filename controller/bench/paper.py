@@ -16,7 +16,7 @@ same on every machine; only the wall time differs. Writes:
   laws and the error r − y underneath, for each rig, like the paper's figures.
 
 Metrics are of the true stroke behind the sensors (on the realistic rig a 12-bit reading is
-68 µm a count, 0.7 % of the step). Steps settle into ±2 % of the step (s after the step),
+73 µm a count, 0.7 % of the step). Steps settle into ±2 % of the step (s after the step),
 overshoot and steady error (mean 1.5–2 s after the step) in % of the step, worst of six legs;
 |y − y_m| (the law's model-following error) and |y − r| (the commanded pose) in mm, max and
 rms of the worst leg over the whole run. A run in which the supervisor latched a fault says

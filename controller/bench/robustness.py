@@ -15,7 +15,7 @@ Deterministic, so the floors are correctness checks, not timings. Rows:
   ×1.5, noise ×5, 2 ticks of delay, valve bandwidth halved, 12-bit sensors, supply pressure
   −30 % and internal leakage ×10 (issue 27 §4): valve ripple while holding (u RMS about its
   mean), step settling and steady error (< 0.1 %; on the 12-bit row within one A/D count,
-  68 µm, of both the reading and the true stroke, as the issue counts it), sine max |y − r|
+  73 µm, of both the reading and the true stroke, as the issue counts it), sine max |y − r|
   (30 mm with valve gain ×0.6);
 - perturbations (issue 28: mild, realistic differences the floors must hold), each alone:
   per-leg valve gains ×0.85–1.15, per-leg null offsets ±0.3 V, the payload's centre of mass
@@ -83,7 +83,7 @@ STEP_AT_S = 0.1
 HOLD_S = 2.0
 PLATFORM_HOLD_S = 3.0
 QUANTISED_ROW = "12-bit sensors"
-"""The DAQ example card's A/D (PCI-1710): its steady-error floor is one count (68 µm)."""
+"""The DAQ example card's A/D (PCI-1710): its steady-error floor is one count (73 µm)."""
 
 
 @dataclass(frozen=True)

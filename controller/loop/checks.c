@@ -30,19 +30,21 @@ static PyObject *result(int kind, int channel, double value, int flags) {
 }
 
 /* inputs(consts, status, volts, y, held, prev, spans, sample_periods, periods, have_prev,
- * faulted): Supervisor.check_inputs after the read status. consts: volts_lo, volts_hi,
- * max_jump_m, hard_m. Returns the flags, or (kind, channel, value, flags) where a check
- * would latch; RANGE and STATUS change no state. */
+ * faulted, driving, exempt): Supervisor.check_inputs after the read status. consts:
+ * volts_lo, volts_hi, max_jump_m, hard_m, release_m. HARD latches only while driving, and
+ * not on a leg whose exempt is set; a leg's exempt clears once |y| <= release_m (in place).
+ * Returns the flags, or (kind, channel, value, flags) where a check would latch; RANGE and
+ * STATUS change no state. */
 static PyObject *inputs(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    ARGS(11, "inputs(consts, status, volts, y, held, prev, spans, sample_periods, periods, "
-             "have_prev, faulted)");
-    const double *c = constants(args[0], 4);
+    ARGS(13, "inputs(consts, status, volts, y, held, prev, spans, sample_periods, periods, "
+             "have_prev, faulted, driving, exempt)");
+    const double *c = constants(args[0], 5);
     if (c == NULL)
         return NULL;
-    const double lo = c[0], hi = c[1], max_jump = c[2], hard = c[3];
+    const double lo = c[0], hi = c[1], max_jump = c[2], hard = c[3], release = c[4];
     long status = PyLong_AsLong(args[1]);
     double volts[N], y[N], prev[N];
-    long held[N], spans[N], sample_periods[N];
+    long held[N], spans[N], sample_periods[N], exempt[N];
     if ((status == -1 && PyErr_Occurred()) || read_doubles(args[2], volts, N) < 0)
         return NULL;
     for (int n = 0; n < N; n++) {
@@ -54,11 +56,12 @@ static PyObject *inputs(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
         return result(STATUS, 0, (double)status, 0);
     if (read_doubles(args[3], y, N) < 0 || read_longs(args[4], held, N) < 0
         || read_doubles(args[5], prev, N) < 0 || read_longs(args[6], spans, N) < 0
-        || read_longs(args[7], sample_periods, N) < 0)
+        || read_longs(args[7], sample_periods, N) < 0 || read_longs(args[12], exempt, N) < 0)
         return NULL;
     long periods = PyLong_AsLong(args[8]);
     int have_prev = PyObject_IsTrue(args[9]), faulted = PyObject_IsTrue(args[10]);
-    if ((periods == -1 && PyErr_Occurred()) || have_prev < 0 || faulted < 0)
+    int driving = PyObject_IsTrue(args[11]);
+    if ((periods == -1 && PyErr_Occurred()) || have_prev < 0 || faulted < 0 || driving < 0)
         return NULL;
     int tripped = 0, kind = NONE, channel = 0, flags = 0;
     double value = 0.0;
@@ -77,17 +80,20 @@ static PyObject *inputs(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
             spans[n] = span;
         else
             spans[n] = 0, sample_periods[n] = periods;
-        if (fabs(yn) > hard) {
+        double a = fabs(yn);
+        if (a > hard) {
             flags |= OUTSIDE;
-            if (!tripped && !faulted) {
+            if (driving && !exempt[n] && !tripped && !faulted) {
                 tripped = 1;
                 kind = HARD, channel = n + 1, value = yn;
             }
         }
+        if (exempt[n] && a <= release)
+            exempt[n] = 0;
         prev[n] = yn;
     }
     if (write_doubles(args[5], prev, N) < 0 || write_longs(args[6], spans, N) < 0
-        || write_longs(args[7], sample_periods, N) < 0)
+        || write_longs(args[7], sample_periods, N) < 0 || write_longs(args[12], exempt, N) < 0)
         return NULL;
     return result(kind, channel, value, flags);
 }

@@ -351,6 +351,7 @@ class Loop:
             if self.pressure_feedback is not None:
                 self.pressure_feedback.apply(self.pressures_f, u, y)
         self._was_active = active
+        sup.drive(active, y)  # HARD_LIMIT from the next tick's reading on (Supervisor.drive)
         st[6] = now()
         if active:
             tracked = self.channels.tracked_m

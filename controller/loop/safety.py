@@ -82,6 +82,13 @@ class Supervisor:
         self.tracking_max_m = float(config.safety.tracking_error_max_m)
         self.hard_m = float(config.stroke.hard_limit_m)
         self.soft_m = float(config.stroke.soft_limit_m)
+        self.release_m = 0.5 * (self.hard_m + self.soft_m)
+        """A leg beyond this when the law starts driving is exempt from ``HARD_LIMIT`` until it
+        reads inside it (:meth:`drive`): midway between the soft and the hard limit."""
+        self.driving = False
+        """The law drives the valves (:meth:`drive`); ``HARD_LIMIT`` latches only then."""
+        self._exempt = [0] * N_CHANNELS
+        """Per leg, 1 while it is exempt from ``HARD_LIMIT`` (:meth:`drive`)."""
         self.limit_v = tuple(float(v) for v in config.valves.limit_v)
         self.zone_gain_v_per_m = tuple(lim / (self.hard_m - self.soft_m) for lim in self.limit_v)
         self._zone = tuple(zip(self.zone_gain_v_per_m, self.limit_v, strict=True))
@@ -149,8 +156,8 @@ class Supervisor:
     def _bind_kernel(self, kernel: ModuleType) -> None:
         """Shadow the cyclic checks with their checks.c forms (constants packed once)."""
         self._k = kernel
-        self._k_inputs = struct.pack("4d", self.volts_lo, self.volts_hi, self.max_jump_m,
-                                     self.hard_m)  # fmt: skip
+        self._k_inputs = struct.pack("5d", self.volts_lo, self.volts_hi, self.max_jump_m,
+                                     self.hard_m, self.release_m)  # fmt: skip
         self._k_zone = struct.pack("12d", *(x for row in self._zone for x in row))
         self._k_osc = struct.pack("6d", self._hp, self._power_alpha, self._osc_amp,
                                   self._osc_power, self._osc_gap, self._osc_need)  # fmt: skip
@@ -180,10 +187,8 @@ class Supervisor:
     def cause_present(self) -> bool:
         """Whether the latched fault's condition still holds on the latest tick."""
         code = self.fault
-        if code in (FaultCode.SENSOR_RANGE, FaultCode.SENSOR_JUMP):
-            return not self.sensors_ok
-        if code == FaultCode.HARD_LIMIT:
-            return not (self.legs_inside and self.sensors_ok)
+        if code in (FaultCode.SENSOR_RANGE, FaultCode.SENSOR_JUMP, FaultCode.HARD_LIMIT):
+            return not self.sensors_ok  # HARD_LIMIT: judged with the valves null (drive)
         if code == FaultCode.HAL_READ:
             return not self.read_ok
         if code == FaultCode.HAL_WRITE:
@@ -257,6 +262,7 @@ class Supervisor:
         prev, have_prev = self._prev_y, self._have_prev
         periods, max_jump = self.periods_since_read, self.max_jump_m
         spans, sample_periods = self._span, self._sample_periods
+        hard, release, exempt, driving = self.hard_m, self.release_m, self._exempt, self.driving
         inside = True
         for n in range(N_CHANNELS):
             y = y_m[n]
@@ -269,14 +275,34 @@ class Supervisor:
                 spans[n] = span
             else:
                 spans[n], sample_periods[n] = 0, periods
-            if abs(y) > self.hard_m:
+            a = abs(y)
+            if a > hard:
                 inside = False
-                if not tripped:
+                if driving and not exempt[n] and not tripped:
                     tripped = self.trip(FaultCode.HARD_LIMIT, n + 1, y)
+            if exempt[n] and a <= release:
+                exempt[n] = 0
             prev[n] = y
         self.legs_inside = inside
         self._have_prev = True
         return tripped
+
+    def drive(self, active: bool, y_m: Sequence[float]) -> None:
+        """Whether the law drives the valves from the next tick on (the loop calls it every
+        tick: ENGAGING, ENGAGED or PARKING, nothing latched). RT safe.
+
+        ``HARD_LIMIT`` latches only while the law drives: with the valves null a leg may rest
+        on its stop (the cylinders' leakage lets a docking rig sink onto its bottom stops,
+        0.65 mm/s on config/sim.yaml), and it reads there a hair beyond the hard limit. At
+        the tick the law starts driving, each leg beyond :attr:`release_m` is exempt until it
+        reads inside that: the clamp's zone allows it only inward commands meanwhile
+        (:meth:`clamp_command`), and the tracking check still judges it.
+        """
+        if active and not self.driving:
+            release = self.release_m
+            for n in range(N_CHANNELS):
+                self._exempt[n] = 1 if abs(y_m[n]) > release else 0
+        self.driving = active
 
     def _forget(self) -> None:
         """No trusted previous reading: the next one starts the jump check afresh."""
@@ -469,7 +495,8 @@ class Supervisor:
             return self.trip(FaultCode.HAL_READ, 0, float(status))
         out = self._k.inputs(self._k_inputs, status, volts, y_m, held, self._prev_y,
                              self._span, self._sample_periods, self.periods_since_read,
-                             self._have_prev, self.fault != NO_FAULT)  # fmt: skip
+                             self._have_prev, self.fault != NO_FAULT, self.driving,
+                             self._exempt)  # fmt: skip
         if out.__class__ is int:
             self.sensors_ok = not out & 1
             self.legs_inside = not out & 2

@@ -116,6 +116,7 @@ class Sequencer:
         self.dt = config.loop.period_s
         self.ramp_speed = config.motion.ramp_speed_m_s
         self.park_m = config.stroke.park_m
+        self.soft_m = config.stroke.soft_limit_m
         self.shaper = slot_shaper(config)
         self._shaping = False
         self.home_legs = kinematics.leg_outputs(config.geometry.home.as_tuple())
@@ -396,12 +397,14 @@ class Sequencer:
     # ---- reference -----------------------------------------------------------------------
 
     def _ramp(self, t_s: float, start: Sequence[float], end: Sequence[float]) -> None:
-        """Raised-cosine ramp from ``start`` to ``end``; peak leg speed = ramp speed."""
-        longest = 0.0
+        """Raised-cosine ramp from ``start`` (within ±soft limit: a leg on its stop reads
+        beyond it) to ``end``; peak leg speed = ramp speed."""
+        longest, soft = 0.0, self.soft_m
         for n in range(N_CHANNELS):
-            self._from[n], self._to[n] = start[n], end[n]
-            longest = max(longest, abs(end[n] - start[n]))
-            self.r[n] = start[n]
+            a = start[n]
+            self._from[n], self._to[n] = soft if a > soft else (-soft if a < -soft else a), end[n]
+            longest = max(longest, abs(end[n] - self._from[n]))
+            self.r[n] = self._from[n]
         self._ramp_t0 = t_s
         self._ramp_len = 0.5 * math.pi * longest / self.ramp_speed
 
@@ -447,8 +450,10 @@ class Sequencer:
             if self.motion >= 0:
                 return self._motion_into(t_s, r)
             return self._follow(mode, setpoint)
-        for n in range(N_CHANNELS):
-            r[n] = y_m[n]
+        soft = self.soft_m
+        for n in range(N_CHANNELS):  # the legs where they are, within ±soft (a leg on its
+            y = y_m[n]  # stop reads beyond the hard limit, a KINEMATICS fault as a reference)
+            r[n] = soft if y > soft else (-soft if y < -soft else y)
         return 0
 
     def finish_reference(self, rate_limited: int) -> None:

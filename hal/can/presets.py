@@ -11,7 +11,8 @@ set so that the module drives the valves' null and the enable low on a communica
 ``cia408_406``: on each leg n (1–6) a CiA 408 proportional valve, node 0x10 + n, spool
 setpoint (0x6300.1, int16, 0x4000 = 100 % ≙ 10 V) in its RPDO1 (0x210 + n), and a CiA 406
 linear position sensor, node 0x20 + n, position (0x6004, uint32, 1 µm per count over a
-280 mm stroke ≙ 0–10 V of ``sensors``) in its TPDO1 (0x1A0 + n). The valves' device control
+300 mm measuring length ≙ 0–10 V of ``sensors``: the 280 mm stroke and 10 mm past each stop,
+so a leg on its stop reads in range) in its TPDO1 (0x1A0 + n). The valves' device control
 word and state machine, and their fault reaction (what the spool does on a communication
 error, beside 0x1016/0x1029 and the RPDO deadline, which are CiA 301's), are device-specific:
 add their SDO writes under ``sdo_writes``. No safety output (add one under ``safety_output``
@@ -26,7 +27,7 @@ from typing import Any
 
 AI_SCALE_V = 10.0 / 32767  # CiA 401 16-bit analog: full scale 0x7FFF
 VALVE_SCALE_V = 10.0 / 0x4000  # CiA 408: 0x4000 = 100 % of the setpoint range
-POSITION_SCALE_V = 10.0 / 280_000  # CiA 406 at 1 µm per count over 280 mm
+POSITION_SCALE_V = 10.0 / 300_000  # CiA 406 at 1 µm per count over 300 mm
 
 
 def _cia401() -> dict[str, Any]:

@@ -7,12 +7,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from controller.bench import closed_loop as harness
 from controller.config.backend import make_backend
 from controller.config.load import load
-from controller.ipc.protocol import Command, FaultCode, LoopState
+from controller.ipc.protocol import Command, FaultCode, LoopState, SetpointMode
 from controller.loop.clock import SimClock
 from controller.loop.cycle import Loop
 from controller.rig.motions import make_motion
@@ -84,27 +83,53 @@ def test_one_feedback_gain_everywhere_rings_on_the_parking_ramp():
     assert trace.fault.startswith(("OSCILLATION", "LEG_FORCE")) or ripple > 0.3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open bug: with the valves null the docking rig sinks (~0.65 mm/s from mid-stroke, "
-    "on its bottom stops ~215 s after start) and a leg resting on its end stop reads 0 V "
-    "(config/sim.yaml maps 0-10 V over exactly the 280 mm hard stroke), below "
-    "safety.sensor_valid_v's 0.05 V: SENSOR_RANGE latches with its cause present, and ack "
-    "and engage are refused for as long as the rig rests (a wider sensor mapping latches "
-    "HARD_LIMIT instead)",
-)
-def test_a_rig_resting_on_its_bottom_stops_can_be_engaged():
-    params = replace(CONFIG.hal.params, initial_stroke_m=(-0.135,) * 6)
-    config = replace(CONFIG, hal=replace(CONFIG.hal, params=params))
+def _on_its_stops(config=CONFIG) -> Loop:
+    """A loop of ``config`` whose legs came to rest on their bottom stops in READY (they start
+    0.2 mm above them and sink through the cylinders' leakage, ~0.65 mm/s, valves null)."""
+    params = replace(config.hal.params, initial_stroke_m=(-0.1398,) * 6)
+    config = replace(config, hal=replace(config.hal, params=params))
     loop = Loop(config, make_backend(config), SimClock(), telemetry_rows=1024)
+    loop.run_for(1.0)
+    assert loop.state == LoopState.READY, loop.supervisor.describe()
+    assert min(loop.y) < -CONFIG.stroke.hard_limit_m  # on the stop, a hair beyond the limit
+    return loop
+
+
+def test_a_rig_resting_on_its_bottom_stops_can_be_engaged():
+    """The legs read in range there (the sensors span ±150 mm, the stops are at ±140) and
+    HARD_LIMIT latches only while the law drives, not on a leg it starts beyond midway to the
+    hard limit (Supervisor.drive): the soft-stroke clamp lifts it inside, the ramp goes home."""
+    loop = _on_its_stops()
     try:
-        loop.run_for(20.0)  # READY, valves null: the legs sink onto their stops
-        if loop.state == LoopState.FAULT:
-            loop.request(Command.ACK)
-            loop.run_for(0.1)
         loop.request(Command.ENGAGE)
-        assert loop.run_until(lambda: loop.state == LoopState.ENGAGED, 60.0), (
-            loop.supervisor.describe()
-        )
+        assert loop.run_until(lambda: loop.state != LoopState.ENGAGING, 20.0)
+        assert loop.state == LoopState.ENGAGED, loop.supervisor.describe()
+        loop.run_for(0.2)
+        assert loop.fault == FaultCode.NONE
+        assert max(map(abs, loop.y)) < 0.5e-3  # home: mid-stroke on every leg
+    finally:
+        loop.close()
+
+
+def test_a_leg_driven_onto_its_stop_after_engaging_from_the_stops_latches_hard_limit():
+    """The exemption of a leg that the law starts beyond the hard limit ends once it is
+    inside: a stuck valve that later drives it onto the stop latches HARD_LIMIT. (A tracking
+    allowance of 30 mm, so that the stop, 15 mm from the reference, is reached first.)"""
+    config = replace(
+        CONFIG,
+        safety=replace(CONFIG.safety, tracking_error_max_m=0.030),
+        motion=replace(CONFIG.motion, ramp_speed_m_s=0.05),
+    )
+    loop = _on_its_stops(config)
+    try:
+        loop.request(Command.ENGAGE)
+        assert loop.run_until(lambda: loop.state != LoopState.ENGAGING, 20.0)
+        assert loop.state == LoopState.ENGAGED, loop.supervisor.describe()
+        loop.set_setpoint(SetpointMode.LEGS, [-0.125] * 6)
+        loop.run_for(3.0)
+        assert loop.fault == FaultCode.NONE and abs(loop.y[0] + 0.125) < 0.5e-3
+        loop.backend.faults.valve_stuck(1, -10.0)
+        assert loop.run_until(lambda: loop.fault != FaultCode.NONE, 2.0)
+        assert (loop.fault, loop.supervisor.channel) == (FaultCode.HARD_LIMIT, 1)
     finally:
         loop.close()

@@ -75,8 +75,8 @@ def test_the_io_delay_is_within_a_fifth_of_a_tick_from_the_chamber_force(gain_ru
 def test_the_perturbed_rig_has_the_sensor_errors_the_test_is_for(sensor_run):
     config, *_ = sensor_run
     t = truth(config)
-    assert t[3].sensor_gain_m_per_v == pytest.approx(0.028 * 0.98)
-    assert t[0].sensor_offset_m == pytest.approx(-0.1405)
+    assert t[3].sensor_gain_m_per_v == pytest.approx(0.030 * 0.98)
+    assert t[0].sensor_offset_m == pytest.approx(-0.1505)
 
 
 def test_sensor_gain_and_offset_meet_their_floors_from_two_confirmed_strokes(sensor_run):
@@ -84,7 +84,7 @@ def test_sensor_gain_and_offset_meet_their_floors_from_two_confirmed_strokes(sen
     rows = [r for r in judge(result, truth(config)) if r.name.startswith("sensor")]
     assert [r.name for r in rows] == ["sensor_gain", "sensor_offset_m"] * 2
     assert all(r.met for r in rows), rows
-    file_error = abs(0.028 / truth(config)[3].sensor_gain_m_per_v - 1.0)
+    file_error = abs(0.030 / truth(config)[3].sensor_gain_m_per_v - 1.0)
     assert file_error > 10 * max(abs(r.error) for r in rows if r.name == "sensor_gain")
 
 

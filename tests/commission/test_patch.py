@@ -24,8 +24,8 @@ def _patch(tmp_path: Path, null_v: float = -0.25) -> Path:
     shutil.copy(SIM_YAML, rig)
     config = load(rig)
     leg = LegResult(3, null_v=Estimate(null_v, 0.004),
-                    sensor_gain_m_per_v=Estimate(0.02744, 2e-5),
-                    sensor_offset_m=Estimate(-0.1395, 3e-5))  # fmt: skip
+                    sensor_gain_m_per_v=Estimate(0.0294, 2e-5),
+                    sensor_offset_m=Estimate(-0.1495, 3e-5))  # fmt: skip
     text = patch_text(config, Result(config, True, ("null", "sensor"), [leg]), "a test")
     path = tmp_path / "rig.patch.yaml"
     path.write_text(text)
@@ -35,7 +35,7 @@ def _patch(tmp_path: Path, null_v: float = -0.25) -> Path:
 def test_every_line_of_the_patch_says_where_it_came_from(tmp_path):
     lines = _patch(tmp_path).read_text().splitlines()
     assert all("#" in line for line in lines)
-    assert any("leg 4: ± 2e-05 (1σ); the file had 0.028" in line for line in lines)
+    assert any("leg 4: ± 2e-05 (1σ); the file had 0.03" in line for line in lines)
 
 
 def test_check_config_accepts_the_patch_and_names_the_rig_it_applies_to(tmp_path, capsys):
@@ -56,7 +56,7 @@ def test_apply_writes_a_new_rig_file_beside_the_old_and_never_over_one(tmp_path)
     assert (tmp_path / "rig.yaml").read_bytes() == before
     patched = load(first)
     assert patched.valves.null_offset_v[3] == pytest.approx(-0.25)
-    assert patched.sensors.gain_m_per_v[3] == pytest.approx(0.02744)
+    assert patched.sensors.gain_m_per_v[3] == pytest.approx(0.0294)
     assert patched.sensors.offset_m[:3] == load(SIM_YAML).sensors.offset_m[:3]
 
 

@@ -24,6 +24,15 @@ def test_check_config_prints_ok_and_a_summary(capsys) -> None:
     assert len(out) <= 30  # one screen: the law's gains wrap into about ten lines of 100 columns
 
 
+def test_check_config_says_what_a_leg_resting_on_its_stops_reads(capsys) -> None:
+    assert main(["check-config", SIM]) == 0
+    out = capsys.readouterr().out
+    assert "on the stops (±140 mm) a leg reads 0.333–9.67 V: in range" in out
+    assert main(["check-config", str(ROOT / "config" / "paper.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "on the stops (±140 mm) a leg reads 0–10 V: out of range, SENSOR_RANGE there" in out
+
+
 def test_check_config_keeps_every_summary_line_readable(capsys) -> None:
     assert main(["check-config", SIM]) == 0
     lines = capsys.readouterr().out.splitlines()

@@ -248,14 +248,29 @@ def test_a_jammed_leg_latches_tracking_error(make_loop):
     _assert_null_and_latched(loop, FaultCode.TRACKING_ERROR)
 
 
+NARROW = replace(CONFIG, stroke=Stroke(hard_limit_m=0.100, soft_limit_m=0.090, park_m=-0.08))
+
+
 def test_a_leg_driven_beyond_the_hard_limit_latches_hard_limit(make_loop):
-    narrow = replace(CONFIG, stroke=Stroke(hard_limit_m=0.100, soft_limit_m=0.090, park_m=-0.08))
-    loop = make_loop(config=narrow, backend=FlakySim(CONFIG))
-    loop.run_for(0.1)
-    loop.backend.faults.valve_offset(1, 5.0)  # valves at null, yet leg 1 runs out
+    """While the law drives; with a tracking allowance of 30 mm, so it is the check here."""
+    config = replace(NARROW, safety=replace(NARROW.safety, tracking_error_max_m=0.030))
+    loop = make_loop(config=config, backend=FlakySim(CONFIG))
+    _engage(loop)
+    loop.set_setpoint(SetpointMode.LEGS, [0.085, 0.0, 0.0, 0.0, 0.0, 0.0])
+    loop.run_for(3.0)
+    loop.backend.faults.valve_stuck(1, 10.0)  # leg 1 runs out, 15 mm from its reference
     _until_fault(loop, 10.0)
     assert loop.y[0] > 0.100
     _assert_null_and_latched(loop, FaultCode.HARD_LIMIT)
+
+
+def test_a_leg_beyond_the_hard_limit_with_the_valves_null_latches_nothing(make_loop):
+    """HARD_LIMIT latches only while the law drives (a leg rests on its stop in READY)."""
+    loop = make_loop(config=NARROW, backend=FlakySim(CONFIG))
+    loop.run_for(0.1)
+    loop.backend.faults.valve_offset(1, 5.0)  # valves at null, yet leg 1 runs out
+    assert loop.run_until(lambda: loop.y[0] > 0.120 or loop.fault != FaultCode.NONE, 5.0)
+    assert loop.fault == FaultCode.NONE and loop.state == LoopState.READY
 
 
 def test_a_failed_hal_read_latches_hal_read(make_loop):

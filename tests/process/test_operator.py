@@ -162,9 +162,9 @@ def _shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[Rig]]
 
 # A lockstep daemon left in READY runs up to 5x the wall clock (companion/gate.py IDLE_SPEED),
 # and the docking rig sinks with its valves null: after ~215 s of loop time (~45 s of wall; the
-# module takes longer) its legs rest on their stops, which latches a fault no ack clears
-# (test_docking_rig.py's xfail test names that bug). The tests here never engage and are
-# about the socket: a shared daemon that came to rest is replaced by a fresh one.
+# module takes longer) its legs rest on their stops. That latches nothing since the sensors
+# span past the stops and HARD_LIMIT latches only while the law drives (docs/architecture.md,
+# "Resting on the stops"); a shared daemon found in one of these faults is still replaced.
 RESTING = ("SENSOR_RANGE", "HARD_LIMIT")
 
 

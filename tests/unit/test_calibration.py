@@ -9,10 +9,10 @@ from controller.config.records import ValveCalibration
 from controller.rig.calibration import SensorCalibrator, ValveCalibrator
 
 
-def test_default_sensor_maps_0_to_10_volts_onto_the_full_stroke(sim_config) -> None:
+def test_default_sensor_maps_0_to_10_volts_past_the_stops_at_either_end(sim_config) -> None:
     out = [0.0] * 6
     SensorCalibrator(sim_config).to_metres_into([0.0, 5.0, 10.0, 2.5, 7.5, 5.0], out)
-    assert [round(v, 12) for v in out] == [-0.14, 0.0, 0.14, -0.07, 0.07, 0.0]
+    assert [round(v, 12) for v in out] == [-0.15, 0.0, 0.15, -0.075, 0.075, 0.0]  # stops ±0.14
 
 
 def test_sensor_inverse_map_round_trips(sim_config) -> None:

@@ -22,7 +22,8 @@ from hal.base import NEVER_HELD, Status
 CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
 STATE = ("fault", "channel", "value", "read_ok", "sensors_ok", "legs_inside", "_have_prev",
          "_prev_y", "_span", "_sample_periods", "_grace", "_o_tick", "_o_prev", "_o_h1",
-         "_o_h2", "_o_power", "_o_sign", "_o_last", "_o_start", "_o_quiet")  # fmt: skip
+         "_o_h2", "_o_power", "_o_sign", "_o_last", "_o_start", "_o_quiet", "driving",
+         "_exempt")  # fmt: skip
 
 needs_gcc = pytest.mark.skipif(safety.load_kernel() is None, reason="no C compiler")
 
@@ -42,7 +43,8 @@ def state(sup: Supervisor) -> dict:
 
 class Scenario:
     """A tick's inputs: a leg walk with jumps, held readings, stalls, out-of-range and NaN
-    volts, faulty reads, tracking errors, a ringing command, references past the stroke."""
+    volts, faulty reads, tracking errors, a ringing command, references past the stroke; the
+    law driving half the time, and a leg on its stop (beyond the hard limit) as it starts."""
 
     def __init__(self, seed: int) -> None:
         self.rnd = random.Random(seed)
@@ -64,6 +66,11 @@ class Scenario:
                 self.back[n] = self.t + 40
             if self.back[n] == self.t:
                 self.y[n] = 0.0
+        driving = (self.t // 250) % 2 == 1
+        if self.t % 250 == 249 and not driving:  # a leg resting on its stop as the law starts
+            n = rnd.randrange(6)
+            self.y[n] = rnd.choice((-1, 1)) * (hard + rnd.uniform(0.0, 5e-5))
+            self.back[n] = self.t + rnd.randint(2, 80)
         volts = [5.0 + 30.0 * v for v in self.y]
         if rnd.random() < 0.005 * odd:
             volts[rnd.randrange(6)] = rnd.choice((11.0, -1.0, math.nan))
@@ -84,7 +91,8 @@ class Scenario:
             r[rnd.randrange(6)] = rnd.choice((math.inf, -math.inf, math.nan, 2 * hard))
         periods = rnd.choice((1,) * 20 + (2, 4))
         return {"status": status, "volts": volts, "y": list(self.y), "held": held,
-                "tracked": tracked, "u": u, "r": r, "periods": periods}  # fmt: skip
+                "tracked": tracked, "u": u, "r": r, "periods": periods,
+                "driving": driving}  # fmt: skip
 
 
 def one_tick(sup: Supervisor, k: dict) -> tuple:
@@ -97,6 +105,7 @@ def one_tick(sup: Supervisor, k: dict) -> tuple:
     got.append(sup.check_tracking(k["tracked"], k["y"], k["held"]))
     sup.clamp_command(k["y"], u)
     got.append(sup.check_oscillation(u))
+    sup.drive(k["driving"], k["y"])
     return got, bits(r), bits(u)
 
 
@@ -111,12 +120,14 @@ def test_compiled_checks_equal_the_python_methods_bit_for_bit(seed) -> None:
         assert one_tick(compiled, k) == one_tick(reference, k), tick
         assert state(compiled) == state(reference), tick
         seen[FaultCode(compiled.fault).name] += 1
+        seen["exempt"] += any(compiled._exempt)
         if tick % 10 == 0:
             assert compiled.acknowledge() == reference.acknowledge()
         if tick % 2000 == 1999:
             compiled.reset_oscillation()
             reference.reset_oscillation()
-    latched = {name for name in seen if name != "NONE"}
+    assert seen["exempt"] > 100  # ticks with a leg exempt from HARD_LIMIT
+    latched = {name for name in seen if name not in ("NONE", "exempt")}
     assert {"SENSOR_RANGE", "HAL_READ", "SENSOR_JUMP", "HARD_LIMIT", "TRACKING_ERROR",
             "OSCILLATION", "KINEMATICS"} <= latched  # fmt: skip
 

@@ -54,7 +54,7 @@ def test_config_is_immutable(sim_config) -> None:
 
 
 def test_scalar_per_channel_value_applies_to_all_six(sim_config) -> None:
-    assert sim_config.sensors.gain_m_per_v == (0.028,) * 6
+    assert sim_config.sensors.gain_m_per_v == (0.030,) * 6
 
 
 def test_per_channel_list_is_kept_in_channel_order(sim_data) -> None:

@@ -112,11 +112,67 @@ def test_a_channel_sampled_at_every_read_keeps_one_max_jump_while_another_is_hel
     assert (sup.fault, sup.channel) == (FaultCode.SENSOR_JUMP, 2)
 
 
-def test_a_leg_at_the_hard_limit_latches_hard_limit():
-    s = Supervisor(CONFIG)
-    hard = CONFIG.stroke.hard_limit_m
-    assert s.check_inputs(Status.OK, MID_V, _with(AT_REST, 6, -hard - 1e-4))
-    assert (s.fault, s.channel) == (FaultCode.HARD_LIMIT, 6)
+HARD = CONFIG.stroke.hard_limit_m
+ON_STOP = [-HARD - 2e-5] * 6  # legs resting on their bottom stops read a hair beyond them
+
+
+def _walk(sup: Supervisor, y: list[float], start: list[float] = AT_REST) -> bool:
+    """The legs from ``start`` to ``y`` in 100 steps (under max_jump_m); True if any latched."""
+    steps, tripped = 100, False
+    for k in range(1, steps + 1):
+        at = [a + (b - a) * k / steps for a, b in zip(start, y, strict=True)]
+        tripped = sup.check_inputs(Status.OK, MID_V, at) or tripped
+    return tripped
+
+
+def test_a_leg_beyond_the_hard_limit_while_the_law_drives_latches_hard_limit(sup):
+    sup.drive(True, AT_REST)
+    assert _walk(sup, _with(AT_REST, 6, -HARD - 1e-4))
+    assert (sup.fault, sup.channel) == (FaultCode.HARD_LIMIT, 6)
+
+
+def test_legs_beyond_the_hard_limit_with_the_valves_null_latch_nothing(sup):
+    _walk(sup, ON_STOP)
+    assert not sup.faulted and not sup.legs_inside
+
+
+def test_a_leg_beyond_the_hard_limit_when_the_law_starts_driving_is_exempt_until_inside(sup):
+    release = 0.5 * (HARD + CONFIG.stroke.soft_limit_m)
+    _walk(sup, ON_STOP)
+    sup.drive(True, ON_STOP)
+    for y in (-HARD - 1e-3, -HARD + 1e-4, -HARD - 1e-4, -HARD + 1.5e-3, -HARD - 1e-4):
+        assert not sup.check_inputs(Status.OK, MID_V, [y] * 6), y  # off the stop and back
+    assert not _walk(sup, [-release] * 6, [-HARD - 1e-4] * 6)  # inside: armed
+    assert _walk(sup, _with([-release] * 6, 2, -HARD - 1e-4), [-release] * 6)
+    assert (sup.fault, sup.channel) == (FaultCode.HARD_LIMIT, 2)
+
+
+def test_a_leg_inside_midway_to_the_hard_limit_when_the_law_starts_driving_is_not_exempt(sup):
+    legs = _with([-0.134] * 6, 1, ON_STOP[0])  # only leg 1 is beyond midway
+    _walk(sup, legs)
+    sup.drive(True, legs)
+    assert _walk(sup, [ON_STOP[0]] * 6, legs)
+    assert (sup.fault, sup.channel) == (FaultCode.HARD_LIMIT, 2)
+
+
+def test_the_exemption_is_set_anew_each_time_the_law_starts_driving(sup):
+    _walk(sup, ON_STOP)
+    sup.drive(True, ON_STOP)
+    sup.drive(False, ON_STOP)  # READY again, still on the stops ...
+    sup.drive(True, AT_REST)  # ... and the law starts from mid-stroke: nothing is exempt
+    assert sup.check_inputs(Status.OK, MID_V, [-HARD - 1e-4] * 6)
+    assert sup.fault == FaultCode.HARD_LIMIT
+
+
+@pytest.mark.parametrize("legs", ["mid-stroke", "on the stops"])
+@pytest.mark.parametrize("driving", [False, True], ids=["valves null", "law drives"])
+def test_a_broken_sensor_wire_latches_sensor_range_in_every_state(sup, legs, driving):
+    y = AT_REST if legs == "mid-stroke" else ON_STOP
+    _walk(sup, y)
+    sup.drive(driving, y)
+    assert sup.check_inputs(Status.OK, _with(MID_V, 3, 0.0), y)
+    assert (sup.fault, sup.channel, sup.value) == (FaultCode.SENSOR_RANGE, 3, 0.0)
+    assert not sup.acknowledge()
 
 
 def test_a_failed_read_latches_hal_read(sup):
@@ -213,11 +269,21 @@ def test_ack_clears_once_the_sensor_reads_again(sup):
     assert sup.fault == FaultCode.NONE and sup.channel == 0
 
 
-def test_ack_is_refused_while_a_leg_is_still_beyond_the_hard_limit():
-    s = Supervisor(CONFIG)
-    s.check_inputs(Status.OK, MID_V, _with(AT_REST, 1, 0.1405))
-    s.check_inputs(Status.OK, MID_V, _with(AT_REST, 1, 0.1405))
-    assert not s.acknowledge()
+def test_hard_limit_is_acknowledged_with_the_leg_still_beyond_it_once_the_valves_are_null(sup):
+    """Its cause is judged with the valves null (Supervisor.drive): the sensors read."""
+    sup.drive(True, AT_REST)
+    assert _walk(sup, _with(AT_REST, 1, 0.1405))
+    sup.drive(False, AT_REST)  # the latch nulls the valves
+    sup.check_inputs(Status.OK, MID_V, _with(AT_REST, 1, 0.1405))
+    assert sup.acknowledge() and not sup.faulted
+
+
+def test_hard_limit_is_not_acknowledged_while_a_sensor_is_faulty(sup):
+    sup.drive(True, AT_REST)
+    assert _walk(sup, _with(AT_REST, 1, 0.1405))
+    sup.drive(False, AT_REST)
+    sup.check_inputs(Status.OK, _with(MID_V, 4, 0.0), AT_REST)
+    assert not sup.acknowledge()
 
 
 def test_ack_is_refused_while_overruns_continue(sup):

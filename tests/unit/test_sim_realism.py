@@ -17,7 +17,7 @@ UNCOUPLED = {"coupling": False, "sensor_noise_v": (0.0,) * 6}
 
 def test_the_realistic_rig_is_the_default_and_the_paper_preset_is_ideal() -> None:
     real, ideal = REAL.hal.params, IDEAL.hal.params
-    assert real.delay_ticks == 1 and real.adc_bits == 16 and real.sensor_noise_v[0] == 5e-4
+    assert real.delay_ticks == 1 and real.adc_bits == 16 and real.sensor_noise_v[0] == 4.67e-4
     assert real.cylinder.valve_bandwidth_hz > 0 and real.cylinder.coulomb_friction_n > 0
     assert ideal.delay_ticks == 0 and ideal.adc_bits == 16 and ideal.sensor_noise_v[0] == 0.0
     assert ideal.cylinder.valve_bandwidth_hz == 0 and ideal.cylinder.coulomb_friction_n == 0
