@@ -10,10 +10,15 @@ SERIAL_FILES = $(shell grep -rlE --include='*.py' 'mark\.serial\b' tests)
 
 # The plot, bench and udp extras too: their tests (the PNGs, pyfuzzylite against the compiled
 # FIS, the canopen peer on udp_multicast) run rather than skip.
+# uv installs the same packages from the same registry as pip, downloading them in parallel
+# (a fresh clone at load 21: 10 s, pip 97 s); pip when uv cannot be had. No bytecode at install
+# (pip's compiling every module of scipy, playwright and matplotlib was most of its CPU): the
+# test runs write it for what they import (PYTHONDONTWRITEBYTECODE emptied, below).
 $(STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e '.[test,plot,bench,udp]'
+	$(BIN)/pip install --quiet uv && $(BIN)/uv pip install --quiet --python $(BIN)/python \
+		-e '.[test,plot,bench,udp]' \
+	|| { $(BIN)/pip install --quiet --upgrade pip && $(BIN)/pip install --quiet -e '.[test,plot,bench,udp]'; }
 	touch $(STAMP)
 
 run: $(STAMP)
