@@ -33,6 +33,7 @@ from controller.companion.wire import PROTOCOL_VERSION, encode
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 CLEAR = "\x1b[H\x1b[2J"
+COMMISSION_START_S = 90.0  # commission start's reply: a process started and its verdict
 ESTOP_REPLY_S = 2.0  # the e-stop socket answers within 50 ms; past this, the command socket
 
 
@@ -136,6 +137,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     starting = args.command == "commission" and args.action == "start"
     if starting and not _commission_confirmed(args, request):
         return EXIT_USAGE
+    if starting:  # the reply waits for the commissioning process's check of the tests
+        args.timeout = max(args.timeout, COMMISSION_START_S)
     try:
         if args.command == "estop":
             return _estop(args)

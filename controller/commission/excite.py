@@ -38,6 +38,11 @@ OPEN, CLOSED = 0, 1
 GUARD_M = 0.020
 """The supervisor's guard zone beyond the window while commissioning (its "hard limit"): the
 command tapers to zero over it, as it does between the rig's soft and hard limits."""
+PARKED_M = 0.005
+"""The guard zone reaches this far past the rig's own park position: every shipped rig parks
+at -120 mm, the window's 100 mm and its guard's end; a parked leg a few micrometres past it
+latched HARD_LIMIT when the commissioning loop started, with its cause present for good (the
+guard zone admits only inward commands, so the engage ramp brings it in)."""
 SPEED_TICKS = 10
 """Ticks over which a test's stop condition measures the leg's speed."""
 
@@ -66,16 +71,18 @@ class Test:
 def commission_config(config: RigConfig) -> RigConfig:
     """``config`` with the commissioning limits in place of the rig's: the valve limit, the
     stroke window as the soft limit (the park position inside it, the guard zone
-    :data:`GUARD_M` beyond it), the test speed as the leg speed limits (the moves between
-    tests at ``commission.move_speed_m_s``, the engage ramp too)."""
+    :data:`GUARD_M` beyond it, and at least to the rig's own park position and
+    :data:`PARKED_M`: a parked rig engages from there), the test speed as the leg speed
+    limits (the moves between tests at ``commission.move_speed_m_s``, the engage ramp too)."""
     c = config.commission
     speed = min(c.speed_max_m_s, c.move_speed_m_s)
     park = math.copysign(min(abs(config.stroke.park_m), 0.9 * c.stroke_window_m),
                          config.stroke.park_m)  # fmt: skip
+    guard = max(c.stroke_window_m + GUARD_M, abs(config.stroke.park_m) + PARKED_M)
     return derive(config, {
         "valves": {"limit_v": [c.valve_limit_v] * N_CHANNELS},
         "stroke": {"soft_limit_m": c.stroke_window_m, "park_m": park,
-                   "hard_limit_m": min(config.stroke.hard_limit_m, c.stroke_window_m + GUARD_M)},
+                   "hard_limit_m": min(config.stroke.hard_limit_m, guard)},
         "motion": {"extend_speed_max_m_s": c.speed_max_m_s,
                    "retract_speed_max_m_s": c.speed_max_m_s, "ramp_speed_m_s": speed},
     })  # fmt: skip

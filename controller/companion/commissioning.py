@@ -59,6 +59,7 @@ __all__ = ["CHILD_MAIN", "Commissioning", "Phase"]
 
 CHILD_MAIN = "controller.commission.live:main"
 HOME_TOLERANCE_M = 0.001
+REST_MARGIN_M = 0.002  # a leg this close to the commissioning hard limit refuses the start
 RETURN_MARGIN_S = 10.0
 PHASE_TIMEOUT_S = 120.0  # restarting, engaging, parking: far beyond what they take
 CHILD_GRACE_S = 3.0  # an aborted commissioning process gets this long to end its test
@@ -366,7 +367,11 @@ class Commissioning:
 
     def _message(self, run: _Run, message: dict[str, Any]) -> None:
         if "config" in message:
-            run.plan = message
+            run.refused = self._outside(message["config"])
+            if run.refused is None:
+                run.plan = message
+            else:
+                self._end_child()
         elif "refused" in message:
             run.refused = message["refused"]
         elif "status" in message:
@@ -382,6 +387,23 @@ class Commissioning:
             run.outcome = ("aborted", message["aborted"])
         elif "error" in message:
             run.outcome = ("failed", message["error"])
+
+    def _outside(self, config: RigConfig) -> str | None:
+        """Why the loop cannot run on the commissioning limits ``config`` from where the legs
+        are now: a leg beyond its hard limit (the window and its guard) would latch
+        HARD_LIMIT at once, and the fault could not be acknowledged (its cause stays)."""
+        row = self.view.last_row
+        if row is None:
+            return None
+        hard, window = config.stroke.hard_limit_m, config.commission.stroke_window_m
+        for n in range(6):
+            y = float(row[COL_Y + n])
+            if abs(y) > hard - REST_MARGIN_M:
+                return (f"commission start: leg {n + 1} is at {1e3 * y:+.1f} mm, beyond the "
+                        f"commissioning limit ±{1e3 * hard:.0f} mm (commission.stroke_window_m "
+                        f"{1e3 * window:.0f} mm and its guard): engage and park nearer "
+                        "mid-stroke, or widen commission.stroke_window_m")  # fmt: skip
+        return None
 
     def close(self) -> None:
         """The daemon is leaving: no commissioning process outlives it."""

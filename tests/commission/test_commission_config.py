@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from controller.commission.excite import GUARD_M, commission_config
+from controller.commission.excite import GUARD_M, PARKED_M, commission_config
 from controller.config.load import derive, load
 from controller.config.records import ConfigError
 from tests.conftest import SIM_YAML
@@ -45,6 +45,15 @@ def test_commissioning_reduces_the_valve_limit_stroke_and_speed_the_supervisor_e
     c = commission_config(CONFIG)
     assert c.valves.limit_v == (CONFIG.commission.valve_limit_v,) * 6
     assert c.stroke.soft_limit_m == CONFIG.commission.stroke_window_m
-    assert c.stroke.hard_limit_m == pytest.approx(CONFIG.commission.stroke_window_m + GUARD_M)
+    guard = CONFIG.commission.stroke_window_m + GUARD_M
+    assert c.stroke.hard_limit_m == pytest.approx(max(guard, abs(CONFIG.stroke.park_m) + PARKED_M))
     assert abs(c.stroke.park_m) <= c.stroke.soft_limit_m
     assert c.motion.extend_speed_max_m_s == CONFIG.commission.speed_max_m_s
+
+
+def test_a_leg_resting_at_the_rigs_own_park_position_is_inside_the_commissioning_limits():
+    """Every shipped rig parks at -120 mm, the end of the window's guard: the commissioning
+    loop latched HARD_LIMIT at its start on a parked rig, for good (the cause stays)."""
+    c = commission_config(CONFIG)
+    parked = abs(CONFIG.stroke.park_m) + 0.002  # a parked leg sinks a little
+    assert parked < c.stroke.hard_limit_m <= CONFIG.stroke.hard_limit_m
