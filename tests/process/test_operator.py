@@ -361,7 +361,11 @@ def test_a_second_daemon_on_the_same_rig_and_socket_refuses_to_start_naming_the_
         env=rig.env, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert second.returncode == 2 and f"PID {rig.proc.pid}" in second.stderr
-    assert rig.status()["state"] == "READY"
+    # the first still serves, untouched; the second's start (two interpreters, > 40 s at load
+    # 35) may outlast the docking rig's sink onto its stops in READY (RESTING, above)
+    status = rig.status()
+    rested = status["state"] == "FAULT" and status["fault"]["name"] in RESTING
+    assert status["state"] == "READY" or rested, status
 
 
 def test_a_csv_motion_file_plays_through_the_socket_and_a_bad_one_is_refused_with_its_row(

@@ -132,8 +132,12 @@ def test_a_tick_allocates_nothing():
         shaper.step(out)
     after = tracemalloc.take_snapshot()
     tracemalloc.stop()
-    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
-    assert grown < 1024
+    # only the package's own code: tracemalloc traces every thread, and an xdist worker's
+    # execnet thread that takes a message meanwhile allocated 1986 B here beside two CPU hogs
+    keep = [tracemalloc.Filter(True, "*/controller/*"), tracemalloc.Filter(True, "*/hal/*")]
+    diff = after.filter_traces(keep).compare_to(before.filter_traces(keep), "filename")
+    grown = sum(s.size_diff for s in diff if s.size_diff > 0)
+    assert grown < 1024, [str(s) for s in diff[:5]]
 
 
 def test_limits_that_are_not_positive_are_refused():
