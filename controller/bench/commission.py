@@ -101,13 +101,14 @@ def run(config_path: str, argv: Sequence[str]) -> int:
             print(f"rig {seed}: stopped, the loop latched a fault: {exc}  NOT MET")
             total += 1
             continue
-        rows = judge(result, truth(config))
+        truths = truth(config)
+        rows = judge(result, truths)
         met += sum(r.met for r in rows)
         total += len(rows)
         print(f"## rig {seed} ({result.ticks * config.loop.period_s:.1f} s of loop time, "
               f"{time.process_time() - cpu:.1f} s CPU)")  # fmt: skip
         print("\n".join(verdict_lines(rows)))
-        print("\n".join(figure_lines(result)))
+        print("\n".join(figure_lines(result, truths)))
         if args.sine:
             shipped, mended = worst_error_m(config), worst_error_m(patched(config, result))
             cut = 1.0 - mended / shipped

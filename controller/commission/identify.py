@@ -42,6 +42,7 @@ __all__ = [
     "plant_fit",
     "response",
     "speeds",
+    "stability_margins",
     "steady_speed",
     "two_levels",
     "velocity_levels",
@@ -261,7 +262,8 @@ def two_levels(u_v: Sequence[Estimate], v: Sequence[Estimate], sign: float) -> V
     f = sign * (u1.value - v1.value / g)
     sf = math.hypot(u1.sigma, v1.sigma / abs(g), abs(v1.value) * sg / (g * g))
     return VelocityLine(Estimate(g, sg), Estimate(f, sf), math.nan, math.nan, 2,
-                        np.array([u1.value, u2.value]), np.array([v1.value, v2.value]))  # fmt: skip
+                        np.array([u1.value, u2.value]), np.array([v1.value, v2.value]),
+                        math.nan)  # fmt: skip
 
 
 def at_home(
@@ -468,6 +470,36 @@ def phase_margin_deg(
     sigma = math.degrees(math.hypot((1.0 - a) * r0, a * r1))
     sf = fc * abs(x1 - x0) * math.hypot(r0, r1) / abs(y1 - y0) if y1 != y0 else math.nan
     return Estimate(margin, sigma), Estimate(fc, sf)
+
+
+def stability_margins(
+    freqs_hz: Sequence[float], loop: np.ndarray, rel_err: np.ndarray
+) -> tuple[Estimate, Estimate, Estimate]:
+    """(the gain margin in dB where ∠L first crosses −180° going up, the frequency of that
+    crossing in Hz, the modulus margin min |1 + L| over the measured frequencies) with σ from
+    the relative errors; NaNs where the phase never reaches −180° in the band. The modulus
+    margin is the distance of the nearest point of L to −1: a phase margin read at the
+    crossover misses a loop that comes near −1 elsewhere."""
+    f = np.asarray(freqs_hz, dtype=float)
+    rel = np.asarray(rel_err, dtype=float)
+    dist = np.abs(1.0 + loop)
+    k = int(np.argmin(dist))
+    modulus = Estimate(float(dist[k]), float(abs(loop[k]) * rel[k]))
+    ph = np.unwrap(np.angle(loop))
+    ph -= 2.0 * math.pi * round(float(ph[0]) / (2.0 * math.pi))
+    below = np.nonzero(ph <= -math.pi)[0]
+    nan = Estimate(math.nan, math.nan)
+    if len(below) == 0 or below[0] == 0:
+        return nan, nan, modulus
+    j = int(below[0])
+    a = (-math.pi - ph[j - 1]) / (ph[j] - ph[j - 1])
+    x0, x1 = math.log(f[j - 1]), math.log(f[j])
+    fg = math.exp(x0 + a * (x1 - x0))
+    m0, m1 = math.log(abs(loop[j - 1])), math.log(abs(loop[j]))
+    gain_db = -20.0 / math.log(10.0) * (m0 + a * (m1 - m0))
+    sg = 20.0 / math.log(10.0) * math.hypot((1.0 - a) * rel[j - 1], a * rel[j])
+    sf = fg * abs(x1 - x0) * math.hypot(rel[j - 1], rel[j]) / abs(ph[j] - ph[j - 1])
+    return Estimate(gain_db, sg), Estimate(fg, sf), modulus
 
 
 def bandwidth_hz(freqs_hz: Sequence[float], h: np.ndarray) -> float:

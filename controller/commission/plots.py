@@ -1,6 +1,7 @@
 """Commissioning's PNGs (the optional ``plot`` extra, matplotlib): per leg the closed loop's
-Bode plot (identified and, in lockstep, the true stroke's) and the gain test's speed against
-the command with its fitted lines. Without matplotlib nothing is drawn and the caller says so."""
+Bode plot (identified and, in lockstep, the true stroke's), the open loop's (the margin
+test's L and the delay test's plant) and the gain test's speed against the command with its
+fitted lines. Without matplotlib nothing is drawn and the caller says so."""
 
 from __future__ import annotations
 
@@ -45,6 +46,8 @@ def write_plots(out: Path, result: Result) -> list[str]:
             fig.savefig(out / name, dpi=100)
             plt.close(fig)
             written.append(name)
+        if r.loop_gain is not None or r.open_loop is not None:
+            written.append(_open_loop(plt, out, r))
         lines = [(d, v) for d, v in (("extend", r.extend), ("retract", r.retract)) if v]
         if lines and any(v.samples for _, v in lines):
             fig, ax = plt.subplots(figsize=(6, 4))
@@ -69,3 +72,34 @@ def write_plots(out: Path, result: Result) -> list[str]:
             plt.close(fig)
             written.append(name)
     return written
+
+
+def _open_loop(plt, out: Path, r) -> str:
+    """``open_legN.png``: the loop gain L broken at the valve (margin test) with the phase
+    margin marked, and the plant's stroke per volt (delay test)."""
+    fig, (mag, ph) = plt.subplots(2, 1, sharex=True, figsize=(6, 5))
+    curves = []
+    if r.loop_gain is not None:
+        curves.append((*r.loop_gain, "L (margin test)", "o-"))
+    if r.open_loop is not None:
+        f, h = r.open_loop
+        curves.append((f, h / np.abs(h[0]), "plant y/u, relative (delay test)", "x--"))
+    for f, h, label, style in curves:
+        mag.semilogx(f, 20 * np.log10(np.abs(h)), style, label=label)
+        ph.semilogx(f, np.degrees(np.unwrap(np.angle(h))), style)
+    mag.axhline(0.0, color="grey", lw=0.8)
+    ph.axhline(-180.0, color="grey", lw=0.8)
+    pm, fc = r.phase_margin_deg, r.crossover_hz
+    if pm is not None and math.isfinite(pm.value):
+        mag.axvline(fc.value, color="grey", lw=0.8, ls=":")
+        ph.set_title(f"phase margin {pm.value:.0f} ± {pm.sigma:.1g}° at {fc.value:.3g} Hz")
+    mag.set_ylabel("dB")
+    ph.set_ylabel("phase (°)")
+    ph.set_xlabel("frequency (Hz)")
+    mag.legend()
+    mag.set_title(f"leg {r.leg + 1}: open loop")
+    name = f"open_leg{r.leg + 1}.png"
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=100)
+    plt.close(fig)
+    return name

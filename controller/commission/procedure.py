@@ -39,11 +39,13 @@ from controller.commission import identify as idf
 from controller.commission.excite import CLOSED, OPEN, Test, multisine
 from controller.config.records import RigConfig
 from controller.ipc.protocol import COL_T, COL_TRUE_STROKE, COL_U, COL_Y
+from controller.rig.dynamics import LoadModel, leg_forces
+from hal.kinematics import Kinematics
 from hal.schema import N_CHANNELS
 
 __all__ = ["TESTS", "LegResult", "Plan", "Result", "commission"]
 
-TESTS = ("null", "gain", "delay", "sensor", "bandwidth", "margin")
+TESTS = ("null", "load", "gain", "delay", "sensor", "bandwidth", "margin")
 NULL_SETTLED_V = 0.004  # the null hold ends when a second's mean command moved less than this
 SETTLE_S = 0.3  # the hold before the tests when the null is not measured
 MOVING_M_S = 0.003  # a leg moving faster than this is past its friction's smoothing
@@ -98,6 +100,10 @@ class LegResult:
     the sensor test, then through the identified calibration."""
     phase_margin_deg: idf.Estimate | None = None
     crossover_hz: idf.Estimate | None = None
+    gain_margin_db: idf.Estimate | None = None
+    phase_crossover_hz: idf.Estimate | None = None
+    modulus_margin: idf.Estimate | None = None
+    """min |1 + L| over the margin test's frequencies (1/the sensitivity's peak)."""
     loop_gain: tuple[np.ndarray, np.ndarray] | None = None
     closed_loop: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     open_loop: tuple[np.ndarray, np.ndarray] | None = None
@@ -151,6 +157,8 @@ def commission(
         if "null" in tests:
             res.null_v = idf.Estimate(res.hold_v.value + config.valves.null_offset_v[n],
                                       res.hold_v.sigma)  # fmt: skip
+    if "load" in tests and "null" in tests:
+        _load(session, results, config)
     v_top = min(0.8 * c.speed_max_m_s, 0.04)
     for res in results:
         n, centre, home = res.leg, res.hold_v.value, res.home_m
@@ -179,6 +187,51 @@ def _null_hold(session, plan: Plan, legs: Sequence[int]) -> np.ndarray:
         rows.append(session.hold(1.0))
     session.channels.adapt = False
     return rows[-1]
+
+
+LOAD_POSES = ((0.04, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.04, 0.0, 0.0, 0.0, 0.0))
+"""The load test's poses, offsets from home (m, rad): 40 mm of surge, then of sway, which
+move each leg's share of the platform's weight by 56-250 N (of 2354 N on config/sim.yaml)."""
+LOAD_SETTLE_S, LOAD_HOLD_S = 2.0, 3.0
+
+
+def _load(session, results: list[LegResult], config: RigConfig) -> None:
+    """Every leg held still at each of :data:`LOAD_POSES` (all six ramp there together, at
+    the move speed), the law frozen: the mean command of the last :data:`LOAD_HOLD_S`
+    against each leg's static load there, from the rig file's platform model (its weight,
+    centre of mass and the kinematics), the null hold at home the first point; per leg the
+    least-squares slope through home (V/N) with σ from the holds'."""
+    kin = Kinematics(config.geometry)
+    model = LoadModel.of(config)
+    home = np.array(kin.home, dtype=float)
+    poses = np.array([home] + [home + np.array(p) for p in LOAD_POSES])
+    _, f0, _ = leg_forces(kin, model, np.arange(len(poses), dtype=float), poses)
+    if not np.all(np.isfinite(f0)) or np.ptp(f0[:, 0]) <= 0.0:
+        for res in results:
+            res.notes.append("load: the rig file has no platform model to load the legs with")
+        return
+    stroke = kin.leg_outputs_batch(poses)
+    homes = {r.leg: r.home_m for r in results}
+    scales = {r.leg: r.scale for r in results}
+    holds = []
+    for q in stroke[1:]:
+        for n in range(N_CHANNELS):
+            dq = float(q[n] - stroke[0][n])
+            session.channels.hold_m[n] = homes.get(n, 0.0) + dq / scales.get(n, 1.0)
+        session.hold(float(np.max(np.abs(q - stroke[0]))) / session.channels.ramp_m_s
+                     + LOAD_SETTLE_S)  # fmt: skip
+        rows = session.hold(LOAD_HOLD_S)
+        holds.append([idf.hold_command(rows[:, COL_U + r.leg]) for r in results])
+    for n in range(N_CHANNELS):
+        session.channels.hold_m[n] = homes.get(n, 0.0)
+    session.hold(float(np.max(np.abs(stroke - stroke[0]))) / session.channels.ramp_m_s + 0.5)
+    for k, res in enumerate(results):
+        df = f0[1:, res.leg] - f0[0, res.leg]
+        du = np.array([h[k].value - res.hold_v.value for h in holds])
+        su = np.array([math.hypot(h[k].sigma, res.hold_v.sigma) for h in holds])
+        slope = float(np.dot(df, du) / np.dot(df, df))
+        res.load_sensitivity = idf.Estimate(slope, float(np.sqrt(np.dot(df**2, su**2)))
+                                            / float(np.dot(df, df)))  # fmt: skip
 
 
 GAIN_SPEEDS_M_S = (0.009, 0.005)
@@ -395,6 +448,9 @@ def _margin(session, res: LegResult, config: RigConfig, quick: bool) -> None:
     loop = -back
     res.loop_gain = (np.asarray(freqs, dtype=float), loop)
     res.phase_margin_deg, res.crossover_hz = idf.phase_margin_deg(freqs, loop, rel)
+    res.gain_margin_db, res.phase_crossover_hz, res.modulus_margin = idf.stability_margins(
+        freqs, loop, rel
+    )
 
 
 BANDWIDTH_AMP_M = 0.1e-3

@@ -110,9 +110,13 @@ def leg_json(r: LegResult) -> dict[str, Any]:
         "sensor_gain_m_per_v": _est(r.sensor_gain_m_per_v),
         "sensor_offset_m": _est(r.sensor_offset_m),
         "load_sensitivity_v_per_m": r.load_sensitivity_v_per_m,
+        "load_sensitivity_v_per_n": _est(r.load_sensitivity),
         "bandwidth_hz": _est(r.bandwidth_hz),
         "phase_margin_deg": _est(r.phase_margin_deg),
         "crossover_hz": _est(r.crossover_hz),
+        "gain_margin_db": _est(r.gain_margin_db),
+        "phase_crossover_hz": _est(r.phase_crossover_hz),
+        "modulus_margin": _est(r.modulus_margin),
         "resonance_hz": None if r.plant is None else _est(r.plant.resonance_hz),
         "resonance_damping": None if r.plant is None else r.plant.damping,
         "notes": r.notes,
@@ -123,17 +127,26 @@ def _fmt(x: float) -> str:
     return "—" if not math.isfinite(x) else f"{x:.6g}"
 
 
-def figure_lines(result: Result) -> list[str]:
-    """The identified figures without a floor in issue 31, each ± 1σ, one line a leg."""
+def figure_lines(result: Result, truths: list[LegTruth] | None = None) -> list[str]:
+    """The identified figures without a floor in issue 31, each ± 1σ, one line a leg (the
+    simulated rig's truth where it knows one)."""
     out = []
     for r in result.legs:
+        t = truths[r.leg] if truths else None
         parts = []
         if r.phase_margin_deg is not None:
             parts.append(f"phase margin {_pm(r.phase_margin_deg)} ° at {_pm(r.crossover_hz)} Hz")
+            parts.append(
+                f"gain margin {_pm(r.gain_margin_db)} dB at {_pm(r.phase_crossover_hz)} Hz; "
+                f"min |1 + L| {_pm(r.modulus_margin)}"
+            )
         if r.plant is not None:
-            parts.append(f"resonance {_pm(r.plant.resonance_hz)} Hz (ζ {r.plant.damping:.2g})")
+            known = f", one leg's formula {t.resonance_hz:.3g}" if t else ""
+            parts.append(f"resonance {_pm(r.plant.resonance_hz)} Hz (ζ {r.plant.damping:.2g}"
+                         f"{known})")  # fmt: skip
         if r.load_sensitivity is not None:
-            parts.append(f"load sensitivity {_pm(r.load_sensitivity, 1e6)} µV/N")
+            known = f" (truth {t.load_sensitivity_v_per_n * 1e6:.4g})" if t else ""
+            parts.append(f"load sensitivity {_pm(r.load_sensitivity, 1e6)} µV/N{known}")
         if parts:
             out.append(f"leg {r.leg + 1}: " + "; ".join(parts))
     return out
@@ -179,8 +192,8 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
         "",
         "| leg | null V | ext. gain mm/(V·s) | ret. gain mm/(V·s) | friction ext/ret V | "
         "sensor gain mm/V | sensor offset mm | delay ticks | bandwidth Hz | phase margin ° | "
-        "resonance Hz |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "resonance Hz | load sensitivity µV/N |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result.legs:
         md.append(
@@ -190,7 +203,8 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
             f"{_pm(r.retract.friction_v if r.retract else None)} | "
             f"{_pm(r.sensor_gain_m_per_v, 1e3)} | {_pm(r.sensor_offset_m, 1e3)} | "
             f"{_pm(r.plant.delay if r.plant else None)} | {_pm(r.bandwidth_hz)} | "
-            f"{_pm(r.phase_margin_deg)} | {_pm(r.plant.resonance_hz if r.plant else None)} |"
+            f"{_pm(r.phase_margin_deg)} | {_pm(r.plant.resonance_hz if r.plant else None)} | "
+            f"{_pm(r.load_sensitivity, 1e6)} |"
         )
     notes = [f"- leg {r.leg + 1}: {n}" for r in result.legs for n in r.notes]
     if notes:

@@ -24,7 +24,7 @@ from controller.config.backend import rig_io
 from controller.config.load import derive
 from controller.config.records import RigConfig
 from hal.schema import N_CHANNELS
-from hal.sim.hydraulics import Hydraulics
+from hal.sim.hydraulics import Hydraulics, hydraulic_frequency_rad_s
 from hal.sim.platform import Platform
 
 __all__ = ["LegTruth", "perturbed", "truth"]
@@ -72,8 +72,18 @@ class LegTruth:
     sensor_gain_m_per_v: float
     sensor_offset_m: float
     delay_ticks: int
+    load_sensitivity_v_per_n: float = math.nan
+    """The hold command's change per newton of static load about the load at home (V/N)."""
+    resonance_hz: float = math.nan
+    """The closed-chamber mode's ω_h = √(β·(A1²/V1 + A2²/V2)/Mt) at the delay test's stroke
+    (:data:`RESONANCE_STROKE_M`), over 2π: the one leg's formula, not the coupled platform's
+    modes."""
 
 
+RESONANCE_STROKE_M = -0.031
+"""The delay test's mean stroke on config/sim.yaml (it extends from −40 mm)."""
+LOAD_STEP_N = 200.0
+"""The load sensitivity's truth: the hold command at home's load and this much more."""
 TRUTH_SPEEDS_M_S = (0.005, 0.009)
 """The nonlinear leg's gain is the slope between its steady speeds near these (the gain
 test's levels are 4.5-9 mm/s)."""
@@ -89,20 +99,26 @@ def _nonlinear(config: RigConfig, fc: tuple[float, ...]) -> list[tuple[float, ..
     vc = cyl.coulomb_velocity_m_s
     load = [0.0] * N_CHANNELS
 
-    def steady(s: list[float], friction: bool, seconds: float = 0.4) -> list[float]:
-        legs.reset([0.0] * N_CHANNELS, f0)
+    def steady(s: list[float], friction: bool, seconds: float = 0.4, extra: float = 0.0):
+        base = [f + extra for f in f0]
+        legs.reset([0.0] * N_CHANNELS, base)
         for n in range(N_CHANNELS):
             legs.ku_scale[n] = p.valve_gain[n]
         for _ in range(round(seconds / rig.period_s)):
             for n in range(N_CHANNELS):
                 f = fc[n] * math.tanh(legs.v_m_s[n] / vc) if friction else 0.0
-                load[n] = f0[n] + f
+                load[n] = base[n] + f
             legs.step(s, load)
         return list(legs.v_m_s)
 
-    # the hold: v is linear in s about rest (no friction at v = 0)
-    a, b = steady([0.0] * N_CHANNELS, False), steady([0.02] * N_CHANNELS, False)
-    hold = [-a[n] * 0.02 / (b[n] - a[n]) for n in range(N_CHANNELS)]
+    def holding(extra: float) -> list[float]:
+        # the hold: v is linear in s about rest (no friction at v = 0)
+        a = steady([0.0] * N_CHANNELS, False, extra=extra)
+        b = steady([0.02] * N_CHANNELS, False, extra=extra)
+        return [-a[n] * 0.02 / (b[n] - a[n]) for n in range(N_CHANNELS)]
+
+    hold = holding(0.0)
+    more = holding(LOAD_STEP_N)
     out = [[h] for h in hold]
     lo, hi = TRUTH_SPEEDS_M_S
     for sign, ap in ((1.0, cyl.ap_extend_m2), (-1.0, cyl.ap_retract_m2)):
@@ -113,7 +129,8 @@ def _nonlinear(config: RigConfig, fc: tuple[float, ...]) -> list[tuple[float, ..
         for n in range(N_CHANNELS):
             g = (v2[n] - v1[n]) / (s2[n] - s1[n])
             out[n] += [g, sign * (s1[n] - hold[n]) - abs(v1[n]) / g]
-    return [(o[0], o[1], o[3], o[2], o[4]) for o in out]
+    return [(o[0], o[1], o[3], o[2], o[4], (m - o[0]) / LOAD_STEP_N)
+            for o, m in zip(out, more, strict=True)]  # fmt: skip
 
 
 def truth(config: RigConfig) -> list[LegTruth]:
@@ -125,9 +142,12 @@ def truth(config: RigConfig) -> list[LegTruth]:
     so = p.sensor_offset_m or config.sensors.offset_m
     fc = p.friction_n or (cyl.coulomb_friction_n,) * N_CHANNELS
     if p.fidelity == "nonlinear":
+        wh = hydraulic_frequency_rad_s(cyl, p.hydraulics, rig_io(config).hard_limit_m,
+                                       RESONANCE_STROKE_M)  # fmt: skip
+        fh = wh / (2.0 * math.pi)
         return [
-            LegTruth(null[n] + h, ge, gr, fc[n], fe, fr, sg[n], so[n], p.delay_ticks)
-            for n, (h, ge, gr, fe, fr) in enumerate(_nonlinear(config, tuple(fc)))
+            LegTruth(null[n] + h, ge, gr, fc[n], fe, fr, sg[n], so[n], p.delay_ticks, ls, fh)
+            for n, (h, ge, gr, fe, fr, ls) in enumerate(_nonlinear(config, tuple(fc)))
         ]
     out = []
     for n in range(N_CHANNELS):

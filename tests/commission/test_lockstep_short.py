@@ -16,10 +16,7 @@ from controller.config.load import derive, load
 from controller.ipc.protocol import LoopState
 from tests.conftest import SIM_YAML as _DEFAULT
 
-# The sensor, gain and bandwidth tests run on the docking rig (config/sim.yaml, where the
-# floors are judged); the null test here on the upright linear rig (its short form).
-SIM_YAML = _DEFAULT.with_name("sim-upright.yaml")
-
+# Every test runs on the docking rig (config/sim.yaml), where the floors are judged.
 SEED = 3  # leg 4's sensor is 2 % off in gain, leg 1's 0.5 mm in offset; nulls -0.29…+0.30 V
 
 
@@ -38,11 +35,20 @@ def sensor_run():
 @pytest.fixture(scope="module")
 def null_run():
     """The null test needs the platform at its true home, so every sensor calibrated first
-    (``bench commission`` does that on six legs); here the same rig with exact sensors."""
-    config = perturbed(load(SIM_YAML), SEED, sensors=False)
+    (``bench commission`` does that on six legs); here the docking rig with exact sensors,
+    then the load test (the legs held at two more poses)."""
+    config = perturbed(load(_DEFAULT), SEED, sensors=False)
     with LockstepSession(config) as session:
-        result = commission(session, config, tuple(range(6)), ("null",), quick=True)
+        result = commission(session, config, tuple(range(6)), ("null", "load"), quick=True)
     return config, result
+
+
+def test_the_load_sensitivity_is_the_hold_commands_slope_against_the_legs_static_load(null_run):
+    config, result = null_run
+    for leg, t in zip(result.legs, truth(config), strict=True):
+        est = leg.load_sensitivity
+        assert 0.0 < est.sigma < 0.25 * abs(est.value), est
+        assert abs(est.value - t.load_sensitivity_v_per_n) < 3.0 * est.sigma, (leg.leg, est, t)
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +105,7 @@ def test_the_valve_nulls_meet_their_floor_where_the_rig_file_is_far_off(null_run
     config, result = null_run
     rows = judge(result, truth(config))
     assert [r.name for r in rows] == ["null_v"] * 6
-    assert sum(abs(r.truth) > 0.1 for r in rows) >= 4  # the file's 0 V misses by > 5 floors
+    assert sum(abs(r.truth) > 0.1 for r in rows) >= 3  # the file's 0 V misses by > 5 floors
     assert all(r.met for r in rows), rows
 
 

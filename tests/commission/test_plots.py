@@ -34,3 +34,15 @@ def test_without_matplotlib_the_report_says_how_to_get_the_plots(tmp_path, no_ma
     write(tmp_path, _result(), None, "a test")
     assert not list(tmp_path.glob("*.png"))
     assert "pip install 'stewartd[plot]'" in (tmp_path / "report.md").read_text()
+
+
+def test_the_open_loop_plot_marks_the_phase_margin_where_the_margin_test_ran(tmp_path):
+    pytest.importorskip("matplotlib")
+    result = _result()
+    f = np.array([4.0, 10.0, 20.0, 40.0])
+    result.legs[0].loop_gain = (f, 15.0 / (1j * f * (1.0 + 1j * f / 30.0)))
+    result.legs[0].phase_margin_deg = Estimate(70.0, 2.0)
+    result.legs[0].crossover_hz = Estimate(13.0, 1.0)
+    write(tmp_path, result, None, "a test")
+    assert (tmp_path / "open_leg3.png").stat().st_size > 1000
+    assert "`open_leg3.png`" in (tmp_path / "report.md").read_text()
