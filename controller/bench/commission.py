@@ -82,6 +82,7 @@ def _ms(times: np.ndarray) -> str:
 def run(config_path: str, argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="stewartd bench commission", description=__doc__)
     p.add_argument("--rigs", type=int, default=10)
+    p.add_argument("--first", type=int, default=1, help="the first rig's seed (then the next)")
     p.add_argument("--legs", default="1,2,3,4,5,6")
     p.add_argument("--tests", default="all")
     p.add_argument("--quick", action="store_true")
@@ -91,7 +92,7 @@ def run(config_path: str, argv: Sequence[str]) -> int:
     legs, tests = parse_legs(args.legs), parse_tests(args.tests)
     base = load(config_path)
     met = total = 0
-    for seed in range(1, args.rigs + 1):
+    for seed in range(args.first, args.first + args.rigs):
         config = perturbed(base, seed)
         cpu = time.process_time()
         try:

@@ -71,10 +71,10 @@ class Plan:
     @staticmethod
     def of(quick: bool) -> Plan:
         if quick:
-            return Plan(5.0, 20.0, 0.5, (4, 8, 14, 20, 28, 38, 50, 64, 80), 0.3, 1.0,
-                        (1, 2, 3, 5, 8, 12, 18, 27, 40, 52, 64))  # fmt: skip
-        return Plan(8.0, 8.0, 1.0, (3, 6, 10, 15, 21, 28, 36, 45, 55, 64, 75, 90), 0.8, 2.0,
-                    (0.5, 1, 1.5, 2.5, 4, 6, 9, 13, 19, 27, 40, 52, 64))  # fmt: skip
+            return Plan(5.0, 20.0, 0.5, (4, 8, 14, 20, 28, 38, 50, 64, 80), 0.3, 2.0,
+                        (1, 2, 3, 5, 8, 12, 18, 27, 40, 52, 64, 80))  # fmt: skip
+        return Plan(8.0, 8.0, 1.0, (3, 6, 10, 15, 21, 28, 36, 45, 55, 64, 75, 90), 0.8, 4.0,
+                    (0.5, 1, 1.5, 2.5, 4, 6, 9, 13, 19, 27, 40, 52, 64, 80))  # fmt: skip
 
 
 @dataclass
@@ -417,8 +417,8 @@ def _delay(
     res.plant = idf.plant_fit(low, hf, rel, h, c.valve_bandwidth_hz, c.valve_damping, delay)
 
 
-MARGIN_FREQS_HZ = (4, 7, 10, 14, 18, 23, 28, 34, 41, 50, 61, 75)
-MARGIN_AMP_V, MARGIN_WINDOW_S = 0.08, (1.0, 3.0)
+MARGIN_FREQS_HZ = (1, 2, 3, 4, 5, 7, 10, 14, 18, 23, 28, 34, 41, 50, 61, 75)
+MARGIN_AMP_V, MARGIN_WINDOW_S = 0.02, (2.0, 4.0)
 """The margin test: a multisine of this amplitude (V, each frequency) added to the law's
 command for the window (quick, full) after a fade, the leg held at home: kept small for the
 law's margin watch, as the bandwidth test's."""
@@ -432,7 +432,7 @@ def _margin(session, res: LegResult, config: RigConfig, quick: bool) -> None:
     freqs = MARGIN_FREQS_HZ
     window = MARGIN_WINDOW_S[0 if quick else 1]
     fade = 0.2
-    excite = multisine([MARGIN_AMP_V] * len(freqs), freqs, fade)
+    excite = multisine([_watch_scale(config, n) * MARGIN_AMP_V] * len(freqs), freqs, fade)
     home = res.home_m
     test = Test("margin", n, CLOSED, fade + 0.1 + window, lambda t: home, inject=excite)
     rows, _ = session.run(test)
@@ -453,17 +453,29 @@ def _margin(session, res: LegResult, config: RigConfig, quick: bool) -> None:
     )
 
 
-BANDWIDTH_AMP_M = 0.1e-3
+BANDWIDTH_AMP_M = 0.03e-3
 """The bandwidth test's multisine: this over √f (m) at each frequency f (Hz). The law's
 margin watch (``margin_amplitude_v``, 2 V) must not see it as a limit cycle: at 0.3 mm/√f
 the command swung ±3.2-3.5 V and the watch cut legs 1-3's feedback to 0.40-0.48 for good
-(rig seed 1), which later left held legs ringing at ~36 Hz; at 0.12 mm/√f ±1.7-1.8 V."""
+(rig seed 1), which later left held legs ringing at ~36 Hz; at 0.12 mm/√f ±1.7-1.8 V.
+Since the rig file's watch counts swings past ±1 V (and its law's gains are 40 % lower),
+0.05 mm/√f tripped it on legs 1 and 3-6 of rig seed 1 and 0.03 mm/√f did not (the law's
+command already swings ±0.9 V on the sensor noise alone). Both amplitudes are for a watch
+at 1 V and scale down with a lower one (:func:`_watch_scale`)."""
+
+
+def _watch_scale(config: RigConfig, leg: int) -> float:
+    """The law's margin-watch amplitude over 1 V, at most 1 (1 for a law without one)."""
+    gains = config.controller.channel_gains.get(config.controller.law)
+    amp = float(getattr(gains[leg], "margin_amplitude_v", 0.0) or 0.0) if gains else 0.0
+    return min(1.0, amp) if amp > 0.0 else 1.0
 
 
 def _bandwidth(session, res: LegResult, config: RigConfig, plan: Plan, gf: float, of: float):
     n, h = res.leg, config.loop.period_s
     freqs = plan.bandwidth_freqs_hz
-    amps = [min(BANDWIDTH_AMP_M / math.sqrt(f), 0.5e-3) for f in freqs]
+    scale = _watch_scale(config, n)
+    amps = [scale * min(BANDWIDTH_AMP_M / math.sqrt(f), 0.5e-3) for f in freqs]
     fade = 0.2
     excite = multisine(amps, freqs, fade)
     home = res.home_m

@@ -117,8 +117,8 @@ def test_the_phase_margin_is_read_at_the_open_loops_crossover_with_its_uncertain
     _, result, *_ = sensor_run
     for leg in result.legs:
         pm, fc = leg.phase_margin_deg, leg.crossover_hz
-        assert 40.0 < pm.value < 120.0 and 0.0 < pm.sigma < 5.0, pm
-        assert 5.0 < fc.value < 40.0, fc
+        assert 40.0 < pm.value < 120.0 and 0.0 < pm.sigma < 12.0, pm
+        assert 2.0 < fc.value < 40.0, fc
         f, loop = leg.loop_gain
         k = np.searchsorted(f, fc.value)
         assert abs(loop[k - 1]) >= 1.0 > abs(loop[k])
