@@ -72,8 +72,8 @@ def test_the_shipped_law_backs_off_on_the_slow_valve_and_latches_nothing():
         loop.close()
 
 
-def _hold(row: str, seconds: float) -> None:
-    config, setup, _ = variants(CONFIG)[row]
+def _hold(row: str, seconds: float, rig=CONFIG) -> None:
+    config, setup, _ = variants(rig)[row]
     trace = cl.run(config, sine(0.0), seconds, schedule=setup)
     assert not trace.fault, f"{row}: {trace.fault}"
 
@@ -88,6 +88,19 @@ def test_holding_on_a_robustness_row_latches_nothing_short(row: str) -> None:
 @pytest.mark.parametrize("row", list(variants(CONFIG)))
 def test_holding_a_minute_on_a_robustness_row_latches_nothing(row: str) -> None:
     _hold(row, 60.0)
+
+
+@pytest.mark.parametrize("row", list(variants(DOCKING)))
+def test_holding_on_a_robustness_row_of_the_docking_rig_latches_nothing_short(row: str) -> None:
+    """At 5e-4 V/N and the feedback ×1/0.6 valve gain ×1.5 latched OSCILLATION here."""
+    _hold(row, 3.0, DOCKING)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not SOAK, reason="a minute a row: STEWARTD_SOAK=1 (short form above)")
+@pytest.mark.parametrize("row", list(variants(DOCKING)))
+def test_holding_a_minute_on_a_robustness_row_of_the_docking_rig_latches_nothing(row: str) -> None:
+    _hold(row, 60.0, DOCKING)
 
 
 def _grid(cells, config=CONFIG) -> None:
