@@ -64,7 +64,8 @@ pressure:                  # chamber pressure transducers (controller/law/pressu
   cap_area_m2: 1.96e-3
   rod_area_m2: 1.00e-3
   feedback_v_per_n: 2.75e-4    # dynamic pressure feedback: damps the 59 Hz closed-chamber
-  feedback_highpass_hz: 1.0    # mode (docs/control.md); held loads pass by the high-pass
+  feedback_highpass_hz: 3.0    # mode (docs/control.md); held loads pass by the high-pass (3 Hz:
+                               # a held load leaks a third of what 1 Hz let out, docs/control.md)
   feedback_dead_volume_m3: 3.0e-5  # the gain scheduled with stroke by the oil stiffness
 
 safety:

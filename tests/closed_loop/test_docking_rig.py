@@ -133,3 +133,14 @@ def test_a_leg_driven_onto_its_stop_after_engaging_from_the_stops_latches_hard_l
         assert (loop.fault, loop.supervisor.channel) == (FaultCode.HARD_LIMIT, 1)
     finally:
         loop.close()
+
+
+def test_with_half_the_bulk_modulus_the_10mm_step_down_settles_without_latching():
+    # the softer oil column: its modes 28-42 Hz, in the spool's band (docs/results.md)
+    cylinder = replace(CONFIG.hal.params.cylinder, beta_pa=0.5 * CONFIG.hal.params.cylinder.beta_pa)
+    config = replace(
+        CONFIG, hal=replace(CONFIG.hal, params=replace(CONFIG.hal.params, cylinder=cylinder))
+    )
+    trace = harness.run(config, harness.step_reference(0.1, 0.0, -0.010), 2.1)
+    assert trace.fault == ""
+    assert float(np.max(np.abs(trace.stroke_m[-500:] + 0.010))) < 0.2e-3

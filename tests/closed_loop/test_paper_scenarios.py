@@ -133,3 +133,10 @@ def test_the_held_load_is_judged_on_its_peak_and_its_error_half_a_second_later()
     row["steady_state_error_pct"] = 0.015
     assert paper.verdict([row], hold, "realistic")[0] is True
     assert paper._cell(row, hold) == "peak 0.23 mm / 0.015 % from 0.5 s after"
+
+
+def test_a_2000n_load_arriving_while_holding_is_off_by_at_most_0_02_percent_half_a_second_later():
+    row = _run("hold_load_2000n", "fuzzy_mrac", REALISTIC)
+    assert row["fault"] is None
+    assert row["peak_load_error_mm"] <= 0.5
+    assert row["steady_state_error_pct"] <= 0.02
