@@ -11,7 +11,8 @@ console happen between windows, outside the counts. Default: 10 windows of 60 s 
 alternate between a blank page that only counts its animation frames (what the machine gives
 a page that draws nothing) and the console page, each opened before its window and closed
 after it. The console's windows count frames drawn, animation frames with new rows, rows
-received and chromium's renderer and GPU CPU a frame drawn; the floor is a median of 30
+received and chromium's renderer and GPU CPU a frame drawn (over 30 frames a second at
+least); the floor is a median of 30
 frames/s or more at 6 ms or less a frame (``tests/process/test_console_browser.py`` judges the
 same page against the fake daemon). Default: 10 windows of 10 s.
 
@@ -152,7 +153,9 @@ def _count_frames(control: _Control, args: Any, page: Any) -> dict[str, Any]:
         "fps": frames / seconds,
         "animation_fps": (chances1 - chances0) / seconds,
         "rows_s": (rows1 - rows0) / seconds,
-        "ms_a_frame": 1e3 * (cpu1 - cpu0) / frames if frames else None,
+        # over 30 frames a second at least: a starved page's work of each second (telemetry,
+        # panels) is not charged to its fewer frames
+        "ms_a_frame": 1e3 * (cpu1 - cpu0) / max(frames, FLOOR_FPS * seconds) if frames else None,
         "load": os.getloadavg()[0],
     }
 

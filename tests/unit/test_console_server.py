@@ -460,7 +460,8 @@ def test_set_gains_and_home_are_forwarded_to_the_daemon(daemon) -> None:
             daemon.state = "ENGAGED"
             response = await client.post("/api/command", json={"cmd": "home"})
             assert response.status == 200
-            assert [r["cmd"] for r in daemon.received][-1] == "home"
+            # the link's status poll (5 Hz) may land after it
+            assert [r["cmd"] for r in daemon.received if r["cmd"] != "status"][-1] == "home"
 
     run(go())
 

@@ -26,7 +26,8 @@ const view = {
   status: null, connected: false, daemonStarted: undefined, lastMessageMs: 0, rows: 0, charts: {},
   buffers: {}, adaptiveKeys: "", motionsLoaded: false, panelsMs: -Infinity,
   frames: 0, drawMs: 0, nextDrawMs: -Infinity, framePending: false, lastRow: null,
-  strokesMs: -Infinity, panelsDue: false, x0: null, redraws: 0, segments: 0, animationFrames: 0, chances: 0,
+  strokesMs: -Infinity, panelsDue: false, adaptiveNames: [], strokeBars: [],
+  buttonsState: "", x0: null, redraws: 0, segments: 0, animationFrames: 0, chances: 0,
   visible: new Set(), stale: new Set(), events: [], pending: null, gains: null, motions: [],
 };
 view.drawHz = DRAW_HZ;
@@ -317,13 +318,17 @@ function accepts(cmd) {
 }
 
 function updateButtons() {
+  const recording = view.status && view.status.recording;
+  const state = [view.connected, view.status && view.status.accepts, !!recording,
+    $("motion-select").value].join("|");
+  if (state === view.buttonsState) return;   // nothing to change: no writes, no style
+  view.buttonsState = state;
   for (const button of document.querySelectorAll("button[data-cmd]")) {
     button.disabled = !accepts(button.dataset.cmd);
   }
   $("btn-play").disabled ||= !$("motion-select").value;
   $("btn-set-gains").disabled = !accepts("set_gains");
   $("btn-estop").disabled = false;   // e-stop is never refused: it is always offered
-  const recording = view.status && view.status.recording;
   $("btn-record-start").disabled = !accepts("record") || !!recording;
   $("btn-record-stop").disabled = !accepts("record") || !recording;
 }
@@ -561,16 +566,18 @@ function showStrokeLimits(legs) {
     row.dataset.hard = leg.hard_limit_m;
     return row;
   }));
+  view.strokeBars = [...box.children].map((row) => ({
+    hard: Number(row.dataset.hard), pos: row.querySelector(".pos"), value: row.querySelector(".value"),
+  }));
 }
 
 function showStrokes(y_m) {
-  const rows = $("strokes").children;
-  for (let i = 0; i < rows.length && i < y_m.length; i++) {
-    const hard = Number(rows[i].dataset.hard);
+  const bars = view.strokeBars;
+  for (let i = 0; i < bars.length && i < y_m.length; i++) {
+    const { hard, pos, value } = bars[i];
     const left = `${Math.max(0, Math.min(100, 50 + 50 * y_m[i] / hard)).toFixed(1)}%`;
-    const pos = rows[i].querySelector(".pos");
     if (pos.style.left !== left) pos.style.left = left;
-    setText(rows[i].querySelector(".value"), `${(y_m[i] * 1e3).toFixed(1)} mm`);
+    setText(value, `${(y_m[i] * 1e3).toFixed(1)} mm`);
   }
 }
 
@@ -681,14 +688,25 @@ function makeChart(spec) {
   };
   scales.x.range = () => view.x0 == null ? [0, WINDOW_S + STEP_S] : [view.x0, view.x0 + WINDOW_S + STEP_S];
   const data = [[], ...spec.series.map(() => [])];
-  view.buffers[spec.id] = { spec, data, drawn: 0, full: true };
+  view.buffers[spec.id] = { spec, series: spec.series.map((s) => s[2]), data, drawn: 0, full: true };
   options.hooks = { drawClear: [paintBackground] };
   view.charts[spec.id] = opaqueCanvases(() => new uPlot(options, data, box));
   seen.observe(box);
 }
 
+// The names as they came in the last row that changed them: a row with the same names in the
+// same order (every row of one law) costs a walk over them, no sort or join.
+function sameKeys(object, keys) {
+  let i = 0;
+  for (const key in object) if (keys[i++] !== key) return false;
+  return i === keys.length;
+}
+
 function ensureAdaptiveCharts(row) {
-  const keys = Object.keys(row.adaptive || {}).sort().join(",");
+  const adaptive = row.adaptive || {};
+  if (sameKeys(adaptive, view.adaptiveNames)) return;
+  view.adaptiveNames = Object.keys(adaptive);
+  const keys = [...view.adaptiveNames].sort().join(",");
   if (keys === view.adaptiveKeys) return;
   for (const id of Object.keys(view.charts).filter((id) => id.startsWith("adaptive-"))) {
     view.charts[id].destroy();
@@ -702,25 +720,29 @@ function ensureAdaptiveCharts(row) {
 
 function onTelemetry(rows) {
   const span = WINDOW_S + STEP_S;
+  let moved = false;
   for (const row of rows) {
     ensureAdaptiveCharts(row);
     // a row before the page (another daemon, a restarted clock): the traces start again
     const back = view.x0 != null && row.t_s < view.x0;
     if (view.x0 == null || back || row.t_s > view.x0 + span) {
       view.x0 = back || view.x0 == null ? row.t_s : row.t_s - WINDOW_S;
+      moved = true;
       for (const buffer of Object.values(view.buffers)) buffer.full = true;
     }
     for (const buffer of Object.values(view.buffers)) {
-      const { spec, data } = buffer, t = data[0];
+      const { series, data } = buffer;
       if (back) { data.forEach((column) => { column.length = 0; }); buffer.drawn = 0; }
-      t.push(row.t_s);
-      spec.series.forEach((s, i) => data[i + 1].push(s[2](row)));
+      data[0].push(row.t_s);
+      for (let i = 0; i < series.length; i++) data[i + 1].push(series[i](row));
     }
     view.rows += 1;
   }
   if (!rows.length) return;
-  for (const buffer of Object.values(view.buffers)) {   // trim once per message, not per row
+  for (const buffer of Object.values(view.buffers)) {
+    // trimmed when the page has moved (every 2 s), not per message: rows before it are not drawn
     const { data } = buffer, t = data[0];
+    if (!moved && t.length <= MAX_POINTS) continue;
     let old = 0;
     while (old + 1 < t.length && t[old + 1] <= view.x0) old++;   // keep the one before the page
     old = Math.max(old, t.length - MAX_POINTS);
@@ -828,11 +850,16 @@ function frame(nowMs) {
   view.drawMs += performance.now() - start;
 }
 
+// A chart off screen is not drawn, and its canvas is hidden: chromium otherwise hands every
+// canvas of the page to its compositor each frame, drawn or not (7 adaptive charts below the
+// fold: 16 canvas copies a frame instead of 10).
 const seen = new IntersectionObserver((entries) => {
   for (const entry of entries) {
     const id = entry.target.id.replace(/^chart-/, "");
     if (entry.isIntersecting) view.visible.add(id);
     else view.visible.delete(id);
+    const canvas = entry.target.querySelector("canvas");
+    if (canvas) canvas.style.visibility = entry.isIntersecting ? "" : "hidden";
     if (view.buffers[id]) { view.buffers[id].full = true; view.stale.add(id); }
   }
   requestFrame();
