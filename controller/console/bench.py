@@ -235,7 +235,8 @@ def _window(n: int, control: _Control, rig: Path, sock: Path, args: Any) -> dict
 def _count(control: _Control, args: Any, page: Any) -> dict[str, Any]:
     """Overruns, misses and rows drawn over one window, the motion kept playing."""
     start, rows0 = control.status(), page.evaluate("window.stewartConsole.rows") if page else 0
-    t_end = time.monotonic() + args.seconds
+    t0 = time.monotonic()
+    t_end = t0 + args.seconds
     while time.monotonic() < t_end:
         status = control.status()
         if status["state"] == "ENGAGED" and status["motion"] is None:
@@ -246,9 +247,11 @@ def _count(control: _Control, args: Any, page: Any) -> dict[str, Any]:
             time.sleep(0.5)
     end = control.status()
     rows = page.evaluate("window.stewartConsole.rows") - rows0 if page else 0
+    wall_s = time.monotonic() - t0  # the window as counted: it ends up to 0.5 s past t_end
     loop0, loop1 = start["loop"], end["loop"]
     return {
         "seconds": (loop1["ticks"] - loop0["ticks"]) / 1000.0,
+        "wall_s": wall_s,
         "overruns": loop1["overruns"] - loop0["overruns"],
         "misses": loop1["misses"] - loop0["misses"],
         "rows": rows,
@@ -260,7 +263,7 @@ HEADER = " window  console  loop s  overruns  misses  page rows/s  state"
 
 
 def _line(n: int, w: dict[str, Any], args: Any) -> str:
-    rate = w["rows"] / args.seconds if w["console"] else 0.0
+    rate = w["rows"] / w["wall_s"] if w["console"] else 0.0
     return (f"  {n:5d}  {'with' if w['console'] else 'without':7s}  {w['seconds']:6.1f}  "
             f"{w['overruns']:8d}  {w['misses']:6d}  {rate:11.1f}  {w['state']}")  # fmt: skip
 
