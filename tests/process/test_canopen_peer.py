@@ -35,12 +35,14 @@ from controller.companion.lock import lock_key
 from controller.config.load import load
 from controller.ipc.region import remove_stale
 
-# serial: the Python peer must keep up with 1 kHz of frames; beside another worker on two
-# cores it falls behind by more than the guard's times.
-pytestmark = [
-    pytest.mark.skipif(bool(netns_problem()), reason=netns_problem() or "ok"),
-    pytest.mark.serial,
-]
+pytestmark = pytest.mark.skipif(bool(netns_problem()), reason=netns_problem() or "ok")
+
+# Judged on time (the null within the consumer time; a stall's TPDOs late, not stale): the
+# Python peer must keep up with 1 kHz of frames, and beside another worker on two cores it
+# falls behind by more than the guard's times, so `make test` runs these alone. The others
+# (bring-up, the product check, the mapping, the pressures, no guard) judge what the bus
+# carries, not when: they run in the parallel part (the peer and the loop are SCHED_FIFO).
+serial = pytest.mark.serial
 
 
 @pytest.fixture(scope="module")
@@ -184,11 +186,13 @@ def _kill(ns: str, rig: Path, target: str) -> Kill:
     pytest.fail(f"the daemon never moved the valves in 3 starts: {why}")
 
 
+@serial
 @pytest.mark.parametrize("target", ["loop", "daemon"])
 def test_sigkill_of_the_host_nulls_the_valves_within_the_consumer_time(ns, rig, target):
     assert _kill(ns, rig, target).null_s <= consumer_time_s(rig)
 
 
+@serial
 def test_sigkill_of_the_companion_nulls_the_valves_within_the_consumer_time(ns, rig):
     """Issue 29: the loop waited for ``getppid`` to change, which happens only once the kernel
     has torn the SIGKILLed companion down (0.2-0.7 s at load 10-14 here: 184-741 ms to null).
@@ -197,6 +201,7 @@ def test_sigkill_of_the_companion_nulls_the_valves_within_the_consumer_time(ns, 
     assert kill.null_s <= consumer_time_s(rig), kill
 
 
+@serial
 def test_a_companion_that_runs_no_more_but_is_not_gone_has_its_valves_null_in_the_consumer_time(
     ns, rig
 ):
@@ -259,6 +264,7 @@ def _starved_run(ns: str, rig: Path) -> tuple[int, str, int]:
     return code, out, made
 
 
+@serial
 def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, make_rig):
     """Issue 29: under load the emulated demo latched TRACKING_ERROR on a leg while the
     emulator was starved (its TPDOs held). With the tracking limit at 3 mm, 40 ms stalls of

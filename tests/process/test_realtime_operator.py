@@ -37,9 +37,10 @@ RECORD_S = 600.0 if SOAK else 3.0
 ABUSE_S = 60.0 if SOAK else 3.0
 
 # The soak form is judged on overrun counts: `make test` runs it alone, after the parallel part.
-# The default form has no timing verdict, but it starts a SCHED_FIFO loop that spins: run alone
-# too, where it costs the other worker nothing (a few seconds).
-pytestmark = pytest.mark.serial
+# The default form has no timing verdict (whole recording, ENGAGED, the loop at >= half its
+# rate, every calm reply): it runs in the parallel part, where its SCHED_FIFO loop's spin
+# costs the other worker a share of a core for a few seconds, not the suite those seconds alone.
+pytestmark = [pytest.mark.serial] if SOAK else []
 
 
 def overruns(rig: Rig) -> int:
