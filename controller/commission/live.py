@@ -67,6 +67,8 @@ step (0.1 s) and several of the companion's polls; a leg's stop condition acts t
 POLL_S = 0.002
 NO_ROWS_S = 10.0  # no telemetry row for this long (wall): the loop is gone or stopped
 WAIT_ENGAGED_S = 120.0
+CONFIRM_ROWS = 100  # the rows before an operator's confirmation its measurement is paired with
+SETTLED_M, SETTLE_MAX_S = 5e-6, 20.0  # the leg at rest before the operator is asked
 
 
 class AbortedError(RuntimeError):
@@ -198,20 +200,47 @@ class LiveSession:
     def confirm(self, leg: int, rows: np.ndarray) -> float:
         """The leg's stroke at this hold (m, from mid-stroke): the operator's measurement
         (``commission confirm``), or on a simulated rig its true stroke to the gauge's
-        resolution."""
+        resolution. The operator is asked once the leg is at rest (:meth:`_settled`: a held
+        leg creeps the last half millimetre to its hold position for seconds) and measures
+        later than ``rows``: what its sensor moved meanwhile (the last
+        :data:`CONFIRM_ROWS` rows' mean against ``rows``') is taken off, so the stroke pairs
+        with ``rows``' reading."""
         res = self.config.commission.gauge_resolution_m
         if self.from_truth:
             return round(float(np.mean(rows[:, COL_TRUE_STROKE + leg])) / res) * res
+        recent = self._settled(leg, float(np.mean(rows[:, COL_Y + leg])))
         self.conn.send({"confirm": {"leg": leg + 1, "near_mm": 1e3 * self.holds[leg]}})
+        at = 0
         while True:
             for n, stroke_m in self._confirmed:
                 if n == leg:
                     self._confirmed.clear()
                     self.conn.send({"status": self.status})
-                    return round(stroke_m / res) * res
+                    # measured now; the procedure pairs it with ``rows``' sensor reading
+                    moved = float(np.mean(recent)) - float(np.mean(rows[:, COL_Y + leg]))
+                    return round((stroke_m - moved) / res) * res
             self._confirmed.clear()
-            self._buf = self._rows(self._pump())  # keep the loop's rows (faults)
+            new = self._pump()
+            for y in new[-CONFIRM_ROWS:, COL_Y + leg]:
+                recent[at % CONFIRM_ROWS] = y
+                at += 1
             self._caught_up()
+
+    def _settled(self, leg: int, y0: float) -> np.ndarray:
+        """Hold until leg ``leg`` has stopped creeping toward its hold position (two means of
+        :data:`CONFIRM_ROWS` rows within :data:`SETTLED_M`; at most :data:`SETTLE_MAX_S` of
+        loop time), so the operator measures a leg at rest; its last rows' readings."""
+        last = np.full(CONFIRM_ROWS, y0)
+        before, rows_seen = math.inf, 0
+        while rows_seen < SETTLE_MAX_S / self.period_s:
+            block = self._take(CONFIRM_ROWS)[:, COL_Y + leg]
+            rows_seen += CONFIRM_ROWS
+            mean = float(np.mean(block))
+            last = block.copy()
+            if abs(mean - before) < SETTLED_M:
+                break
+            before = mean
+        return last
 
     def stop_test(self) -> None:
         """End the running test now (the leg holds where it is)."""

@@ -123,7 +123,7 @@ def test_an_estop_while_commissioning_latches_and_after_ack_the_rig_file_loop_is
     wait_commission(rig, lambda s: (s["commission"] or {}).get("phase") == "running")
     rig.ok("estop")
     faulted = rig.wait_state("FAULT")
-    assert faulted["fault"]["code"] == "ESTOP" and faulted["commission"]["active"]
+    assert faulted["fault"]["name"] == "ESTOP" and faulted["commission"]["active"]
     wait_commission(rig, lambda s: s["commission"]["phase"] == "faulted")
     rig.ok("ack")
     end = wait_commission(rig, finished)
