@@ -98,15 +98,18 @@ static PyObject *inputs(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     return result(kind, channel, value, flags);
 }
 
-/* tracking(limit, tracked, y, held, grace): Supervisor.check_tracking's loop; the leg
- * (0-5) whose error would latch TRACKING_ERROR, or -1. */
+/* tracking(limit, tracked, y, held, grace, soft, exempt): Supervisor.check_tracking's loop;
+ * the leg (0-5) whose error would latch TRACKING_ERROR, or -1. An exempt leg is allowed its
+ * reading's distance beyond soft on top. */
 static PyObject *tracking(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    ARGS(5, "tracking(limit, tracked, y, held, grace)");
+    ARGS(7, "tracking(limit, tracked, y, held, grace, soft, exempt)");
     double limit = PyFloat_AsDouble(args[0]), tracked[N], y[N];
-    long held[N], grace[N];
-    if ((limit == -1.0 && PyErr_Occurred()) || read_doubles(args[1], tracked, N) < 0
-        || read_doubles(args[2], y, N) < 0 || read_longs(args[3], held, N) < 0
-        || read_longs(args[4], grace, N) < 0)
+    double soft = PyFloat_AsDouble(args[5]);
+    long held[N], grace[N], exempt[N];
+    if ((limit == -1.0 && PyErr_Occurred()) || (soft == -1.0 && PyErr_Occurred())
+        || read_doubles(args[1], tracked, N) < 0 || read_doubles(args[2], y, N) < 0
+        || read_longs(args[3], held, N) < 0 || read_longs(args[4], grace, N) < 0
+        || read_longs(args[6], exempt, N) < 0)
         return NULL;
     int over = -1;
     double worst = 0.0;
@@ -121,7 +124,10 @@ static PyObject *tracking(PyObject *self, PyObject *const *args, Py_ssize_t narg
             grace[n] -= 1;
             continue;
         }
-        double a = fabs(tracked[n] - y[n]);
+        double yn = y[n];
+        double a = fabs(tracked[n] - yn);
+        if (exempt[n])
+            a -= fabs(yn) - soft;
         if (a != a) {
             over = n;
             break;

@@ -341,9 +341,15 @@ class Supervisor:
         every tick, so that is the leg over the limit in the tick it trips, and if several
         cross in the same tick, the one with the largest error (not the lowest-numbered). A
         NaN error is reported on its own leg at once.
+
+        A leg exempt from ``HARD_LIMIT`` (:meth:`drive`: the law started it beyond midway to
+        the hard limit, on its stop) is allowed, on top, how far it reads beyond the soft
+        limit: the reference stops there (``pid`` tracks it) while the clamp drives the leg
+        inward. A leg that does not come off its stop is caught once the reference has moved
+        the allowance away from the soft limit.
         """
         limit, over, worst = self.tracking_max_m, -1, 0.0
-        grace = self._grace
+        grace, exempt, soft = self._grace, self._exempt, self.soft_m
         for n in range(N_CHANNELS):
             h = held[n]
             if h:
@@ -353,7 +359,10 @@ class Supervisor:
             if grace[n]:
                 grace[n] -= 1
                 continue
-            a = abs(tracked_m[n] - y_m[n])
+            y = y_m[n]
+            a = abs(tracked_m[n] - y)
+            if exempt[n]:
+                a -= abs(y) - soft
             if a != a:
                 over = n
                 break
@@ -517,7 +526,8 @@ class Supervisor:
         self, tracked_m: Sequence[float], y_m: Sequence[float], held: Sequence[int] = NEVER_HELD
     ) -> bool:
         """:meth:`check_tracking` by checks.c. RT safe."""
-        over = self._k.tracking(self.tracking_max_m, tracked_m, y_m, held, self._grace)
+        over = self._k.tracking(self.tracking_max_m, tracked_m, y_m, held, self._grace,
+                                self.soft_m, self._exempt)  # fmt: skip
         if over < 0:
             return False
         return self.trip(FaultCode.TRACKING_ERROR, over + 1, tracked_m[over] - y_m[over])

@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from controller.bench import closed_loop as harness
 from controller.config.backend import make_backend
@@ -89,17 +90,20 @@ def _on_its_stops(config=CONFIG) -> Loop:
     params = replace(config.hal.params, initial_stroke_m=(-0.1398,) * 6)
     config = replace(config, hal=replace(config.hal, params=params))
     loop = Loop(config, make_backend(config), SimClock(), telemetry_rows=1024)
-    loop.run_for(1.0)
+    loop.run_for(0.6)
     assert loop.state == LoopState.READY, loop.supervisor.describe()
     assert min(loop.y) < -CONFIG.stroke.hard_limit_m  # on the stop, a hair beyond the limit
     return loop
 
 
-def test_a_rig_resting_on_its_bottom_stops_can_be_engaged():
+@pytest.mark.parametrize("law", ["fuzzy_mrac", "pid"])
+def test_a_rig_resting_on_its_bottom_stops_can_be_engaged(law):
     """The legs read in range there (the sensors span ±150 mm, the stops are at ±140) and
     HARD_LIMIT latches only while the law drives, not on a leg it starts beyond midway to the
-    hard limit (Supervisor.drive): the soft-stroke clamp lifts it inside, the ramp goes home."""
-    loop = _on_its_stops()
+    hard limit (Supervisor.drive): the soft-stroke clamp lifts it inside, the ramp goes home.
+    ``pid`` tracks r, which starts at the soft limit 10 mm from the stop: the tracking check
+    allows such a leg its distance beyond the soft limit on top."""
+    loop = _on_its_stops(replace(CONFIG, controller=replace(CONFIG.controller, law=law)))
     try:
         loop.request(Command.ENGAGE)
         assert loop.run_until(lambda: loop.state != LoopState.ENGAGING, 20.0)
@@ -107,6 +111,18 @@ def test_a_rig_resting_on_its_bottom_stops_can_be_engaged():
         loop.run_for(0.2)
         assert loop.fault == FaultCode.NONE
         assert max(map(abs, loop.y)) < 0.5e-3  # home: mid-stroke on every leg
+    finally:
+        loop.close()
+
+
+def test_a_rig_resting_on_its_bottom_stops_parks_from_there():
+    loop = _on_its_stops()
+    try:
+        loop.request(Command.PARK)
+        assert loop.run_until(lambda: loop.state == LoopState.PARKING, 0.1)
+        assert loop.run_until(lambda: loop.state != LoopState.PARKING, 10.0)
+        assert loop.state == LoopState.READY, loop.supervisor.describe()
+        assert max(abs(y - CONFIG.stroke.park_m) for y in loop.y) < 2e-3
     finally:
         loop.close()
 

@@ -164,6 +164,27 @@ def test_the_exemption_is_set_anew_each_time_the_law_starts_driving(sup):
     assert sup.fault == FaultCode.HARD_LIMIT
 
 
+def test_a_leg_the_law_starts_on_its_stop_may_track_from_beyond_the_soft_limit(sup):
+    """The reference stops at the soft limit, 10 mm from the stop, the tracking allowance."""
+    soft, limit = CONFIG.stroke.soft_limit_m, CONFIG.safety.tracking_error_max_m
+    _walk(sup, ON_STOP)
+    sup.drive(True, ON_STOP)
+    sup.check_inputs(Status.OK, MID_V, ON_STOP)
+    assert not sup.check_tracking([-soft] * 6, ON_STOP)  # |r - y| = 10.02 mm
+    assert sup.check_tracking(_with([-soft] * 6, 5, -soft + limit + 1e-4), ON_STOP)
+    assert (sup.fault, sup.channel) == (FaultCode.TRACKING_ERROR, 5)  # it did not come off
+
+
+def test_once_inside_a_leg_tracks_within_the_plain_allowance(sup):
+    soft, limit = CONFIG.stroke.soft_limit_m, CONFIG.safety.tracking_error_max_m
+    _walk(sup, ON_STOP)
+    sup.drive(True, ON_STOP)
+    release = [-0.5 * (HARD + soft)] * 6  # 5 mm beyond the soft limit
+    _walk(sup, release, ON_STOP)  # armed
+    assert sup.check_tracking(_with(release, 2, release[0] + limit + 1e-4), release)
+    assert (sup.fault, sup.channel) == (FaultCode.TRACKING_ERROR, 2)
+
+
 @pytest.mark.parametrize("legs", ["mid-stroke", "on the stops"])
 @pytest.mark.parametrize("driving", [False, True], ids=["valves null", "law drives"])
 def test_a_broken_sensor_wire_latches_sensor_range_in_every_state(sup, legs, driving):
