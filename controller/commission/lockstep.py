@@ -53,6 +53,8 @@ class LockstepSession:
             telemetry_rows=4 * CHUNK_TICKS,
         )  # fmt: skip
         self.ticks = 0
+        self.injects = True
+        """Runs :attr:`~controller.commission.excite.Test.inject` (the margin test)."""
         try:
             self._engage()
             self.channels.adapt = False

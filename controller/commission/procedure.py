@@ -196,7 +196,7 @@ LOAD_SETTLE_S, LOAD_HOLD_S = 2.0, 3.0
 
 
 def _load(session, results: list[LegResult], config: RigConfig) -> None:
-    """Every leg held still at each of :data:`LOAD_POSES` (all six ramp there together, at
+    """Every leg held still at each of :data:`LOAD_POSES` (moved there one at a time, at
     the move speed), the law frozen: the mean command of the last :data:`LOAD_HOLD_S`
     against each leg's static load there, from the rig file's platform model (its weight,
     centre of mass and the kinematics), the null hold at home the first point; per leg the
@@ -215,16 +215,15 @@ def _load(session, results: list[LegResult], config: RigConfig) -> None:
     scales = {r.leg: r.scale for r in results}
     holds = []
     for q in stroke[1:]:
-        for n in range(N_CHANNELS):
-            dq = float(q[n] - stroke[0][n])
-            session.channels.hold_m[n] = homes.get(n, 0.0) + dq / scales.get(n, 1.0)
-        session.hold(float(np.max(np.abs(q - stroke[0]))) / session.channels.ramp_m_s
-                     + LOAD_SETTLE_S)  # fmt: skip
+        for n in range(N_CHANNELS):  # one leg at a time (the session's protocol)
+            session.move(n, homes.get(n, 0.0) + float(q[n] - stroke[0][n]) / scales.get(n, 1.0),
+                         settle_s=0.0)  # fmt: skip
+        session.hold(LOAD_SETTLE_S)
         rows = session.hold(LOAD_HOLD_S)
         holds.append([idf.hold_command(rows[:, COL_U + r.leg]) for r in results])
     for n in range(N_CHANNELS):
-        session.channels.hold_m[n] = homes.get(n, 0.0)
-    session.hold(float(np.max(np.abs(stroke - stroke[0]))) / session.channels.ramp_m_s + 0.5)
+        session.move(n, homes.get(n, 0.0), settle_s=0.0)
+    session.hold(0.5)
     for k, res in enumerate(results):
         df = f0[1:, res.leg] - f0[0, res.leg]
         du = np.array([h[k].value - res.hold_v.value for h in holds])
@@ -427,8 +426,12 @@ law's margin watch, as the bandwidth test's."""
 def _margin(session, res: LegResult, config: RigConfig, quick: bool) -> None:
     """Closed loop at home, a multisine added to the law's command (the open loop broken at
     the valve): L = −(u − e)/u at each frequency, u the valve's command and e the
-    injected signal; the phase margin at |L| = 1."""
+    injected signal; the phase margin at |L| = 1. Only on a session that can add the
+    signal (``session.injects``, :attr:`Test.inject`); else a note."""
     n, h = res.leg, config.loop.period_s
+    if not getattr(session, "injects", False):
+        res.notes.append("margin: not run, this session cannot add a signal to the law's command")
+        return
     freqs = MARGIN_FREQS_HZ
     window = MARGIN_WINDOW_S[0 if quick else 1]
     fade = 0.2
