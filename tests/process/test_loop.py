@@ -582,6 +582,7 @@ def test_the_loop_process_runs_the_config_it_is_given_and_reads_no_file(tmp_path
 def test_the_loop_process_reports_a_backend_it_cannot_start(tmp_path):
     data = yaml.safe_load(SIM_YAML.read_text())
     data["hal"] = {"backend": "daq"}
+    data.pop("pressure")  # sim.yaml's transducers are the simulated rig's: no DAQ channels
     rig = tmp_path / "daq.yaml"
     rig.write_text(yaml.safe_dump(data))
     with Shared.create(telemetry_rows=16, event_slots=16) as shared:
