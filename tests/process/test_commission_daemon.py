@@ -14,6 +14,7 @@ from typing import Any
 
 import pytest
 
+from controller.commission.procedure import TESTS
 from tests.process.test_operator import ROOT, Rig
 
 UPRIGHT = str(ROOT / "config" / "sim-upright.yaml")
@@ -54,7 +55,7 @@ def test_commission_start_refuses_unknown_tests_naming_them_and_changes_nothing(
     reply = rig.ask("commission", action="start", legs=[1], tests="null,bogus", out="refused")
     assert not reply["ok"] and reply["error"]["code"] == "out_of_range"
     message = reply["error"]["message"]
-    assert "'null,bogus'" in message and "null, gain, delay, sensor, bandwidth" in message
+    assert "'null,bogus'" in message and ", ".join(TESTS) in message
     assert not (recordings(rig) / "refused").exists()
     status = rig.status()
     assert status["state"] == "READY" and status["commission"] is None
