@@ -10,6 +10,7 @@ import gc
 import os
 import time
 from dataclasses import replace
+from types import SimpleNamespace
 
 import pytest
 
@@ -130,6 +131,8 @@ def test_leaving_real_time_asks_sched_other_for_this_thread_and_never_raises(mon
 
 
 class _Shared:
+    commission = SimpleNamespace(enabled=False)  # the companion drives no commissioning table
+
     def mark_started(self, *args: object) -> None: ...
 
     def push_event(self, *args: object) -> None: ...

@@ -84,7 +84,8 @@ def test_the_streaming_check_refuses_exactly_what_the_whole_file_check_refuses(
 def test_a_file_the_valves_cannot_carry_under_the_load_is_refused_by_the_stream_check():
     ok, problems = _stream_verdict(UPRIGHT, FILES["valve opening (one leg, 30 mm at 0.5 Hz)"])
     assert not ok
-    assert problems.startswith("m.csv: row 83 (t = 0.081 s): leg 1 at t = 0.080 s: ")
+    # row 63 since 5f0086d (the valve opening of the simulated valve's real edge law)
+    assert problems.startswith("m.csv: row 63 (t = 0.061 s): leg 1 at t = 0.060 s: ")
     assert "V of valve opening, over the 10 V limit by" in problems
 
 
