@@ -119,6 +119,9 @@ class LiveSession:
         self.holds = [0.0] * N_CHANNELS
         self.ticks = 0
         self.gen = 0
+        self.injects = True
+        """Runs :attr:`~controller.commission.excite.Test.inject` (the margin test) through
+        the table's second ring."""
         self._buf = np.empty((0, N_COLUMNS))
         self._confirmed: list[tuple[int, float]] = []
         self._last_tick = -1
@@ -157,8 +160,9 @@ class LiveSession:
         self._note(test.name, test.leg)
         feed = _Feed(test, self.period_s)
         ahead = round(FEED_S / self.period_s)
+        values = feed.values(0, ahead)
         gen = self.gen = self.table.begin(test.leg, int(test.mode != OPEN), test.centre_v,
-                                          feed.values(0, ahead))  # fmt: skip
+                                          values, feed.injects)  # fmt: skip
         head = len(feed.written)
         if feed.last is not None:
             self.table.finish(feed.last)
@@ -182,7 +186,8 @@ class LiveSession:
                     rows.append(mine)
                     seen_to = int(mine[-1, COL_TICK])
             if ended is None and feed.last is None:
-                head = self.table.append(gen, feed.values(head, taken + ahead), head)
+                values = feed.values(head, taken + ahead)
+                head = self.table.append(gen, values, head, feed.injects)
                 if feed.last is not None:
                     self.table.finish(feed.last)
             self._caught_up()
@@ -335,6 +340,8 @@ class _Feed:
         self.test, self.h = test, period_s
         self.n = math.ceil(test.duration_s / period_s - 1e-9) + 1
         self.written: list[float] = []
+        self.injects: np.ndarray | None = None
+        """What the last :meth:`values` add to the law's command (``Test.inject``), or None."""
         self.last: int | None = None
         self.why = "time"
         self.turned_s = -1.0
@@ -342,7 +349,8 @@ class _Feed:
 
     def values(self, start: int, stop: int) -> np.ndarray:
         """Values ``start`` up to ``stop`` (fewer at the test's end: ``last`` is then set)."""
-        out = []
+        out, add = [], []
+        inject = self.test.inject
         for k in range(start, stop):
             if k >= self.n:
                 self.last = k
@@ -353,7 +361,10 @@ class _Feed:
                 self.last, self.why = k, "turned"
                 break
             out.append(self.test.signal(ts))
+            if inject is not None:
+                add.append(inject(ts))
         self.written += out
+        self.injects = None if inject is None else np.asarray(add, dtype=np.float64)
         return np.asarray(out, dtype=np.float64)
 
     def row(self, k: float, y: float) -> bool:

@@ -3,10 +3,12 @@
 One block of the shared region (:mod:`controller.ipc.region`), allocated with it: control
 words and a ring of :data:`SLOTS` values, one a tick, that the companion fills ahead of the
 loop while a test runs (the tested leg's valve command relative to its centre command, V, in
-open loop; its reference, m, in closed loop). The loop's commissioning channels
-(:mod:`controller.loop.commission`) take one value a tick; the procedure's callbacks (its
-signals and stop conditions) never run in the loop: the companion evaluates them and writes
-their results here, judged from the telemetry (:mod:`controller.companion.commission_session`).
+open loop; its reference, m, in closed loop, with a second ring of what each tick adds to
+the law's command, V: the margin test's open loop broken at the valve). The loop's
+commissioning channels (:mod:`controller.loop.commission`) take one value a tick; the
+procedure's callbacks (its signals and stop conditions) never run in the loop: the
+commissioning process evaluates them and writes their results here, judged from the
+telemetry (:mod:`controller.commission.live`).
 
 Words (float64; indices and counts are exact integers), each with one writer:
 
@@ -51,7 +53,7 @@ SLOTS = 16384
     STARTED, START_TICK, TAKEN, ENDED, WHY, END_TICK, END_AT, SEEN, HOLD_SEQ, HOLD,
 ) = range(20)  # fmt: skip
 WORDS = HOLD + N_CHANNELS + 2  # padded
-BYTES = 8 * (WORDS + SLOTS)
+BYTES = 8 * (WORDS + 2 * SLOTS)
 
 
 class Mode(IntEnum):
@@ -78,10 +80,11 @@ class CommissionTable:
         self._w = words
         self._hdr = header
         self._state_word, self._tick_word = state_word, tick_word
-        self._ring = np.frombuffer(words, dtype=np.float64)[WORDS:]
+        self._ring = np.frombuffer(words, dtype=np.float64)[WORDS : WORDS + SLOTS]
+        self._inject = np.frombuffer(words, dtype=np.float64)[WORDS + SLOTS :]
 
     def release(self) -> None:
-        self._ring = None
+        self._ring = self._inject = None
 
     # ---- both ---------------------------------------------------------------------------
 
@@ -104,6 +107,10 @@ class CommissionTable:
 
     def value(self, index: int) -> float:
         return self._w[WORDS + index % SLOTS]
+
+    def inject(self, index: int) -> float:
+        """Closed loop: what tick ``index`` adds to the law's command (V; 0 unless given)."""
+        return self._w[WORDS + SLOTS + index % SLOTS]
 
     def set(self, index: int, value: float) -> None:
         """A loop-written word."""
@@ -129,24 +136,31 @@ class CommissionTable:
             w[HOLD + n] = float(positions_m[n])
         w[HOLD_SEQ] += 1.0
 
-    def begin(self, leg: int, mode: int, centre_v: float, values: np.ndarray) -> int:
-        """Start a new test on ``leg`` with its first ``values``; its number."""
+    def begin(
+        self, leg: int, mode: int, centre_v: float, values: np.ndarray,
+        injects: np.ndarray | None = None,
+    ) -> int:  # fmt: skip
+        """Start a new test on ``leg`` with its first ``values`` (and, closed loop, what
+        each tick adds to the law's command); its number."""
         w = self._w
         gen = int(w[GEN]) + 1
         w[LEG], w[MODE], w[CENTRE], w[LAST], w[STOP] = leg, mode, centre_v, -1.0, 0.0
         w[HEAD] = 0.0
-        self.append(gen, values, 0)
+        self.append(gen, values, 0, injects)
         w[GEN] = gen
         return gen
 
-    def append(self, gen: int, values: np.ndarray, at: int) -> int:
-        """Write test ``gen``'s ``values`` from its index ``at``, as far as the room allows
-        (``SLOTS`` ahead of what the loop took); the new head."""
+    def append(
+        self, gen: int, values: np.ndarray, at: int, injects: np.ndarray | None = None
+    ) -> int:
+        """Write test ``gen``'s ``values`` (and ``injects``, else zeros) from its index ``at``,
+        as far as the room allows (``SLOTS`` ahead of what the loop took); the new head."""
         taken = int(self._w[TAKEN]) if int(self._w[STARTED]) == gen else 0
         n = max(0, min(len(values), taken + SLOTS - at))
         if n:
             idx = np.arange(at, at + n) % SLOTS
             self._ring[idx] = values[:n]
+            self._inject[idx] = 0.0 if injects is None else injects[:n]
         self._w[HEAD] = at + n
         return at + n
 

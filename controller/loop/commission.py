@@ -15,7 +15,8 @@ the law follows the sequencer's reference as in any state, and a running test en
 ``ACTIVE``: every leg holds at its hold position (the companion's ``HOLD`` words, reread
 when ``HOLD_SEQ`` changes), ramping there at ``motion.ramp_speed_m_s``; the tested leg runs
 its test (open loop: the valve command is ``CENTRE`` + the value, the supervisor's tracking
-check sees the leg clamped to the window; closed loop: the value is its reference) and,
+check sees the leg clamped to the window; closed loop: the value is its reference, and the
+inject ring's value is added to the law's command) and,
 when it ends, holds where it is until the companion moves it. The supervisor, the
 soft-stroke clamp, the valve guard and the e-stop act on this exactly as on any command.
 
@@ -58,7 +59,7 @@ class TableChannels:
         self._gen = table.word(ct.GEN)
         self._running = False
         self._leg, self._open, self._centre, self._index = 0, True, 0.0, 0
-        self._value = 0.0
+        self._value = self._inject = 0.0
         self._active = False
 
     @property
@@ -104,6 +105,8 @@ class TableChannels:
             w, y = self.window_m, y_m[leg]
             tracked[leg] = w if y > w else (-w if y < -w else y)
             out_u_v[leg] = self._centre + self._value
+        else:
+            out_u_v[leg] += self._inject
         self._index += 1
         table.set(ct.TAKEN, float(self._index))
 
@@ -167,6 +170,7 @@ class TableChannels:
             self._end(ct.End.STARVED, y_m)
         else:
             self._value = table.value(i)
+            self._inject = table.inject(i)
 
     def _end(self, why: int, y_m: Sequence[float]) -> None:
         """The test ends: its leg holds where it is (closed loop: at its last reference)."""

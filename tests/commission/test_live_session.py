@@ -113,6 +113,19 @@ def test_the_table_channels_allocate_nothing_in_a_tick():
         shared.unlink()
 
 
+def test_a_closed_loop_test_adds_its_injected_command_to_the_laws(rig):
+    """The margin test's open loop broken at the valve (``Test.inject``): the table's second
+    ring, added to the law's command in the tick."""
+    s = rig.session
+    assert s.injects
+    s.move(4, 0.0, settle_s=0.05)
+    base = s.hold(0.2)[:, COL_U + 4].mean()
+    step = Excitation("inject", 4, CLOSED, 0.5, lambda t: 0.0, inject=lambda t: 0.4)
+    rows, why = s.run(step)
+    assert why == "time"
+    assert rows[2, COL_U + 4] - base > 0.3  # the 0.4 V at once, before the law reacts
+
+
 def test_a_fault_row_stops_the_session(rig):
     s = rig.session
     rig.loop.request(3)  # ESTOP, as the e-stop word does
