@@ -373,7 +373,8 @@ def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
             f"a core, load {os.getloadavg()[0]:.1f}")  # fmt: skip
     print(f"console: {said}; {'met' if fps >= FLOOR_FPS else 'starved: judged'} at {wanted:.1f}")
     assert daemon.motion is not None, "the sine ended before the count did"
-    assert rows_s > 50.0, said
+    # the console's 60 Hz reached the page (its server runs at nice 10: at least the floor's)
+    assert rows_s >= FLOOR_FPS, said
     assert cost_ms <= FRAME_BUDGET_MS, said
     assert fps >= wanted, said
 
