@@ -29,7 +29,9 @@ from controller.loop.gate import pack_ticks, unpack_ticks
 __all__ = ["IDLE_SPEED", "STEP_S", "LockstepGate"]
 
 STEP_S = 0.1  # loop time the companion lets a lockstep loop run between two looks
-IDLE_SPEED = 5.0  # loop seconds per wall second, at most, of a loop with nothing to do
+IDLE_SPEED = 2.0  # loop seconds per wall second, at most, of a loop with nothing to do
+# (a READY daemon on config/sim.yaml: 17 % of a core at 5x, 6 % at 1x; the tests' daemons wait
+# READY most of their lives, and nothing that runs, plays or is held is slowed by it)
 
 
 class LockstepGate:
