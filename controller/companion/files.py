@@ -99,19 +99,8 @@ def open_in(root: Path, name: str, what: str, *, create: bool = False) -> tuple[
     """
     parts = _parts(root, name, what)
     shown = Path(root, *parts)
+    dir_fd = _open_parent(root, parts, what, shown)
     try:
-        dir_fd = os.open(root, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
-    except OSError as exc:
-        raise FileAccessError(f"{what}: cannot open the directory {root}: {exc.strerror}") from None
-    try:
-        for part in parts[:-1]:
-            try:
-                fd = os.open(part, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC,
-                             dir_fd=dir_fd)  # fmt: skip
-            except OSError as exc:
-                raise FileAccessError(_why(what, shown, part, exc)) from None
-            os.close(dir_fd)
-            dir_fd = fd
         flags = os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK
         flags |= (os.O_WRONLY | os.O_CREAT | os.O_EXCL) if create else os.O_RDONLY
         try:
@@ -136,19 +125,8 @@ def make_dir_in(root: Path, name: str, what: str) -> Path:
     there), walked as :func:`open_in` walks: no ``..``, no link. FileAccessError if not."""
     parts = _parts(root, name, what)
     shown = Path(root, *parts)
+    dir_fd = _open_parent(root, parts, what, shown)
     try:
-        dir_fd = os.open(root, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
-    except OSError as exc:
-        raise FileAccessError(f"{what}: cannot open the directory {root}: {exc.strerror}") from None
-    try:
-        for part in parts[:-1]:
-            try:
-                fd = os.open(part, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC,
-                             dir_fd=dir_fd)  # fmt: skip
-            except OSError as exc:
-                raise FileAccessError(_why(what, shown, part, exc)) from None
-            os.close(dir_fd)
-            dir_fd = fd
         try:
             os.mkdir(parts[-1], 0o750, dir_fd=dir_fd)
         except OSError as exc:
@@ -156,6 +134,25 @@ def make_dir_in(root: Path, name: str, what: str) -> Path:
     finally:
         os.close(dir_fd)
     return shown
+
+
+def _open_parent(root: Path, parts: list[str], what: str, shown: Path) -> int:
+    """A descriptor of the directory that holds ``parts[-1]``, walked from ``root`` one part at
+    a time without following a link (O_NOFOLLOW on each). FileAccessError names the part."""
+    try:
+        dir_fd = os.open(root, os.O_RDONLY | os.O_DIRECTORY | os.O_CLOEXEC)
+    except OSError as exc:
+        raise FileAccessError(f"{what}: cannot open the directory {root}: {exc.strerror}") from None
+    for part in parts[:-1]:
+        try:
+            fd = os.open(part, os.O_RDONLY | os.O_DIRECTORY | os.O_NOFOLLOW | os.O_CLOEXEC,
+                         dir_fd=dir_fd)  # fmt: skip
+        except OSError as exc:
+            os.close(dir_fd)
+            raise FileAccessError(_why(what, shown, part, exc)) from None
+        os.close(dir_fd)
+        dir_fd = fd
+    return dir_fd
 
 
 def _why(what: str, shown: Path, part: str, exc: OSError, create: bool = False) -> str:
