@@ -36,11 +36,10 @@ import yaml
 
 from controller.console.browser import (
     browser_cpu_s,
+    console_and_browser,
     free_port,
-    headless_browser,
     missing_browser,
     new_page,
-    running_console,
     running_daemon,
 )
 
@@ -120,7 +119,7 @@ def _draw(control: _Control, rig: Path, sock: Path, args: Any) -> int:
           f"blank page and the console in turn, {args.motion} on repeat, real time")  # fmt: skip
     print(DRAW_HEADER, flush=True)
     windows = []
-    with running_console(rig, sock, free_port()) as url, headless_browser() as browser:
+    with console_and_browser(rig, sock, free_port()) as (url, browser):
         for n in range(args.windows):
             page = new_page(browser)
             console = n % 2 == 1
@@ -222,10 +221,7 @@ def _window(n: int, control: _Control, rig: Path, sock: Path, args: Any) -> dict
     with_console = n % 2 == 1
     if not with_console:
         return {"console": False, **_count(control, args, None)}
-    with (
-        running_console(rig, sock, free_port()) as url,
-        headless_browser() as browser,
-    ):
+    with console_and_browser(rig, sock, free_port()) as (url, browser):
         page = new_page(browser)
         page.goto(url)
         page.wait_for_function("() => window.stewartConsole.rows > 10", timeout=60_000)
@@ -241,13 +237,14 @@ def _count(control: _Control, args: Any, page: Any) -> dict[str, Any]:
         status = control.status()
         if status["state"] == "ENGAGED" and status["motion"] is None:
             control.ask("play", motion=args.motion)
+        step_s = max(0.0, min(0.5, t_end - time.monotonic()))  # no further than the window's end
         if page is not None:
-            page.wait_for_timeout(500)
+            page.wait_for_timeout(1000 * step_s)
         else:
-            time.sleep(0.5)
+            time.sleep(step_s)
     end = control.status()
     rows = page.evaluate("window.stewartConsole.rows") - rows0 if page else 0
-    wall_s = time.monotonic() - t0  # the window as counted: it ends up to 0.5 s past t_end
+    wall_s = time.monotonic() - t0  # the window as counted (a status call past t_end)
     loop0, loop1 = start["loop"], end["loop"]
     return {
         "seconds": (loop1["ticks"] - loop0["ticks"]) / 1000.0,

@@ -170,15 +170,38 @@ def running_console(
 ) -> Iterator[str]:
     """``stewartd console`` as a child; yields its URL, with the token it printed, once it
     answers (within ``timeout_s``)."""
+    with _console(config, socket_path, port, timeout_s, contextlib.nullcontext()) as (url, _):
+        yield url
+
+
+@contextlib.contextmanager
+def console_and_browser(
+    config: Path, socket_path: Path, port: int, timeout_s: float = START_TIMEOUT_S
+) -> Iterator[tuple[str, BrowserContext]]:
+    """:func:`running_console` and :func:`headless_browser` started side by side (each takes
+    ~1.5 s on the 2-core VM); yields the console's URL and the browser, closed first."""
+    with _console(config, socket_path, port, timeout_s, headless_browser()) as both:
+        yield both
+
+
+@contextlib.contextmanager
+def _console(
+    config: Path,
+    socket_path: Path,
+    port: int,
+    timeout_s: float,
+    beside: contextlib.AbstractContextManager[BrowserContext | None],
+) -> Iterator[tuple[str, BrowserContext | None]]:
     command = [sys.executable, "-m", "controller.cli", "console", "--config", str(config),
                "--socket", str(socket_path), "--port", str(port)]  # fmt: skip
     child = subprocess.Popen(command, stdout=subprocess.PIPE, text=True, env=dict(os.environ))
-    first = child.stdout.readline()  # "stewartd console: http://HOST:PORT/?token=T (daemon ...)"
-    token = first.partition("?token=")[2].split(" ")[0]
-    url = f"http://127.0.0.1:{port}/?token={token}"
     try:
-        _wait_until_up(f"http://127.0.0.1:{port}/api/status?token={token}", child, timeout_s)
-        yield url
+        with beside as other:  # entered while the console's interpreter starts
+            first = child.stdout.readline()  # "stewartd console: http://HOST:PORT/?token=T ..."
+            token = first.partition("?token=")[2].split(" ")[0]
+            url = f"http://127.0.0.1:{port}/?token={token}"
+            _wait_until_up(f"http://127.0.0.1:{port}/api/status?token={token}", child, timeout_s)
+            yield url, other
     finally:
         _stop(child, signal.SIGTERM, 10.0)
 

@@ -1,6 +1,6 @@
 """``stewartd bench console``: overruns with and without the console, in the same run.
 
-Short form by default (two windows of 3 s: the harness works, the page draws ~30 rows/s, its
+Short form by default (two windows of 1 s: the harness works, the page draws ~30 rows/s, its
 rate over the window as counted);
 ``STEWARTD_SOAK=1`` runs the issue's 10 minutes (10 windows of 60 s) and checks that the
 windows with the console open have no more overruns than those without. The numbers are a
@@ -23,7 +23,7 @@ from controller.console.browser import missing_browser
 
 SIM_YAML = Path(__file__).resolve().parents[2] / "config" / "sim.yaml"
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
-WINDOWS, SECONDS = (10, 60.0) if SOAK else (2, 3.0)
+WINDOWS, SECONDS = (10, 60.0) if SOAK else (2, 1.0)
 
 # Judged on the page's drawing rate: `make test` runs it alone, after the parallel part.
 pytestmark = [

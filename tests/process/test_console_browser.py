@@ -338,14 +338,14 @@ FRAME_BUDGET_MS = 6.0
 """CPU of chromium's renderer and GPU process a frame drawn, over 30 frames a second at least:
 30 frames/s in 18 % of a core. The page that redrew every chart each frame took 6.7-7.4 ms
 idle and 8-16 ms at load 12."""
-FPS_WINDOW_S = 3.0
+FPS_WINDOW_S = 2.0  # 60 frames or more at the floor: a CPU tick (10 ms) is 0.17 ms a frame
 
 
 @pytest.mark.serial
 def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
     fake_console, tmp_path
 ) -> None:
-    """Frames drawn per second over 3 s of the fake daemon's 8 s sine at the console's 60 Hz
+    """Frames drawn per second over 2 s of the fake daemon's 8 s sine at the console's 60 Hz
     telemetry (six legs, errors, valves and the pose on screen), in a browser of its own.
 
     Judged on what the page does, not on the machine: 30 frames/s or more in the animation

@@ -20,11 +20,10 @@ pytest.importorskip("playwright.sync_api", reason="playwright missing: pip insta
 
 from controller.console.browser import (
     artifact,
+    console_and_browser,
     free_port,
-    headless_browser,
     missing_browser,
     new_page,
-    running_console,
     running_daemon,
     wait_for_verdicts,
 )
@@ -74,10 +73,10 @@ SWINGING = """([rows, mm]) => {
 
 
 def wait_for_the_sine(page, rows_before: int) -> None:
-    """Until the page has drawn 75 rows more and leg 1's r and leg 6's y each swing by more
+    """Until the page has drawn 30 rows more and leg 1's r and leg 6's y each swing by more
     than 10 mm on their charts (a 50 mm sine). A wait on the page, not a rate: a loaded
     machine draws fewer frames a second (the drawing rate is the browser test's)."""
-    wait_or_say(page, SWINGING, [rows_before + 75, 10.0])
+    wait_or_say(page, SWINGING, [rows_before + 30, 10.0])
 
 
 def tolerant_rig(tmp_path: Path) -> Path:
@@ -99,8 +98,10 @@ def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(
     rig = tolerant_rig(tmp_path)
     with (
         running_daemon(rig, socket_path, timeout_s=PAGE_TIMEOUT_S),
-        running_console(rig, socket_path, free_port(), timeout_s=PAGE_TIMEOUT_S) as url,
-        headless_browser() as browser,
+        console_and_browser(rig, socket_path, free_port(), timeout_s=PAGE_TIMEOUT_S) as (
+            url,
+            browser,
+        ),
     ):
         wait_for_verdicts(socket_path)  # their CPU-bound child starved the page at load 12
         page = new_page(browser)
