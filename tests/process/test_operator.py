@@ -153,36 +153,28 @@ def rig(tmp_path: Path) -> Iterator[Rig]:
 
 
 @pytest.fixture(scope="module")
-def _shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[Rig]]:
-    rigs = [Rig(tmp_path_factory.mktemp("operator"), "--lockstep")]
-    yield rigs
-    rigs[-1].client.close()
-    rigs[-1].kill()
+def _shared_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    r = Rig(tmp_path_factory.mktemp("operator"), "--lockstep")
+    yield r
+    r.client.close()
+    r.kill()
 
 
-# A lockstep daemon left in READY runs up to 5x the wall clock (companion/gate.py IDLE_SPEED),
-# and the docking rig sinks with its valves null: after ~215 s of loop time (~45 s of wall; the
-# module takes longer) its legs rest on their stops. That latches nothing since the sensors
-# span past the stops and HARD_LIMIT latches only while the law drives (docs/architecture.md,
-# "Resting on the stops"); a shared daemon found in one of these faults is still replaced.
-RESTING = ("SENSOR_RANGE", "HARD_LIMIT")
+# A lockstep daemon left in READY runs up to 2x the wall clock (companion/gate.py IDLE_SPEED),
+# and the docking rig sinks with its valves null onto its stops. That latches nothing: the
+# sensors span past the stops and HARD_LIMIT latches only while the law drives
+# (docs/architecture.md, "Resting on the stops"), so the shared daemon stays READY.
 
 
 @pytest.fixture
-def ready_rig(_shared_rig: list[Rig], tmp_path_factory: pytest.TempPathFactory) -> Rig:
+def ready_rig(_shared_rig: Rig) -> Rig:
     """The module's daemon of config/sim.yaml, for tests that never engage: READY (a test's
     e-stop acknowledged), its log read from here on."""
-    r = _shared_rig[-1]
+    r = _shared_rig
     if r.status()["state"] == "FAULT":
         r.ask("ack")
     deadline = time.monotonic() + 10
     while (status := r.status())["state"] != "READY":
-        if status["state"] == "FAULT" and status["fault"]["name"] in RESTING:
-            r.client.close()
-            r.kill()
-            r = Rig(tmp_path_factory.mktemp("operator"), "--lockstep")
-            _shared_rig.append(r)
-            break
         assert time.monotonic() < deadline, status
         time.sleep(0.05)
     r.mark = 0
@@ -361,11 +353,7 @@ def test_a_second_daemon_on_the_same_rig_and_socket_refuses_to_start_naming_the_
         env=rig.env, capture_output=True, text=True, timeout=60,
     )  # fmt: skip
     assert second.returncode == 2 and f"PID {rig.proc.pid}" in second.stderr
-    # the first still serves, untouched; the second's start (two interpreters, > 40 s at load
-    # 35) may outlast the docking rig's sink onto its stops in READY (RESTING, above)
-    status = rig.status()
-    rested = status["state"] == "FAULT" and status["fault"]["name"] in RESTING
-    assert status["state"] == "READY" or rested, status
+    assert rig.status()["state"] == "READY"
 
 
 def test_a_csv_motion_file_plays_through_the_socket_and_a_bad_one_is_refused_with_its_row(
