@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-TEST_WORKERS ?= 2
+TEST_WORKERS ?= 3
 SERIAL_FILES = $(shell grep -rlE --include='*.py' 'mark\.serial\b' tests)
 
 .PHONY: run test lint bench clean comedilib daq-emulator run-daq-emulated udevadm
@@ -31,8 +31,10 @@ test: $(STAMP) comedilib daq-emulator udevadm
 	@# Bytecode for our modules once: every daemon, loop process and CLI the tests start would
 	@# compile them again where PYTHONDONTWRITEBYTECODE is set (this machine's environment).
 	$(BIN)/python -m compileall -q controller hal
-	@# The suite is CPU-bound: two workers (CI has two cores), then the tests judged on timing
-	@# (marked serial) alone, so that the other worker's load is not in their counts.
+	@# Three workers on CI's two cores: some tests wait on real time (the CAN peer, the emulated
+	@# cards, the stream bench), and a third worker fills the cores meanwhile (idle, the same
+	@# sitting: 147.7 s on two, 123.7 s on three). Then the tests judged on timing (marked
+	@# serial) alone, so that the other workers' load is not in their counts.
 	@# The serial part runs and reports even when the parallel part fails; make fails if either did.
 	@# PYTHONDONTWRITEBYTECODE emptied: pytest then caches its assertion rewriting of the test
 	@# modules (without, every worker and the serial run rewrite all of them again: ~15 s of CPU
