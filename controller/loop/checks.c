@@ -140,17 +140,19 @@ static PyObject *tracking(PyObject *self, PyObject *const *args, Py_ssize_t narg
     return PyLong_FromLong(over);
 }
 
-/* clamp(zone, soft, y, u): Supervisor.clamp_command's soft-stroke and voltage limit of u in
- * place (not faulted). zone: per leg the zone gain (V/m) and the limit (V). */
+/* clamp(zone, edge, y, u): Supervisor.clamp_command's soft-stroke and voltage limit of u in
+ * place (not faulted). zone: per leg the zone gain (V/m) and the limit (V); edge: per leg
+ * the soft limit the zone is about (Supervisor._edge: soft_m, or further out while the leg
+ * lifts off its stop). */
 static PyObject *clamp(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    ARGS(4, "clamp(zone, soft, y, u)");
+    ARGS(4, "clamp(zone, edge, y, u)");
     const double *zone = constants(args[0], 2 * N);
-    double soft = PyFloat_AsDouble(args[1]), y[N], u[N];
-    if (zone == NULL || (soft == -1.0 && PyErr_Occurred()) || read_doubles(args[2], y, N) < 0
+    double edge[N], y[N], u[N];
+    if (zone == NULL || read_doubles(args[1], edge, N) < 0 || read_doubles(args[2], y, N) < 0
         || read_doubles(args[3], u, N) < 0)
         return NULL;
     for (int n = 0; n < N; n++) {
-        double k = zone[2 * n], lim = zone[2 * n + 1], yn = y[n];
+        double k = zone[2 * n], lim = zone[2 * n + 1], yn = y[n], soft = edge[n];
         double hi = k * (soft - yn);
         hi = hi > lim ? lim : (hi < -lim ? -lim : hi);
         double lo = -k * (soft + yn);

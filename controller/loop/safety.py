@@ -11,7 +11,10 @@ operator acknowledges; :meth:`Supervisor.acknowledge` clears only when the cause
 Soft-stroke clamp: the leg reference is limited to ±``stroke.soft_limit_m``, and the command
 is limited to u ∈ [−K·(soft + y), K·(soft − y)] with K = limit_v / (hard − soft) (V/m): full
 command until the leg is within (hard − soft) of the soft limit, then proportionally less,
-zero at the soft limit and reversing beyond it, so the hard limit is never commanded.
+zero at the soft limit and reversing beyond it, so the hard limit is never commanded. A leg the
+law starts beyond the soft limit (on its stop) has the zone about its own reading instead, an
+edge that moves in at the engage ramp's speed (:meth:`Supervisor.drive`): it lifts off
+gently, not at the full inward command K·(|y| − soft) (10 V at the stop).
 
 Oscillation watch (:meth:`Supervisor.check_oscillation`): each leg's final valve command
 through a second-order high-pass at ``safety.oscillation_band_hz`` (the motions are slower;
@@ -89,6 +92,14 @@ class Supervisor:
         """The law drives the valves (:meth:`drive`); ``HARD_LIMIT`` latches only then."""
         self._exempt = [0] * N_CHANNELS
         """Per leg, 1 while it is exempt from ``HARD_LIMIT`` (:meth:`drive`)."""
+        self._edge = [self.soft_m] * N_CHANNELS
+        """Per leg, the stroke (m, either side) where the clamp's zone puts the soft limit:
+        ``soft_m``, or while a leg the law started beyond it lifts off, where it is
+        (:meth:`drive`)."""
+        self._lifting = False
+        """Some leg's edge is beyond the soft limit (:meth:`drive` moves it in each tick)."""
+        self.lift_step_m = float(config.motion.ramp_speed_m_s) * config.loop.period_s
+        """How far an edge moves in a tick: a leg leaves its stop at the engage ramp's speed."""
         self.limit_v = tuple(float(v) for v in config.valves.limit_v)
         self.zone_gain_v_per_m = tuple(lim / (self.hard_m - self.soft_m) for lim in self.limit_v)
         self._zone = tuple(zip(self.zone_gain_v_per_m, self.limit_v, strict=True))
@@ -296,13 +307,46 @@ class Supervisor:
         0.65 mm/s on config/sim.yaml), and it reads there a hair beyond the hard limit. At
         the tick the law starts driving, each leg beyond :attr:`release_m` is exempt until it
         reads inside that: the clamp's zone allows it only inward commands meanwhile
-        (:meth:`clamp_command`), and the tracking check still judges it.
+        (:meth:`clamp_command`), and the tracking check still judges it. Each leg beyond the
+        soft limit then has the zone about an edge where it reads, moved in a tick at a time
+        (:meth:`_lift`) until it is the soft limit again.
         """
         if active and not self.driving:
-            release = self.release_m
+            release, soft, edge = self.release_m, self.soft_m, self._edge
+            self._lifting = False
             for n in range(N_CHANNELS):
-                self._exempt[n] = 1 if abs(y_m[n]) > release else 0
+                a = abs(y_m[n])
+                self._exempt[n] = 1 if a > release else 0
+                edge[n] = a if a > soft else soft
+                if a > soft:
+                    self._lifting = True
+        elif active and self._lifting:
+            self._lift(y_m)
         self.driving = active
+
+    def _lift(self, y_m: Sequence[float]) -> None:
+        """One tick of the lift-off from beyond the soft limit (:meth:`drive`). RT safe.
+
+        Each such leg's edge moves inward by :attr:`lift_step_m` (the engage ramp's speed),
+        and follows the leg at once where the leg is further in, down to ``soft_m``: the zone
+        then pushes the leg off its stop in proportion to how far the edge has passed it
+        (K·(|y| − edge), ~1.9 V at 20 mm/s on config/sim.yaml), never outward, instead of the
+        full K·(|y| − soft) at once (10 V at the stop: a lift-off at full valve).
+        """
+        soft, step, edge, lifting = self.soft_m, self.lift_step_m, self._edge, False
+        for n in range(N_CHANNELS):
+            e = edge[n]
+            if e > soft:
+                e -= step
+                a = abs(y_m[n])
+                if a < e:
+                    e = a
+                if e > soft:
+                    lifting = True
+                else:
+                    e = soft
+                edge[n] = e
+        self._lifting = lifting
 
     def _forget(self) -> None:
         """No trusted previous reading: the next one starts the jump check afresh."""
@@ -476,9 +520,9 @@ class Supervisor:
             for n in range(N_CHANNELS):
                 u_v[n] = 0.0
             return
-        soft = self.soft_m
+        edge = self._edge
         for n, (k, lim) in enumerate(self._zone):
-            y = y_m[n]
+            y, soft = y_m[n], edge[n]
             hi = k * (soft - y)
             hi = lim if hi > lim else (-lim if hi < -lim else hi)
             lo = -k * (soft + y)
@@ -538,7 +582,7 @@ class Supervisor:
             for n in range(N_CHANNELS):
                 u_v[n] = 0.0
             return
-        self._k.clamp(self._k_zone, self.soft_m, y_m, u_v)
+        self._k.clamp(self._k_zone, self._edge, y_m, u_v)
 
     def _check_oscillation_c(self, u_v: Sequence[float]) -> bool:
         """:meth:`check_oscillation` by checks.c. RT safe."""

@@ -115,6 +115,27 @@ def test_a_rig_resting_on_its_bottom_stops_can_be_engaged(law):
         loop.close()
 
 
+def test_engaging_from_the_stops_lifts_the_legs_off_without_a_step_of_the_valve_command():
+    """The clamp's zone starts about each leg where it rests and its edge moves in at the ramp
+    speed (Supervisor.drive): the command rises over tens of ticks, the leg force stays near
+    the static load. (The zone about the soft limit drove 10 V inward at the first tick: leg
+    force 6.5 kN; now 2.2 V, rising to 6.0 V at 56 ms, 4.5 kN.)"""
+    loop = _on_its_stops()
+    try:
+        loop.request(Command.ENGAGE)
+        step, force, before = 0.0, 0.0, [0.0] * 6
+        for _ in range(300):
+            loop.run(max_ticks=1)
+            step = max(step, *(abs(u - b) for u, b in zip(loop.u, before, strict=True)))
+            force = max(force, *map(abs, loop.supervisor.leg_force_n))
+            before[:] = loop.u
+        assert loop.state == LoopState.ENGAGING and loop.fault == FaultCode.NONE
+        assert step < 4.0  # V in one tick
+        assert force < 5500.0  # N; static 2.4 kN a leg
+    finally:
+        loop.close()
+
+
 def test_a_rig_resting_on_its_bottom_stops_parks_from_there():
     loop = _on_its_stops()
     try:

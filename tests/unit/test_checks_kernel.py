@@ -23,7 +23,7 @@ CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
 STATE = ("fault", "channel", "value", "read_ok", "sensors_ok", "legs_inside", "_have_prev",
          "_prev_y", "_span", "_sample_periods", "_grace", "_o_tick", "_o_prev", "_o_h1",
          "_o_h2", "_o_power", "_o_sign", "_o_last", "_o_start", "_o_quiet", "driving",
-         "_exempt")  # fmt: skip
+         "_exempt", "_edge", "_lifting")  # fmt: skip
 
 needs_gcc = pytest.mark.skipif(safety.load_kernel() is None, reason="no C compiler")
 

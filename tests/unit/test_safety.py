@@ -185,6 +185,28 @@ def test_once_inside_a_leg_tracks_within_the_plain_allowance(sup):
     assert (sup.fault, sup.channel) == (FaultCode.TRACKING_ERROR, 2)
 
 
+def test_a_leg_the_law_starts_on_its_stop_is_lifted_off_by_an_edge_moving_at_the_ramp_speed(sup):
+    """The clamp's zone is about an edge that starts at the leg and moves in at
+    ``motion.ramp_speed_m_s``: no push at first (it was the full 10 V at the stop), then
+    K·(edge travel), never outward; once the edge is at the soft limit, the plain zone."""
+    k, step = sup.zone_gain_v_per_m[0], CONFIG.motion.ramp_speed_m_s * CONFIG.loop.period_s
+    _walk(sup, ON_STOP)
+    sup.drive(True, ON_STOP)
+    u = [-1.0] * 6  # the law asks outward: the zone refuses it
+    sup.clamp_command(ON_STOP, u)
+    assert u == [0.0] * 6
+    for _ in range(100):
+        sup.drive(True, ON_STOP)  # the leg has not moved yet
+    u = [0.0] * 6
+    sup.clamp_command(ON_STOP, u)
+    assert u[0] == pytest.approx(k * 100 * step)  # 2 V after 0.1 s at 20 mm/s
+    for _ in range(1000):
+        sup.drive(True, ON_STOP)
+    u = [0.0] * 6
+    sup.clamp_command(ON_STOP, u)
+    assert u == [CONFIG.valves.limit_v[0]] * 6  # the plain zone: full inward at the stop
+
+
 @pytest.mark.parametrize("legs", ["mid-stroke", "on the stops"])
 @pytest.mark.parametrize("driving", [False, True], ids=["valves null", "law drives"])
 def test_a_broken_sensor_wire_latches_sensor_range_in_every_state(sup, legs, driving):
