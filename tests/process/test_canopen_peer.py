@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from controller.bench.can_kill import (
+    FAST_RAMP_M_S,
     ROOT,
     Daemon,
     Kill,
@@ -284,7 +285,10 @@ def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, make_rig):
     rig.write_text(rig.read_text().replace(
         "tracking_error_max_m: 0.010",
         "tracking_error_max_m: 0.003\n  follow_separation_m: 0.002",  # under the tracking limit
+    ).replace(  # the fastest park allowed (the stalls are over by then): 1.9 s, not 3.8
+        f"ramp_speed_m_s: {FAST_RAMP_M_S}", "ramp_speed_m_s: 0.1"
     ))  # fmt: skip
+    assert load(rig).motion.ramp_speed_m_s == 0.1
     outs = []
     for _ in range(3):
         code, out, made = _starved_run(ns, rig)
