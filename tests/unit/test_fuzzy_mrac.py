@@ -341,6 +341,27 @@ def test_friction_gain_learns_from_a_lag_in_motion_and_not_while_holding() -> No
     assert law.theta[2][5:] == [0.2, 0.2]
 
 
+def test_friction_gain_learns_at_half_rate_where_the_model_moves_at_the_learn_speed() -> None:
+    def learnt(learn_speed_m_s: float) -> float:
+        """k_c⁺ learnt over ticks 200–300 of a 20 mm/s ramp with leg 1 0.1 mm behind."""
+        law = channels(gamma_friction=1e4, sigma_per_s=0.0, friction_extend_v=0.2,
+                       friction_retract_v=0.2,
+                       friction_learn_speed_m_s=learn_speed_m_s)  # fmt: skip
+        law.reset([0.0] * 6)
+        law.freeze(False)
+        u, start = [0.0] * 6, 0.0
+        for k in range(300):
+            if k == 200:
+                start = law.theta[0][5]
+            r = [0.02 * k * T, 0.0, 0.0, 0.0, 0.0, 0.0]
+            law.update(r, [law.ym_m[0] - 1e-4, 0.0, 0.0, 0.0, 0.0, 0.0], u)
+        assert law.w_m_s[0] == pytest.approx(0.02, rel=0.02)  # the model moves at the ramp's speed
+        return law.theta[0][5] - start
+
+    assert learnt(0.02) == pytest.approx(0.5 * learnt(0.0), rel=0.03)
+    assert learnt(0.002) == pytest.approx(learnt(0.0) / 101.0, rel=0.05)
+
+
 def test_the_bias_waits_bias_hold_s_after_the_model_stops_before_it_learns() -> None:
     def bias_after_stop(hold_s: float) -> float:
         law = channels(gamma_bias=1e4, sigma_per_s=0.0, bias_hold_s=hold_s, bias_speed_m_s=1e-3)

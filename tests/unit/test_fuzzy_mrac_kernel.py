@@ -30,13 +30,15 @@ STATES = (
 
 def gains_per_leg() -> list[FuzzyMracGains]:
     """Six different legs (a wrong index in the kernel shows), one without the prefilter, a
-    margin watch that fires on this test's oscillation, and dead zones from none to 0.1 mm."""
+    margin watch that fires on this test's oscillation, dead zones from none to 0.1 mm, and the
+    friction learning at every speed or at half rate from 4 to 20 mm/s."""
     g = FuzzyMracGains()
     return [
         replace(g, kp_v_per_m=3000.0 + 300.0 * n, kd_v_s_per_m=30.0 + 4.0 * n,
                 kff_extend_v_s_per_m=90.0 + n, gamma_bias=800.0 + 50.0 * n,
                 prefilter=n != 4, margin_amplitude_v=1.0 + 0.1 * n,
-                adaptation_dead_zone_m=2e-5 * n, margin_period_ratio=0.2 + 0.2 * n)
+                adaptation_dead_zone_m=2e-5 * n, margin_period_ratio=0.2 + 0.2 * n,
+                friction_learn_speed_m_s=0.004 * n)
         for n in range(6)
     ]  # fmt: skip
 

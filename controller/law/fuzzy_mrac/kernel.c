@@ -27,8 +27,8 @@
     X(kp, N) X(kp_far, N) X(inv_far, N) X(kd, N) X(alpha, N) X(alpha_p, N) X(near, N)      \
     X(e_m, N) X(edot_m_s, N) X(edot1_m_s, N) X(e_filtered_m, N) X(feedback_scale, N)       \
     X(u_fb_v, N) X(gate_m, N) X(dead_zone_m, N)                                            \
-    X(tau_c, N) X(inv_wc, N) X(alpha_c, N) X(c_filtered, N) X(hold_decay, N) X(inv_wb, N)  \
-    X(moved_m_s, N) X(rho, N) X(stroke_ratio, N) X(limit, N) X(adapting, N)                \
+    X(tau_c, N) X(inv_wc, N) X(inv_wf, N) X(alpha_c, N) X(c_filtered, N) X(hold_decay, N)  \
+    X(inv_wb, N) X(moved_m_s, N) X(rho, N) X(stroke_ratio, N) X(limit, N) X(adapting, N)   \
     X(hp_a, N) X(margin_amp, N) X(margin_gap, N) X(margin_confirm, N) X(backoff, N)        \
     X(scale_min, N) X(period_lo, N) X(period_hi, N) X(band, N * 7)                         \
     X(direction_ff, N * 3) X(direction_c, N * 3) X(keep, N)                                \
@@ -209,8 +209,10 @@ static void adapt(Law *b) {
         }
         double c = b->c_filtered[n];
         double cp = c > 0.0 ? c : 0.0;
-        x0 = gz * cp;
-        x1 = gz * (c - cp);
+        double q = w * b->inv_wf[n];
+        double gzc = gz / (1.0 + q * q);
+        x0 = gzc * cp;
+        x1 = gzc * (c - cp);
         m = b->direction_c + n * 3;
         sum[5] += d[5] = m[0] * x0 + m[1] * x1;
         sum[6] += d[6] = m[1] * x0 + m[2] * x1;

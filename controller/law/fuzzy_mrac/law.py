@@ -28,7 +28,10 @@ the equations, the Lyapunov argument and the margins are in docs/control.md):
                while the leg moves each way: the leak of the pressure Fc/Ap it takes)
     command    u = sat±limit(u_fb + u_ad)
     adaptation θ ← Proj(θ + T·(Γ·(M ⊗ M_d)·φ·g − σ·(θ − θ₀)))   for θ = (k⁺, k⁻, b_1..b_3,
-               k_c±), φ = (max(w, 0), min(w, 0), ρ·μ_1..ρ·μ_3, max(c, 0), min(c, 0)),
+               k_c±), φ = (max(w, 0), min(w, 0), ρ·μ_1..ρ·μ_3, ρ_c·max(c, 0), ρ_c·min(c, 0)),
+               ρ_c = 1/(1 + (w/w_f)²), w_f = ``friction_learn_speed_m_s`` (0: ρ_c = 1): at
+               speed c is nearly a constant and k±'s w⁺ nearly a multiple of it, so k_c± learn
+               where they differ (starts, reversals, slow motion) and k± what moving costs;
                Γ = γ_ff for k±, γ_bias for b_i, γ_friction for k_c±; g = s(e)·e with s = s₀ +
                λ·(1 − s₀), s₀ = ``adaptation_near_ratio`` (λ the feedback's membership; the
                default 1 is no schedule: a rate that rose with |e| overshot a load step, then
@@ -206,6 +209,9 @@ class FuzzyMracChannels:
         self.hold_decay = [math.exp(-period_s / g.bias_hold_s) if g.bias_hold_s else 0.0
                            for g in gains]  # fmt: skip
         self.inv_wc = [1.0 / g.friction_speed_m_s for g in gains]
+        self.inv_wf = [1.0 / g.friction_learn_speed_m_s if g.friction_learn_speed_m_s else 0.0
+                       for g in gains]  # fmt: skip
+        """Per leg, 1/w_f: k_c± learn at ρ_c = 1/(1 + (w/w_f)²) of their rate (0: at all)."""
         self.alpha_c = [lowpass_alpha(g.friction_filter_hz, period_s) for g in gains]
         self.c_filtered = [0.0] * N_CHANNELS
         # L_c's group delay, (1 − a)/a ticks, led back through ÿ_m
@@ -297,7 +303,7 @@ class FuzzyMracChannels:
             self._drive, self._adapting, self.w_m_s, self.c_filtered, self.stroke_ratio,
             self.rho, self.gate_m, self.feedback_scale, self.direction_ff, self.direction_c,
             self.theta, self.lo, self.hi, self.keep, self.pull, self.gain_mean, self.gain_own,
-            self.dead_zone_m,
+            self.dead_zone_m, self.inv_wf,
         )  # fmt: skip
 
     @classmethod
@@ -535,8 +541,8 @@ class FuzzyMracChannels:
     def _adapt(self) -> None:
         """θ ← Proj(θ + T·(Γ·(M ⊗ 1)·d − σ·(θ − θ₀))) for the legs adapting this tick (not
         saturated), d = M_d·(φ·g) each such leg's drive: g = s(e)·e·scale, φ this tick's
-        regressor (ρ on the bias sets) rebuilt from the feedforward's state, M_d the
-        directions' mixing. M = κ·1 + (1 − κ)·(1/6)·11ᵀ per parameter (κ its
+        regressor (ρ on the bias sets, ρ_c on the friction's) rebuilt from the feedforward's
+        state, M_d the directions' mixing. M = κ·1 + (1 − κ)·(1/6)·11ᵀ per parameter (κ its
         ``*_differential_ratio``): the legs' mean drive at the full rate, each leg's
         difference from it at κ of it. M is symmetric positive definite, so with one Γ and κ
         for all legs the Lyapunov argument holds with Γ·M for Γ (docs/control.md; channel
@@ -560,6 +566,7 @@ class FuzzyMracChannels:
             gain_mean,
             gain_own,
             dead_zone,
+            inv_wf,
         ) = self._adapt_of
         s0 = s1 = s2 = s3 = s4 = s5 = s6 = 0.0  # the drives' sums over the legs, in leg order
         for n in _CHANNELS:
@@ -596,8 +603,10 @@ class FuzzyMracChannels:
                 s4 += v
             c = cf[n]
             cp = c if c > 0.0 else 0.0
-            x0 = gz * cp
-            x1 = gz * (c - cp)
+            q = w * inv_wf[n]
+            gzc = gz / (1.0 + q * q)
+            x0 = gzc * cp
+            x1 = gzc * (c - cp)
             m00, m01, m11 = dir_c[n]
             v = d[5] = m00 * x0 + m01 * x1
             s5 += v

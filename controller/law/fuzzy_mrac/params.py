@@ -138,6 +138,12 @@ class FuzzyMracGains:
     friction_speed_m_s: float = num(
         0.001, gt=0.0, le=0.1, unit="m/s", doc="w_c: k_c±'s regressor is x/(|x| + w_c)"
     )
+    friction_learn_speed_m_s: float = num(
+        0.0, ge=0.0, le=1.0, unit="m/s",
+        doc="k_c± learn at half rate at this model speed |w|, ρ_c = 1/(1 + (w/this)²): at "
+        "speed the friction's and k±'s regressors are nearly one, and k± explain it "
+        "(0: at every speed)",
+    )  # fmt: skip
     friction_filter_hz: float = num(
         10.0, gt=0.0, le=NYQUIST_MAX_HZ, unit="Hz", doc="corner of the low-pass on c",
         why=WHY_FILTER,
