@@ -264,15 +264,24 @@ def one_kill(
     moving_timeout_s: float = 60.0,
     null_timeout_s: float = 60.0,
     sig: int = signal.SIGKILL,
+    peer: Peer | None = None,
 ) -> Kill:
     """SIGKILL ``target`` while the valves move; how long until the peer's outputs were null.
 
     ``sig=SIGSTOP``: the target stops running but stays (what a SIGKILLed process is until the
-    kernel has torn it down, held as long as one likes); it is killed with the daemon after."""
-    peer = Peer(ns, rig)
+    kernel has torn it down, held as long as one likes); it is killed with the daemon after.
+    ``peer``: one already running on ``rig`` (left running), else a new one for this kill. A
+    peer a killed host left is what a rig's nodes are after a crash: the next daemon's open puts
+    every node pre-operational and configures it again."""
+    own = peer is None
+    if peer is None:
+        peer = Peer(ns, rig)
+    started = time.monotonic()
     daemon = Daemon(ns, rig, "--motion", "demo", "--duration", "600")
     try:
-        moving = peer.wait_outputs(False, moving_timeout_s, enable=True, alive=daemon.alive)
+        moving = peer.wait_outputs(
+            False, moving_timeout_s, enable=True, after=started, alive=daemon.alive
+        )
         if moving is None or not daemon.alive():
             last = daemon.close().strip().splitlines()
             raise NotMovingError(last[-1] if last else "no output")
@@ -288,7 +297,8 @@ def one_kill(
         return Kill(safe.t - t_kill, gone_s)
     finally:
         daemon.close()
-        peer.close()
+        if own:
+            peer.close()
 
 
 def run(config_path: str | None, argv: list[str]) -> int:

@@ -72,6 +72,38 @@ def rig(make_rig: Callable[..., Path]) -> Path:
     return make_rig()
 
 
+@pytest.fixture(scope="module")
+def kill_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """One rig copy for the kill tests, their peer's; the last killed daemon's segment
+    removed after (each daemon of the rig removes the one the daemon before it left)."""
+    path = rig_copy(tmp_path_factory.mktemp("kills"))
+    yield path
+    remove_stale(lock_key(load(path)))
+
+
+@pytest.fixture(scope="module")
+def kill_ns() -> Iterator[str]:
+    """The kill tests' namespace: on one ``lo`` every peer hears every multicast group (a
+    socket bound to the port gets them all), and two peers answer one daemon's SDOs."""
+    with netns() as name:
+        yield name
+
+
+@pytest.fixture(scope="module")
+def kill_peer(kill_ns: str, kill_rig: Path) -> Iterator[Peer]:
+    """One canopen peer for every kill test (its start-up is 0.2-0.3 CPU-s, 0.6-0.8 s at load
+    25, of the serial part each): a killed host leaves the peer as a crash leaves a rig's
+    nodes (outputs at their error values, node 2 out of Operational), and each daemon's open
+    puts every node pre-operational and configures it again; a kill is timed from the lines
+    after its daemon started. The kill tests come last in this file: the peer idles until the
+    module ends (1.6 % of a core), and the starved peer's test does not run beside it."""
+    peer = Peer(kill_ns, kill_rig)
+    try:
+        yield peer
+    finally:
+        peer.close()
+
+
 def _notes(out: str) -> list[str]:
     return [json.loads(x)["text"] for x in out.splitlines() if '"event": "backend_note"' in x]
 
@@ -174,54 +206,6 @@ def test_a_device_whose_mapping_count_is_read_only_is_mapped_by_canopen_s_pdomap
     assert stats and set(stats[-1]["TPDO"]) == {0x281, 0x381}, peer.seen[-5:]
 
 
-def _kill(ns: str, rig: Path, target: str) -> Kill:
-    """SIGKILL of ``target`` while the valves move, until the peer's outputs are null with the
-    enable low. A daemon that faults before the valves move (a loaded machine's stall trips a
-    guard or a timeout) is started again, up to three times: the kill is what is judged."""
-    why = ""
-    for _ in range(3):
-        try:
-            return one_kill(ns, rig, target)
-        except NotMovingError as exc:
-            why = str(exc)
-    pytest.fail(f"the daemon never moved the valves in 3 starts: {why}")
-
-
-@serial
-@pytest.mark.parametrize("target", ["loop", "daemon"])
-def test_sigkill_of_the_host_nulls_the_valves_within_the_consumer_time(ns, rig, target):
-    assert _kill(ns, rig, target).null_s <= consumer_time_s(rig)
-
-
-@serial
-def test_sigkill_of_the_companion_nulls_the_valves_within_the_consumer_time(ns, rig):
-    """Issue 29: the loop waited for ``getppid`` to change, which happens only once the kernel
-    has torn the SIGKILLed companion down (0.2-0.7 s at load 10-14 here: 184-741 ms to null).
-    The companion's pulse stops at once; the loop e-stops ``loop.companion_timeout_ms`` later."""
-    kill = _kill(ns, rig, "companion")
-    assert kill.null_s <= consumer_time_s(rig), kill
-
-
-@serial
-def test_a_companion_that_runs_no_more_but_is_not_gone_has_its_valves_null_in_the_consumer_time(
-    ns, rig
-):
-    """A SIGKILLed companion runs nothing, yet is its loop's parent until the kernel has torn
-    it down: 0.2-0.7 s at load 10-14 (184-741 ms to null, issue 29), a few ms on an idle
-    machine. SIGSTOP holds that state: the loop sees the pulse stop, not its parent gone (it
-    drove the valves on for as long as the companion stayed stopped)."""
-    why = ""
-    for _ in range(3):
-        try:
-            kill = one_kill(ns, rig, "companion", null_timeout_s=5.0, sig=signal.SIGSTOP)
-        except NotMovingError as exc:
-            why = str(exc)
-            continue
-        assert kill.null_s <= consumer_time_s(rig), kill
-        return
-    pytest.fail(f"the daemon never moved the valves in 3 starts: {why}")
-
-
 def test_without_the_guard_a_killed_loop_leaves_the_valves_where_they_were(ns, make_rig):
     """What issue 29 saw: the peer honours only what the host configured. (The companion
     nulls the valves itself once it sees the loop gone, so the whole daemon is killed.)"""
@@ -305,3 +289,56 @@ def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, make_rig):
             return  # the stalls said so: late TPDOs, or stale ones past stale_ticks
         outs.append(out.strip().splitlines()[-1] if out.strip() else "no output")
     pytest.fail("no run to judge in 3: " + " | ".join(outs))
+
+
+def _kill(ns: str, rig: Path, target: str, peer: Peer) -> Kill:
+    """SIGKILL of ``target`` while the valves move, until the peer's outputs are null with the
+    enable low. A daemon that faults before the valves move (a loaded machine's stall trips a
+    guard or a timeout) is started again, up to three times: the kill is what is judged."""
+    why = ""
+    for _ in range(3):
+        try:
+            return one_kill(ns, rig, target, peer=peer)
+        except NotMovingError as exc:
+            why = str(exc)
+    pytest.fail(f"the daemon never moved the valves in 3 starts: {why}")
+
+
+@serial
+@pytest.mark.parametrize("target", ["loop", "daemon"])
+def test_sigkill_of_the_host_nulls_the_valves_within_the_consumer_time(
+    kill_ns, kill_rig, kill_peer, target
+):
+    assert _kill(kill_ns, kill_rig, target, kill_peer).null_s <= consumer_time_s(kill_rig)
+
+
+@serial
+def test_sigkill_of_the_companion_nulls_the_valves_within_the_consumer_time(
+    kill_ns, kill_rig, kill_peer
+):
+    """Issue 29: the loop waited for ``getppid`` to change, which happens only once the kernel
+    has torn the SIGKILLed companion down (0.2-0.7 s at load 10-14 here: 184-741 ms to null).
+    The companion's pulse stops at once; the loop e-stops ``loop.companion_timeout_ms`` later."""
+    kill = _kill(kill_ns, kill_rig, "companion", kill_peer)
+    assert kill.null_s <= consumer_time_s(kill_rig), kill
+
+
+@serial
+def test_a_companion_that_runs_no_more_but_is_not_gone_has_its_valves_null_in_the_consumer_time(
+    kill_ns, kill_rig, kill_peer
+):
+    """A SIGKILLed companion runs nothing, yet is its loop's parent until the kernel has torn
+    it down: 0.2-0.7 s at load 10-14 (184-741 ms to null, issue 29), a few ms on an idle
+    machine. SIGSTOP holds that state: the loop sees the pulse stop, not its parent gone (it
+    drove the valves on for as long as the companion stayed stopped)."""
+    why = ""
+    for _ in range(3):
+        try:
+            kill = one_kill(kill_ns, kill_rig, "companion", null_timeout_s=5.0, sig=signal.SIGSTOP,
+                            peer=kill_peer)  # fmt: skip
+        except NotMovingError as exc:
+            why = str(exc)
+            continue
+        assert kill.null_s <= consumer_time_s(kill_rig), kill
+        return
+    pytest.fail(f"the daemon never moved the valves in 3 starts: {why}")
