@@ -146,6 +146,30 @@ def running_daemon(
 
     Its log goes to ``daemon.log`` beside the socket (a pipe nobody reads would stall it).
     """
+    with _daemon(config, socket_path, extra, timeout_s, contextlib.nullcontext()) as (child, _):
+        yield child
+
+
+@contextlib.contextmanager
+def daemon_console_and_browser(
+    config: Path, socket_path: Path, port: int, timeout_s: float = START_TIMEOUT_S
+) -> Iterator[tuple[subprocess.Popen, str, BrowserContext]]:
+    """:func:`running_daemon` and :func:`console_and_browser` started side by side (the
+    console's link connects once the daemon's socket is there: it retries every 0.25 s);
+    yields the daemon, the console's URL and the browser, once all three are up."""
+    both = console_and_browser(config, socket_path, port, timeout_s)
+    with _daemon(config, socket_path, (), timeout_s, both) as (child, (url, browser)):
+        yield child, url, browser
+
+
+@contextlib.contextmanager
+def _daemon(
+    config: Path,
+    socket_path: Path,
+    extra: tuple[str, ...],
+    timeout_s: float,
+    beside: contextlib.AbstractContextManager,
+) -> Iterator[tuple[subprocess.Popen, object]]:
     command = [sys.executable, "-m", "controller.cli", "run", "--config", str(config),
                "--service", *extra]  # fmt: skip
     env = {**os.environ, "STEWARTD_SOCKET": str(socket_path)}
@@ -153,13 +177,14 @@ def running_daemon(
     with log_path.open("wb") as log:
         child = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + timeout_s
-        while not socket_path.exists():
-            if child.poll() is not None or time.monotonic() > deadline:
-                tail = log_path.read_text(errors="replace")[-2000:]
-                raise RuntimeError(f"stewartd run did not open {socket_path}:\n{tail}")
-            time.sleep(0.1)
-        yield child
+        with beside as other:  # entered while the daemon starts
+            deadline = time.monotonic() + timeout_s
+            while not socket_path.exists():
+                if child.poll() is not None or time.monotonic() > deadline:
+                    tail = log_path.read_text(errors="replace")[-2000:]
+                    raise RuntimeError(f"stewartd run did not open {socket_path}:\n{tail}")
+                time.sleep(0.1)
+            yield child, other
     finally:
         _stop(child, signal.SIGTERM, 40.0)
 

@@ -20,11 +20,10 @@ pytest.importorskip("playwright.sync_api", reason="playwright missing: pip insta
 
 from controller.console.browser import (
     artifact,
-    console_and_browser,
+    daemon_console_and_browser,
     free_port,
     missing_browser,
     new_page,
-    running_daemon,
     wait_for_verdicts,
 )
 
@@ -96,13 +95,8 @@ def tolerant_rig(tmp_path: Path) -> Path:
 def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(tmp_path) -> None:
     socket_path = tmp_path / "control.sock"
     rig = tolerant_rig(tmp_path)
-    with (
-        running_daemon(rig, socket_path, timeout_s=PAGE_TIMEOUT_S),
-        console_and_browser(rig, socket_path, free_port(), timeout_s=PAGE_TIMEOUT_S) as (
-            url,
-            browser,
-        ),
-    ):
+    started = daemon_console_and_browser(rig, socket_path, free_port(), timeout_s=PAGE_TIMEOUT_S)
+    with started as (_, url, browser):
         wait_for_verdicts(socket_path)  # their CPU-bound child starved the page at load 12
         page = new_page(browser)
         page.set_default_timeout(PAGE_TIMEOUT_S * 1000)
