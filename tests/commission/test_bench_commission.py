@@ -1,12 +1,17 @@
-"""``stewartd bench commission``'s step-settling figure: read between ticks, and per leg the
+"""``stewartd bench commission``'s sine and step floors with the applied patch (the short form
+of its ten rigs), and how it reads the step's settling: between ticks, and per leg the
 median over draws of the sensor noise (a leg enters the ±2 % band at ~2.5 mm/s, so 1 % of
 the settling time is ~10 µm of stroke, about what one draw of the noise moves it)."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from controller.bench import commission as bench
+from controller.commission.identify import Estimate, VelocityLine
+from controller.commission.procedure import LegResult, Result
+from controller.commission.truth import perturbed, truth
 from controller.config.load import load
 from tests.conftest import SIM_YAML
 
@@ -46,3 +51,48 @@ def test_each_legs_settling_is_the_median_over_draws_of_the_sensor_noise(monkeyp
     times = bench.settling_s(config).settle_s
     assert sorted(s - config.hal.params.seed for s in seeds) == sorted(enters)
     assert np.allclose(times, 0.35, atol=1e-3), times
+
+
+@pytest.fixture(scope="module")
+def rig_and_patch():
+    """Rig seed 1 with the patch its commissioning proposes, made of the simulated rig's
+    truth instead of a commissioning run (that is ~500 s of loop time; the identification's
+    own floors are tests/commission/test_lockstep_short.py's): every figure exact but the
+    sensor calibration, which is what the sensor test gets from the operator's gauge at its
+    resolution (10 µm) at the two confirmation strokes."""
+    config = perturbed(load(SIM_YAML), 1)
+    c, gf, of = config.commission, config.sensors.gain_m_per_v, config.sensors.offset_m
+    u = np.array([0.5, 1.0])
+
+    def line(gain: float, friction: float) -> VelocityLine:
+        return VelocityLine(Estimate(gain, 1e-5), Estimate(friction, 1e-3), friction, 0.0, 2,
+                            u, gain * (u - friction))  # fmt: skip
+
+    legs = []
+    for n, t in enumerate(truth(config)):
+        volts = [(m - of[n]) / gf[n] for m in c.confirm_positions_m]
+        gauge = [round((t.sensor_gain_m_per_v * v + t.sensor_offset_m) / c.gauge_resolution_m)
+                 * c.gauge_resolution_m for v in volts]  # fmt: skip
+        gain = (gauge[1] - gauge[0]) / (volts[1] - volts[0])
+        legs.append(LegResult(
+            n, null_v=Estimate(t.null_v, 1e-3),
+            extend=line(t.gain_extend_m_v_s, t.friction_extend_v),
+            retract=line(t.gain_retract_m_v_s, t.friction_retract_v),
+            sensor_gain_m_per_v=Estimate(gain, 1e-5),
+            sensor_offset_m=Estimate(gauge[0] - gain * volts[0], 1e-5),
+        ))  # fmt: skip
+    return config, bench.patched(config, Result(config, False, ("null", "gain", "sensor"), legs))
+
+
+def test_with_the_patch_the_six_leg_sines_worst_error_is_at_least_30_percent_lower(rig_and_patch):
+    config, patched = rig_and_patch
+    shipped = bench.worst_error_m(bench.sine_trace(config))
+    mended = bench.worst_error_m(bench.sine_trace(patched))
+    assert mended <= (1.0 - bench.SINE_FLOOR) * shipped, (shipped, mended)  # 5.43 -> 1.99 mm
+
+
+def test_with_the_patch_the_legs_settle_within_1_percent_of_each_other(rig_and_patch):
+    _, patched = rig_and_patch
+    step = bench.settling_s(patched)
+    assert bench.spread(step.settle_s) <= bench.STEP_FLOOR, step  # 0.54 %
+    assert np.ptp(step.final_m) < 2e-5, step.final_m  # the gauge's resolution, twice
