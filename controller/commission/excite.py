@@ -4,8 +4,8 @@
 the daemon's :class:`~controller.loop.cycle.Loop` drives while commissioning, so the
 supervisor, the soft-stroke clamp (the commissioning window: :func:`commission_config`), the
 valve limit and the e-stop act exactly as in any state. The law's adaptation is frozen
-during the tests (its seeds are what they identify) and runs only while every leg holds
-for the null (``adapt``).
+during the tests (its seeds are what they identify) and the null hold, and runs only
+while ``adapt`` is set (engaging).
 
 One :class:`Test` runs at a time on one leg (:meth:`CommissionChannels.start`); when it ends
 (its time, its stop condition, or the leg leaving the window) the leg holds where it is until
@@ -127,8 +127,7 @@ class CommissionChannels:
         self.ended = ""  # why the last test ended: "time", "stop", "window"
         self.tick_count = 0  # every update
         self.adapt = True
-        """Let the law adapt (engaging and the null hold: its bias integrates the legs to
-        rest); the tests clear it."""
+        """Let the law adapt (engaging); the null hold and the tests clear it."""
 
     # ---- set-up (not real-time) ----------------------------------------------------------
 

@@ -8,8 +8,8 @@ turn while the others hold at home:
    operator's measured stroke at each: the sensor's scale and offset (and, from the hold
    commands, the load sensitivity); the leg then holds at its true mid-stroke;
 2. ``null`` (all legs at once): holding still at true mid-stroke, the platform at its true
-   home and so unloaded, the law adapting until it has converged: the mean command is the
-   valve's null as the loop sees it;
+   home and so unloaded, the law frozen, until every leg's command has settled: the mean
+   command is the valve's null as the loop sees it;
 3. ``gain`` (open loop, each way): four passes through home, each a constant command from
    35 mm on one side to as far on the other (extending fast, retracting fast, extending
    slow, retracting slow, at about :data:`GAIN_SPEEDS_M_S`), each measured over the 10 mm
@@ -46,7 +46,16 @@ from hal.schema import N_CHANNELS
 __all__ = ["TESTS", "LegResult", "Plan", "Result", "commission"]
 
 TESTS = ("null", "load", "gain", "delay", "sensor", "bandwidth", "margin")
-NULL_SETTLED_V = 0.004  # the null hold ends when a second's mean command moved less than this
+NULL_SETTLED_V = 0.004
+"""The null hold ends when two consecutive :data:`NULL_WINDOW_S` means of every leg's command
+agree within this (V), and the last one's standard error (from its block means) is below it:
+two means of a ring can agree by chance (0.179 ± 0.053 V against 0.23 V did, on CAN)."""
+NULL_WINDOW_S = 2.0
+"""The null hold's window (s): longer than one period of the slowest ring seen while holding,
+the platform's sway on the leaky plant behind the emulated CAN nodes (1.5 s), so a ring
+that is still decaying does not pass for a settled hold between two 1 s means."""
+NULL_MAX_S = 60.0
+"""The null hold's end if the commands never settle (s); the report then says so."""
 SETTLE_S = 0.3  # the hold before the tests when the null is not measured
 MOVING_M_S = 0.003  # a leg moving faster than this is past its friction's smoothing
 
@@ -149,14 +158,21 @@ def commission(
             g, o = res.sensor_gain_m_per_v.value, res.sensor_offset_m.value
             res.home_m = gf[n] * (0.0 - o) / g + of[n]
             session.move(n, res.home_m, settle_s=0.05)
-    hold = _null_hold(session, plan, [r.leg for r in results]) if "null" in tests else (
-        session.hold(SETTLE_S))  # fmt: skip
+    hold, apart = (_null_hold(session, plan, [r.leg for r in results]) if "null" in tests
+                   else (session.hold(SETTLE_S), 0.0))  # fmt: skip
     for res in results:
         n = res.leg
         res.hold_v = idf.hold_command(hold[:, COL_U + n])
         if "null" in tests:
             res.null_v = idf.Estimate(res.hold_v.value + config.valves.null_offset_v[n],
                                       res.hold_v.sigma)  # fmt: skip
+            if apart >= NULL_SETTLED_V:
+                res.notes.append(
+                    f"null: the hold's command had not settled in {NULL_MAX_S:g} s "
+                    f"({apart:.3f} V between its last two {NULL_WINDOW_S:g} s "
+                    "means, or the last one's σ): the rig rings; the null is "
+                    "uncertain"
+                )
     if "load" in tests and "null" in tests:
         _load(session, results, config)
     v_top = min(0.8 * c.speed_max_m_s, 0.04)
@@ -173,20 +189,34 @@ def commission(
     return Result(config, quick, tuple(tests), results, getattr(session, "ticks", 0))
 
 
-def _null_hold(session, plan: Plan, legs: Sequence[int]) -> np.ndarray:
-    """Hold every leg still, the law adapting, until the mean commands of the last two
-    seconds agree within :data:`NULL_SETTLED_V` (at least ``plan.null_s``, at most four
-    times); the rows of the last second."""
-    session.channels.adapt = True
-    rows = [session.hold(1.0) for _ in range(max(2, round(plan.null_s)))]
-    cols = [COL_U + n for n in legs]
-    while len(rows) < 4 * plan.null_s:
-        a, b = rows[-2][:, cols].mean(axis=0), rows[-1][:, cols].mean(axis=0)
-        if np.max(np.abs(a - b)) < NULL_SETTLED_V:
-            break
-        rows.append(session.hold(1.0))
+def _null_hold(session, plan: Plan, legs: Sequence[int]) -> tuple[np.ndarray, float]:
+    """Hold every leg still, **the law frozen**, until the means of the last two
+    :data:`NULL_WINDOW_S` windows of every leg's command agree within
+    :data:`NULL_SETTLED_V` and the last one's standard error is below it (at least
+    ``plan.null_s``, at most :data:`NULL_MAX_S`); the rows of the last window, and the
+    larger of the two (V) on the worst leg: under :data:`NULL_SETTLED_V` when settled.
+
+    The command that holds a leg still under the frozen law is its valve's null as the loop
+    sees it: the law's bias integrator is not needed to read it, and adapting made it worse.
+    On the leaky plant behind the emulated CAN nodes (the docking geometry on PAPER Table 1's
+    cylinder), the platform's sway is a 0.7 Hz mode with ζ ≈ 0.04 under the law's feedback;
+    with a leg's null 0.2 V off, the legs engage from where that leg crept in READY, the
+    engage rings the mode, and the adapting bias (its per-leg share at
+    ``bias_differential_ratio`` 0.1) turned the ring into a growing limit cycle (±0.5 mm,
+    ±5 V) whose mean command was -3.2 ± 1.8 V. Frozen, the ring decays (in ~20 s there)."""
     session.channels.adapt = False
-    return rows[-1]
+    rows = [session.hold(1.0) for _ in range(max(2 * round(NULL_WINDOW_S), round(plan.null_s)))]
+    cols = [COL_U + n for n in legs]
+    w = round(NULL_WINDOW_S)
+    while True:
+        a = np.concatenate(rows[-2 * w : -w])[:, cols].mean(axis=0)
+        last = np.concatenate(rows[-w:])
+        b = last[:, cols].mean(axis=0)
+        sigma = max(idf.hold_command(last[:, c]).sigma for c in cols)
+        apart = max(float(np.max(np.abs(a - b))), sigma)
+        if apart < NULL_SETTLED_V or len(rows) >= NULL_MAX_S:
+            return last, apart
+        rows.append(session.hold(1.0))
 
 
 LOAD_POSES = ((0.04, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.04, 0.0, 0.0, 0.0, 0.0))

@@ -1,8 +1,8 @@
 """Issue 31's "Done when": the real-time commissioning end to end on the emulated DAQ card
 and on the emulated CAN nodes. ``stewartd run --service`` in real time on the rig file,
 ``commission start`` through its socket: the identified null must be the plant's, within
-issue 31's 0.02 V (on the DAQ card leg 1's null 0.2 V off what the rig file says), and the
-daemon back in READY on its own file. Each run takes ~50 s of
+issue 31's 0.02 V (on the DAQ card, and in one CAN test, leg 1's null 0.2 V off what the
+rig file says), and the daemon back in READY on its own file. Each run takes ~50-80 s of
 real time (two loop restarts, the null hold, the park at the commissioning speed), so they
 run with STEWARTD_SOAK=1; the lockstep daemon's short form is in
 tests/process/test_commission_daemon.py. The CAN one needs root (a network namespace)."""
@@ -100,11 +100,7 @@ def daemon_in(ns: str) -> Iterator[None]:
 
 @pytest.mark.skipif(bool(netns_problem()), reason=netns_problem() or "ok")
 def test_the_daemon_commissions_leg_1_s_null_in_real_time_on_the_emulated_can_nodes(tmp_path):
-    """The plant behind the CAN peer has the rig file's nulls: with leg 1's 0.2 V off, the
-    docking rig's law adapting in the null hold ran a 1.5 s limit cycle of ±0.3 mm, ±2 V on
-    legs 1 and 4 (CAN's tick of latency, the commissioning limits), and the hold's mean
-    command was -3.2 ± 1.8 V; the same plant engaged on the rig file's limits held at
-    0.19 ± 0.04 V (docs/commissioning.md, "Known limits")."""
+    """The plant behind the CAN peer has the rig file's nulls (the next test shifts one)."""
     rig_file = rig_copy(tmp_path)
     with netns() as ns:
         peer = Peer(ns, rig_file)
@@ -120,3 +116,30 @@ def test_the_daemon_commissions_leg_1_s_null_in_real_time_on_the_emulated_can_no
     truth = load(rig_file).valves.null_offset_v[0]
     assert abs(null_v - truth) < NULL_FLOOR_V, (null_v, truth)
     assert end["backend"] == "can"
+
+
+@pytest.mark.skipif(bool(netns_problem()), reason=netns_problem() or "ok")
+def test_the_can_commissioning_finds_a_plant_null_0_2_v_off_the_rig_file_s_in_real_time(tmp_path):
+    """Leg 1's valve null 0.2 V off the file's in the peer's plant (a real rig's always is
+    somewhat): that leg creeps in READY, the engage from there rings the platform's sway
+    (~0.7 Hz, ζ ≈ 0.04 on this leaky plant), and while the null hold adapted the law's bias
+    that ring grew into a limit cycle and the null came out -3.2 ± 1.8 V (-0.37, -3.46,
+    -2.78 V in three runs). Now the hold is frozen and waits for the ring to die (~30 s):
+    0.221-0.224 V against 0.23 V at load 29-31 (docs/commissioning.md, "null")."""
+    rig_file = rig_copy(tmp_path)
+    plant = tmp_path / "plant.yaml"
+    plant.write_text(shifted_null(rig_file.read_text()))
+    with netns() as ns:
+        peer = Peer(ns, plant)
+        try:
+            with daemon_in(ns):
+                rig = Rig(tmp_path, config=str(rig_file))
+            try:
+                end, null_v = commission_null(rig, rig_file)
+            finally:
+                rig.kill()
+        finally:
+            peer.close()
+    truth = load(plant).valves.null_offset_v[0]
+    assert abs(null_v - truth) < NULL_FLOOR_V, (null_v, truth)
+    assert end["backend"] == "can" and end["state"] == "READY"
