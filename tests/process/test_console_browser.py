@@ -343,7 +343,7 @@ FPS_WINDOW_S = 2.0  # 60 frames or more at the floor: a CPU tick (10 ms) is 0.17
 
 @pytest.mark.serial
 def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
-    fake_console, tmp_path
+    request, tmp_path
 ) -> None:
     """Frames drawn per second over 2 s of the fake daemon's 8 s sine at the console's 60 Hz
     telemetry (six legs, errors, valves and the pose on screen), in a browser of its own.
@@ -355,12 +355,19 @@ def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
     on the 2-core VM); the page must then draw in 90 % of those that had new rows (it draws up
     to 40 a second), and its cost stays judged.
     """
-    daemon, url = fake_console
-    daemon.telemetry_hz = None  # the console's 60 Hz subscription
     # A browser of its own, in a thread of its own (Playwright's sync API allows one a thread,
-    # and the module's browser may be open): no other page of the module draws beside it.
+    # and the module's browser may be open): no other page of the module draws beside it. It
+    # starts while the fake daemon and the console do (fake_console, asked for here).
+    console: concurrent.futures.Future[tuple[FakeDaemon, str]] = concurrent.futures.Future()
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        n = pool.submit(_count_frames, daemon, url, artifact("console-playing.png", tmp_path))
+        n = pool.submit(_count_frames, console, artifact("console-playing.png", tmp_path))
+        try:
+            daemon, url = request.getfixturevalue("fake_console")
+        except BaseException as exc:
+            console.set_exception(exc)
+            raise
+        daemon.telemetry_hz = None  # the console's 60 Hz subscription
+        console.set_result((daemon, url))
         n = n.result()
     fps, chances_s, rows_s = (n[k] / n["seconds"] for k in ("frames", "chances", "rows"))
     # over 30 frames a second at least: a starved page's work of each second (the telemetry,
@@ -379,11 +386,15 @@ def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
     assert fps >= wanted, said
 
 
-def _count_frames(daemon: FakeDaemon, url: str, screenshot: str) -> dict[str, float]:
+def _count_frames(
+    console: concurrent.futures.Future[tuple[FakeDaemon, str]], screenshot: str
+) -> dict[str, float]:
     """Frames, chances to draw and rows over FPS_WINDOW_S of the sine in a new browser, with
-    its renderer and GPU CPU (only this browser's) and the console server's."""
+    its renderer and GPU CPU (only this browser's) and the console server's; the browser is
+    started before ``console`` (the fake daemon and the console's URL) is there."""
     others = browser_pids()
     with headless_browser() as own:
+        daemon, url = console.result(2 * START_TIMEOUT_S)  # the console waits up to one
         page = new_page(own)
         page.goto(url)
         wait_text(page, "#state", "READY")
