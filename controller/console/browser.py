@@ -18,6 +18,7 @@ import sys
 import tempfile
 import time
 import urllib.request
+import weakref
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -184,7 +185,10 @@ def _daemon(
                     tail = log_path.read_text(errors="replace")[-2000:]
                     raise RuntimeError(f"stewartd run did not open {socket_path}:\n{tail}")
                 time.sleep(0.1)
-            yield child, other
+            try:
+                yield child, other
+            finally:
+                _signal(child, signal.SIGTERM)  # it shuts down while ``beside`` closes
     finally:
         _stop(child, signal.SIGTERM, 40.0)
 
@@ -226,7 +230,10 @@ def _console(
             token = first.partition("?token=")[2].split(" ")[0]
             url = f"http://127.0.0.1:{port}/?token={token}"
             _wait_until_up(f"http://127.0.0.1:{port}/api/status?token={token}", child, timeout_s)
-            yield url, other
+            try:
+                yield url, other
+            finally:
+                _signal(child, signal.SIGTERM)  # it stops while the browser closes
     finally:
         _stop(child, signal.SIGTERM, 10.0)
 
@@ -248,9 +255,20 @@ def wait_for_verdicts(socket_path: Path, timeout_s: float = 600.0) -> None:
             time.sleep(0.5)
 
 
-def _stop(child: subprocess.Popen, how: int, timeout_s: float) -> None:
-    if child.poll() is None:
+_SIGNALLED: weakref.WeakSet[subprocess.Popen] = weakref.WeakSet()
+
+
+def _signal(child: subprocess.Popen, how: int) -> None:
+    """``how`` to ``child`` once: a daemon takes a second SIGTERM as an e-stop."""
+    if child.poll() is None and child not in _SIGNALLED:
         child.send_signal(how)
+        _SIGNALLED.add(child)
+
+
+def _stop(child: subprocess.Popen, how: int, timeout_s: float) -> None:
+    """``how`` (unless already sent), then up to ``timeout_s`` for ``child`` to end; killed
+    after that."""
+    _signal(child, how)
     try:
         child.wait(timeout_s)
     except subprocess.TimeoutExpired:
