@@ -18,7 +18,8 @@ no loop, no rig: the same code judges a lockstep run and a real one. Every resul
   response, S the valve's data-sheet second order, R the hydraulic resonance's: R from the
   magnitude, then the lag τ from the phase left over; τ minus the zero-order hold's half
   period is the I/O delay.
-- :func:`bandwidth_hz`: where |T| falls below 1/√2 for good (log-log interpolation).
+- :func:`bandwidth_hz`: where |T| falls below 1/√2 for good (log-log interpolation);
+  :func:`bandwidth` with its σ.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ __all__ = [
     "PlantFit",
     "VelocityLine",
     "at_home",
+    "bandwidth",
     "bandwidth_hz",
     "delay_from_force",
     "hold_command",
@@ -291,10 +293,21 @@ def null_from_lines(extend: VelocityLine, retract: VelocityLine, area_ratio: flo
 
 
 def response(
-    t_s: np.ndarray, out: np.ndarray, inp: np.ndarray, freqs_hz: Sequence[float]
+    t_s: np.ndarray,
+    out: np.ndarray,
+    inp: np.ndarray,
+    freqs_hz: Sequence[float],
+    period_s: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(out/in at each frequency, its relative one-σ error) from samples that span whole
-    periods of every frequency; a straight line is removed from both first."""
+    periods of every frequency; a straight line is removed from both first.
+
+    The error is the residual after every excited sine taken as white noise, spread evenly
+    over the bins; or, given the excitation's ``period_s`` (every frequency a multiple of
+    its inverse) and samples spanning at least two periods, the noise measured at each
+    frequency's neighbouring bins that are no multiple of 1/``period_s`` (:func:`_local_noise`):
+    what a periodic excitation makes of a nonlinear loop (its harmonics and intermodulation)
+    lies on those multiples and repeats in every period, so these bins see only the noise."""
     t = t_s - t_s[0]
     basis = np.vstack([np.ones_like(t), t]).T
 
@@ -315,11 +328,42 @@ def response(
         e = np.exp(2j * math.pi * f * t)
         ic = 2.0 * np.mean(i * np.conj(e))
         fit += np.real(hk * ic * e)
-    # the residual after every excited sine, as white noise, into one bin
-    noise = float(np.std(o - fit)) * math.sqrt(2.0 / len(t))
-    rel = np.array([noise / (abs(hk) * a) if a > 0 else math.inf
-                    for hk, a in zip(h, amp, strict=True)])  # fmt: skip
+    span = len(t) * float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    if period_s is not None and span >= 2.0 * period_s - 1e-9:
+        noise = _local_noise(t, o, freqs_hz, span, period_s)
+    else:
+        # the residual after every excited sine, as white noise, into one bin
+        noise = np.full(len(h), float(np.std(o - fit)) * math.sqrt(2.0 / len(t)))
+    rel = np.array([nk / (abs(hk) * a) if a > 0 else math.inf
+                    for nk, hk, a in zip(noise, h, amp, strict=True)])  # fmt: skip
     return h, rel
+
+
+NOISE_BINS = 6
+""":func:`_local_noise`'s bins each side of a frequency (those on the excitation's grid
+skipped)."""
+
+
+def _local_noise(
+    t: np.ndarray, o: np.ndarray, freqs_hz: Sequence[float], span_s: float, period_s: float
+) -> np.ndarray:
+    """Per frequency, the one-σ error of a sine's amplitude projected out of ``o`` there (the
+    real part's, as :func:`response` projects): from the :data:`NOISE_BINS` bins of the
+    window (1/``span_s`` apart) each side that are no multiple of 1/``period_s``."""
+    df, grid = 1.0 / span_s, 1.0 / period_s
+    out = []
+    for f in freqs_hz:
+        power = []
+        for k in (j * side for j in range(1, 4 * NOISE_BINS) for side in (1, -1)):  # nearest first
+            fb = f + k * df
+            cycles = fb / grid
+            if fb <= 0.0 or abs(cycles - round(cycles)) < 1e-6:
+                continue
+            power.append(abs(2.0 * np.mean(o * np.exp(-2j * math.pi * fb * t))) ** 2)
+            if len(power) >= 2 * NOISE_BINS:
+                break
+        out.append(math.sqrt(float(np.mean(power)) / 2.0) if power else math.nan)
+    return np.array(out)
 
 
 @dataclass(frozen=True)
@@ -500,6 +544,25 @@ def stability_margins(
     sg = 20.0 / math.log(10.0) * math.hypot((1.0 - a) * rel[j - 1], a * rel[j])
     sf = fg * abs(x1 - x0) * math.hypot(rel[j - 1], rel[j]) / abs(ph[j] - ph[j - 1])
     return Estimate(gain_db, sg), Estimate(fg, sf), modulus
+
+
+def bandwidth(freqs_hz: Sequence[float], h: np.ndarray, rel_err: np.ndarray) -> Estimate:
+    """:func:`bandwidth_hz` with its σ, propagated from the relative errors (the σ of
+    ln |h|) of the two frequencies the crossing is read between: in ln f it is
+    Δln f·√(((L − y₁)·r₀)² + ((L − y₀)·r₁)²)/(y₁ − y₀)², y = ln |h|, L = ln(1/√2). A curve
+    that flattens through −3 dB has a large one."""
+    f = np.asarray(freqs_hz, dtype=float)
+    bw = bandwidth_hz(f, h)
+    if not math.isfinite(bw):
+        return Estimate(bw, math.nan)
+    mag = np.abs(h)
+    k = int(np.nonzero(mag >= 1.0 / math.sqrt(2.0))[0][-1])
+    x0, x1 = math.log(f[k]), math.log(f[k + 1])
+    y0, y1 = math.log(mag[k]), math.log(mag[k + 1])
+    level = math.log(1.0 / math.sqrt(2.0))
+    r0, r1 = float(rel_err[k]), float(rel_err[k + 1])
+    s = abs(x1 - x0) * math.hypot((level - y1) * r0, (level - y0) * r1) / (y1 - y0) ** 2
+    return Estimate(bw, bw * s)
 
 
 def bandwidth_hz(freqs_hz: Sequence[float], h: np.ndarray) -> float:

@@ -81,9 +81,9 @@ class Plan:
     def of(quick: bool) -> Plan:
         if quick:
             return Plan(5.0, 20.0, 0.5, (4, 8, 14, 20, 28, 38, 50, 64, 80), 0.3, 2.0,
-                        (1, 2, 3, 5, 8, 12, 18, 27, 40, 52, 64, 80))  # fmt: skip
-        return Plan(8.0, 8.0, 1.0, (3, 6, 10, 15, 21, 28, 36, 45, 55, 64, 75, 90), 0.8, 6.0,
-                    (0.5, 1, 1.5, 2.5, 4, 6, 9, 13, 19, 27, 40, 52, 64, 80))  # fmt: skip
+                        BANDWIDTH_FREQS_HZ)  # fmt: skip
+        return Plan(8.0, 8.0, 1.0, (3, 6, 10, 15, 21, 28, 36, 45, 55, 64, 75, 90), 0.8, 8.0,
+                    BANDWIDTH_FREQS_HZ)  # fmt: skip
 
 
 @dataclass
@@ -487,14 +487,39 @@ def _margin(session, res: LegResult, config: RigConfig, quick: bool) -> None:
 
 
 BANDWIDTH_AMP_M = 0.03e-3
-"""The bandwidth test's multisine: this over √f (m) at each frequency f (Hz). The law's
-margin watch (``margin_amplitude_v``, 2 V) must not see it as a limit cycle: at 0.3 mm/√f
-the command swung ±3.2-3.5 V and the watch cut legs 1-3's feedback to 0.40-0.48 for good
-(rig seed 1), which later left held legs ringing at ~36 Hz; at 0.12 mm/√f ±1.7-1.8 V.
-Since the rig file's watch counts swings past ±1 V (and its law's gains are 40 % lower),
-0.05 mm/√f tripped it on legs 1 and 3-6 of rig seed 1 and 0.03 mm/√f did not (the law's
-command already swings ±0.9 V on the sensor noise alone). Both amplitudes are for a watch
-at 1 V and scale down with a lower one (:func:`_watch_scale`)."""
+"""The bandwidth test's multisine: this over √f (m) at each frequency f (Hz), times
+:data:`BANDWIDTH_SHAPE`. The law's margin watch (``margin_amplitude_v``) must not see it as
+a limit cycle: with the watch at 2 V, 0.3 mm/√f swung the command ±3.2-3.5 V and the
+watch cut legs 1-3's feedback to 0.40-0.48 for good (rig seed 1), which later left held
+legs ringing at ~36 Hz. With the rig file's watch at 1 V, 0.05 mm/√f flat tripped it on
+legs 1 and 3-6 of rig seed 1 and 0.03 mm/√f flat did not. The amplitudes are for a watch at
+1 V and scale down with a lower one (:func:`_watch_scale`)."""
+BANDWIDTH_FREQS_HZ = (0.5, 1, 1.5, 2.5, 4, 6, 9, 13, 19, 27, 33, 37, 41, 46, 51, 57, 64, 72, 80)
+"""The bandwidth test's frequencies: multiples of 0.5 Hz (one period of the multisine is
+2 s: the quick form's window, a quarter of the full one's), ~11 % apart from 33 Hz up,
+where the docking rig's legs cross −3 dB (34-48 Hz at these amplitudes)."""
+BANDWIDTH_SHAPE = ((4.0, 1.0), (27.0, 0.5), (33.0, 0.6), (41.0, 1.3), (math.inf, 2.0))
+"""(below this frequency, the factor on :data:`BANDWIDTH_AMP_M`/√f): the energy where the
+bandwidth is read. What the watch sees is the law's command, and a micrometre of reference
+costs it most at 6-27 Hz (~0.03-0.06 V/µm there, where the prefilter and the reference
+model lift |T| to 4-7) and least above 40 Hz (~0.01-0.03 V/µm); so those frequencies get half,
+the crossing ones twice. On rig seeds 1-10 (60 legs, the sensor and bandwidth tests alone,
+6 s windows) against the flat 0.03 mm/√f at 0.5-80 Hz in 14 lines: the worst error against
+the true stroke 5.8 % (was 8.3 %), rms 1.4 % (2.8 %), and the watch's longest chain of
+swings past ±1 V 2 (was 5 of the 6 that back it off); with the full form's 8 s, 3.2 % and
+0.9 %. Twice the flat amplitude above 27 Hz backed the feedback off on 13 of 60 legs; 2.5 or
+3 times at 46 Hz up made the response jagged (worst 9.9 %, 7.3 %)."""
+
+
+def _bandwidth_amplitude(f: float) -> float:
+    """The multisine's amplitude (m) at ``f`` Hz for a watch at 1 V."""
+    factor = next(k for below, k in BANDWIDTH_SHAPE if f < below)
+    return min(factor * BANDWIDTH_AMP_M / math.sqrt(f), 0.5e-3)
+
+
+BANDWIDTH_PERIOD_S = 2.0
+"""The multisine's period (every one of :data:`BANDWIDTH_FREQS_HZ` a multiple of its
+inverse): with two or more in the window, the noise is measured between its harmonics."""
 
 
 def _watch_scale(config: RigConfig, leg: int) -> float:
@@ -508,7 +533,7 @@ def _bandwidth(session, res: LegResult, config: RigConfig, plan: Plan, gf: float
     n, h = res.leg, config.loop.period_s
     freqs = plan.bandwidth_freqs_hz
     scale = _watch_scale(config, n)
-    amps = [scale * min(BANDWIDTH_AMP_M / math.sqrt(f), 0.5e-3) for f in freqs]
+    amps = [scale * _bandwidth_amplitude(f) for f in freqs]
     fade = 0.2
     excite = multisine(amps, freqs, fade)
     home = res.home_m
@@ -526,12 +551,9 @@ def _bandwidth(session, res: LegResult, config: RigConfig, plan: Plan, gf: float
     r = np.array([home + excite(k * h) for k in range(first, last)])
     gain = res.sensor_gain_m_per_v.value if res.sensor_gain_m_per_v else gf
     y = gain * (rows[:, COL_Y + n] - of) / gf
-    hc, rel = idf.response(t, y, r, freqs)
+    hc, rel = idf.response(t, y, r, freqs, BANDWIDTH_PERIOD_S)
     ht, _ = idf.response(t, rows[:, COL_TRUE_STROKE + n], r, freqs)
-    bw = idf.bandwidth_hz(freqs, hc)
-    lo = idf.bandwidth_hz(freqs, hc * (1.0 + rel))
-    hi = idf.bandwidth_hz(freqs, hc * (1.0 - rel))
-    res.bandwidth_hz = idf.Estimate(bw, abs(lo - hi) / 2.0 if math.isfinite(lo - hi) else math.nan)
+    res.bandwidth_hz = idf.bandwidth(freqs, hc, rel)
     res.bandwidth_true_hz = idf.bandwidth_hz(freqs, ht)
     res.closed_loop = (np.asarray(freqs, dtype=float), hc, ht)
 

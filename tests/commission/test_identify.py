@@ -1,4 +1,5 @@
-"""The commissioning fits on synthetic samples: the gain test's steady speeds and line."""
+"""The commissioning fits on synthetic samples: the gain test's steady speeds and line, the
+delay, the closed loop's response and bandwidth."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ import pytest
 from controller.commission.identify import (
     Estimate,
     _spool,
+    bandwidth,
     delay_from_force,
+    response,
     steady_speed,
     velocity_levels,
 )
@@ -49,3 +52,33 @@ def test_the_delay_is_the_phase_of_the_integrated_flow_left_after_valve_and_high
     force = 3e4 * np.exp(-1j * w * (ticks + 0.5) * h) * _spool(w, 40.0, 0.7) / (1j * w) * modes
     d = delay_from_force(f, -5e-4 * hp * force, h, 40.0, 0.7, 1.0)
     assert d.value == pytest.approx(ticks, abs=0.1)
+
+
+def test_the_noise_between_a_periodic_excitations_harmonics_leaves_its_distortion_out():
+    # a multisine with a 2 s period, 6 s of it: the output has the lines, a periodic
+    # distortion on the 0.5 Hz grid (as a nonlinear loop makes) and white sensor noise
+    t = np.arange(6000) * 0.001
+    freqs = (5.0, 20.0, 40.0)
+    r = sum(np.sin(2 * np.pi * f * t) for f in freqs)
+    rng = np.random.default_rng(2)
+    grid = [f for f in np.arange(0.5, 100.0, 0.5) if f not in freqs]
+    distortion = sum(
+        0.3 * np.sin(2 * np.pi * f * t + p)
+        for f, p in zip(grid, rng.uniform(0, 6.3, len(grid)), strict=True)
+    )
+    y = 0.5 * r + distortion + rng.normal(0.0, 0.05, len(t))
+    noise = 0.05 * np.sqrt(2.0 / len(t)) / 0.5  # the white noise's error on |h| = 0.5
+    _, white = response(t, y, r, freqs)
+    h, local = response(t, y, r, freqs, period_s=2.0)
+    assert np.allclose(np.abs(h), 0.5, rtol=0.02)
+    assert np.all(white > 10.0 * noise)  # the distortion taken for noise
+    assert np.all(np.abs(local / noise - 1.0) < 0.5), local / noise
+
+
+def test_the_bandwidths_sigma_grows_where_the_response_flattens_through_3_db():
+    f = np.array([20.0, 30.0, 40.0, 50.0])
+    rel = np.full(4, 0.03)
+    steep = bandwidth(f, np.array([1.0, 0.9, 0.5, 0.2]), rel)
+    flat = bandwidth(f, np.array([1.0, 0.9, 0.68, 0.6]), rel)
+    assert 30.0 < steep.value < 40.0 and 38.0 < flat.value < 40.0
+    assert 0.0 < steep.sigma < 0.02 * steep.value and flat.sigma > 2.5 * steep.sigma
