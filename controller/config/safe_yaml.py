@@ -8,6 +8,11 @@ when aliases would expand it beyond :data:`MAX_EXPANDED_NODES` nodes (a "billion
 file is a few hundred bytes that expand to gigabytes once anything walks or prints them).
 Duplicate keys are refused, and YAML 1.2 floats (``1e6``) are read as floats.
 
+libyaml scans and parses where PyYAML has it (a rig file in ~1 ms of CPU, not ~9: every load,
+each daemon start and each test's); the composer with its limits, the constructors and the
+resolvers stay PyYAML's. A text that fails that way is read again all in Python, whose result
+or error (wording, line, column) is the one returned: libyaml never decides a refusal.
+
 Not real-time; used only by :mod:`controller.config.load`.
 """
 
@@ -21,6 +26,8 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from yaml.constructor import SafeConstructor
+from yaml.resolver import Resolver
 
 __all__ = [
     "MAX_BYTES",
@@ -100,13 +107,12 @@ def _kind(mode: int) -> str:
     return "not a regular file"
 
 
-class _BoundedLoader(yaml.SafeLoader):
-    """SafeLoader with a nesting limit, an alias expansion budget and no duplicate keys."""
+class _Bounds:
+    """The composer's limits (a mixin before PyYAML's Composer): a nesting limit and an alias
+    expansion budget."""
 
-    def __init__(self, stream: str) -> None:
-        super().__init__(stream)
-        self._depth = 0
-        self._sizes: dict[int, int] = {}
+    _depth: int
+    _sizes: dict[int, int]
 
     def compose_node(self, parent: Any, index: Any) -> Any:
         self._depth += 1
@@ -156,6 +162,36 @@ class _BoundedLoader(yaml.SafeLoader):
         return sizes[id(node)]
 
 
+class _BoundedLoader(_Bounds, yaml.SafeLoader):
+    """SafeLoader with a nesting limit, an alias expansion budget and no duplicate keys: all
+    Python, the reference whose errors (line, column, wording) the user sees."""
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+        self._sizes = {}
+
+
+try:  # libyaml's scanner and parser (in PyYAML's wheels)
+    from yaml._yaml import CParser as _CParser
+except ImportError:  # a PyYAML built without libyaml: all in Python
+    _CParser = None
+
+if _CParser is not None:
+
+    class _FastLoader(_Bounds, yaml.composer.Composer, _CParser, SafeConstructor, Resolver):
+        """:class:`_BoundedLoader` on libyaml's events: the same composer (limits), constructors
+        and resolvers, the scanning and parsing in C (a rig file: ~1 ms instead of ~9)."""
+
+        def __init__(self, stream: str) -> None:
+            _CParser.__init__(self, stream)
+            yaml.composer.Composer.__init__(self)
+            SafeConstructor.__init__(self)
+            Resolver.__init__(self)
+            self._depth = 0
+            self._sizes = {}
+
+
 def _children(node: yaml.Node) -> list[yaml.Node]:
     if isinstance(node, yaml.SequenceNode):
         return list(node.value)
@@ -200,14 +236,16 @@ def _short(text: str, limit: int = 60) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-_BoundedLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
-_BoundedLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
-# YAML 1.2 floats: PyYAML (YAML 1.1) reads `1e6` or `2e-3` as strings, a trap for gains.
-_BoundedLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
+_LOADERS = (_BoundedLoader,) if _CParser is None else (_FastLoader, _BoundedLoader)
+for _loader in _LOADERS:
+    _loader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+    _loader.add_constructor("tag:yaml.org,2002:int", _construct_int)
+    # YAML 1.2 floats: PyYAML (YAML 1.1) reads `1e6` or `2e-3` as strings, a trap for gains.
+    _loader.add_implicit_resolver(
+        "tag:yaml.org,2002:float",
+        re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+        list("-+0123456789"),
+    )
 
 
 def parse_yaml(text: str) -> Any:
@@ -216,6 +254,11 @@ def parse_yaml(text: str) -> Any:
     Errors a constructor raises outside PyYAML's own hierarchy (an integer over Python's
     4300-digit conversion limit, a recursion limit) come back as ``yaml.YAMLError`` too.
     """
+    if _CParser is not None:
+        try:
+            return yaml.load(text, Loader=_FastLoader)
+        except Exception:  # refused or not, the reference below decides, and words the error
+            pass
     try:
         return yaml.load(text, Loader=_BoundedLoader)
     except yaml.YAMLError:
