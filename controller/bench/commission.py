@@ -68,10 +68,11 @@ def worst_error_m(trace) -> float:
 
 def valve_bound(trace, limit_v: Sequence[float]) -> tuple[int, float, float] | None:
     """The leg the sine asks more speed of than its valve gives, if any: (leg 0-5, the
-    speed it reached at the valve's limit (m/s), the least worst |y − r| any law without
-    preview could reach on it (m)). The sine starts at t = 0 at its peak speed A·ω, so a
-    leg held to v < A·ω falls behind until A·ω·cos(ωt₁) = v: by A·sin(ωt₁) − v·t₁ at least,
-    as if it reached v at once (no delay, no inertia)."""
+    speed it reached at the valve's limit (m/s), the least worst |y − r| any law could reach
+    on it (m)). The sine starts from rest at home at t = 0 at its peak speed A·ω (no time
+    before it to lead, even knowing the motion ahead), so a leg held to v < A·ω falls behind
+    until A·ω·cos(ωt₁) = v: by A·sin(ωt₁) − v·t₁ at least, as if it reached v at once (no
+    delay, no inertia)."""
     w = 2.0 * math.pi * SINE_HZ
     peak = SINE_M * w
     dt = float(trace.t_s[1] - trace.t_s[0])
@@ -207,8 +208,8 @@ def run(config_path: str, argv: Sequence[str]) -> int:
             if bound is not None:
                 n, v, least = bound
                 print(f"  leg {n + 1} reaches {v * 1e3:.1f} mm/s at its valve's limit where the "
-                      f"sine asks {SINE_M * 2e3 * math.pi * SINE_HZ:.1f}: no law without "
-                      f"preview gets below {least * 1e3:.2f} mm "
+                      f"sine asks {SINE_M * 2e3 * math.pi * SINE_HZ:.1f} from its start: no "
+                      f"law gets below {least * 1e3:.2f} mm "
                       f"({(1.0 - least / shipped) * 100:.0f} % lower at most)")  # fmt: skip
             a, b = settling_s(config), settling_s(patched(config, result))
             ok_step = spread(b.settle_s) <= STEP_FLOOR

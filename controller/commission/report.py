@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import statistics
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -207,6 +208,7 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
             f"{_pm(r.load_sensitivity, 1e6)} |"
         )
     notes = [f"- leg {r.leg + 1}: {n}" for r in result.legs for n in r.notes]
+    notes += speed_notes(result)
     if notes:
         md += ["", "Notes:", *notes]
     if rows is not None:
@@ -224,6 +226,43 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
     ]
     md += ["", "The proposed rig-file patch is `rig.patch.yaml` (docs/commissioning.md)."]
     (out / "report.md").write_text("\n".join(md) + "\n")
+
+
+WEAK_VALVE_RATIO = 0.9
+"""A leg whose speed at the valve's limit is below this share of the tested legs' median is
+named in the report's notes."""
+
+
+def speed_notes(result: Result) -> list[str]:
+    """A note for each leg whose valve, at its limit, gives less than
+    :data:`WEAK_VALVE_RATIO` of the tested legs' median speed, each way. The rig moves its
+    legs together, so a motion the others follow can ask more than that leg gives: it then
+    lags, at the valve's limit, until the motion slows. The speed is gain × (limit − |null| −
+    friction): the gain is the slope at 4.5–9 mm/s, and the docking rig's leg gives ~1 % less
+    at 10 V (rig seed 6, leg 5: 67.2 against 66.6 mm/s)."""
+    c = result.config
+    out = []
+    for word in ("extend", "retract"):
+        speeds = {}
+        for r in result.legs:
+            line = getattr(r, word)
+            if line is None or not math.isfinite(line.gain.value):
+                continue
+            null = abs(r.null_v.value) if r.null_v is not None else 0.0
+            friction = line.friction_v.value if math.isfinite(line.friction_v.value) else 0.0
+            speeds[r.leg] = line.gain.value * (c.valves.limit_v[r.leg] - null - friction)
+        if len(speeds) < 2:
+            continue
+        median = statistics.median(speeds.values())
+        for n, v in speeds.items():
+            if v < WEAK_VALVE_RATIO * median:
+                out.append(
+                    f"- leg {n + 1}: {word}ing, its valve gives ~{v * 1e3:.3g} mm/s at "
+                    f"{c.valves.limit_v[n]:g} V, {(1.0 - v / median) * 100:.0f} % less than the "
+                    f"tested legs' median ({median * 1e3:.3g} mm/s): a motion the others "
+                    f"follow can ask more than it gives, and it lags there"
+                )
+    return out
 
 
 def _pm(e, scale: float = 1.0) -> str:
