@@ -58,6 +58,7 @@ motion:                    # feasibility of a trajectory (PAPER §2-3)
   retract_speed_max_m_s: 0.190   # 0.21 m/s at -10 V
   condition_max: 60
   ramp_speed_m_s: 0.020          # engage / park ramps
+  preview_s: 0.1                 # built-in motions: exact ṙ, r̈ and 0.1 s of preview (docs/control.md)
 
 pressure:                  # chamber pressure transducers (controller/law/pressure_feedback.py)
   transducers: true

@@ -206,6 +206,20 @@ class MotionLimits:
         "acceleration step (time-optimal) makes y_m pass it by up to 1 mm from 77 mm/s; 50 ms "
         "keeps y_m from passing it, at 50 ms of lag while following",
     )  # fmt: skip
+    preview_s: float | None = num(
+        None, ge=0.0, le=0.5, unit="s",
+        doc="a built-in motion reaches the law with its exact ṙ, r̈ and this window of preview "
+        "(controller/loop/preview.py; null: the law differentiates r through its filters)",
+        why="the lead is built over the window before the motion outruns the valve: beyond "
+        "0.5 s it would start a leg moving half a second before its motion does",
+    )  # fmt: skip
+    preview_speed_ratio: float = num(
+        0.9, gt=0.0, le=1.0,
+        doc="the preview leads what a motion asks beyond this share of the speed limits: the "
+        "speed a leg reaches at full valve under its load",
+        why="a leg that reaches less than the limit lags where the motion asks more; counted "
+        "from a lower speed, the lead grows with the share (docs/control.md, the sweep)",
+    )  # fmt: skip
 
 
 def _loopback(address: str) -> bool:

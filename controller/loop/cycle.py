@@ -114,6 +114,8 @@ class Loop:
             self.stats.set_compiled(False)
         self.kin = Kinematics(config.geometry, compiled=compiled)
         self.channels = channels if channels is not None else make_channels(config)
+        self._known_reference = getattr(self.channels, "known_reference", None)
+        """The law's hook for a reference with exact derivatives (``fuzzy_mrac``), or None."""
         self.supervisor = Supervisor(config, compiled=compiled)
         self.hold_bias = HoldBias(config, compiled=compiled)
         self.sensors = SensorCalibrator(config)
@@ -343,6 +345,9 @@ class Loop:
                 sup.follow.reset()
             held = self._held()
             self.channels.freeze(seq.state != S_ENGAGED or held)
+            if seq.known and self._known_reference is not None:
+                ahead = seq.preview
+                self._known_reference(ahead.r, ahead.v, ahead.a)
             self.channels.update(seq.r, y, u)
             if held:
                 self._hold_commands(u)

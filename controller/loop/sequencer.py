@@ -58,6 +58,7 @@ from controller.ipc.protocol import (
     Reject,
     SetpointMode,
 )
+from controller.loop.preview import MotionPreview
 from controller.loop.shaper import ReferenceShaper
 from hal.schema import N_CHANNELS
 
@@ -146,6 +147,17 @@ class Sequencer:
         self.homer = home_shaper(config)
         self.homing = -1  # the motion index whose blend home runs (HOME_MOTION: HOME), or -1
         self._home_reason = B_END
+        window = config.motion.preview_s
+        self.preview = None if window is None else MotionPreview(
+            self.dt, window,
+            (config.motion.extend_speed_max_m_s, config.motion.retract_speed_max_m_s),
+            config.motion.preview_speed_ratio, self.soft_m, kinematics,
+        )  # fmt: skip
+        """A built-in motion seen ahead (``motion.preview_s``; None: not set)."""
+        self.known = False
+        """This tick's reference is a built-in motion's, and :attr:`preview` holds the law's
+        r*, ṙ*, r̈* (:mod:`controller.loop.preview`)."""
+        self._inv_dt = 1.0 / self.dt
 
     @property
     def active(self) -> bool:
@@ -267,6 +279,8 @@ class Sequencer:
             if abs(self.r[n] - self.home_legs[n]) > HOME_TOLERANCE_M:
                 return Reject.WRONG_STATE
         self.motion, self._motion_t0 = index, t_s
+        if self.preview is not None:
+            self.preview.start(self.motions[index])
         self.on_event(EventCode.MOTION_STARTED, index, 0, self.motions[index].duration_s)
         return 0
 
@@ -429,6 +443,7 @@ class Sequencer:
         then the caller finishes with :meth:`finish_reference`.
         """
         state, r = self.state, self.r
+        self.known = False
         self._shaping = self._shaping and state == ENGAGED and self.phase == IDLE
         self._shaping = self._shaping and self.motion < 0 and self.homing < 0
         if state == ENGAGING:
@@ -497,6 +512,10 @@ class Sequencer:
             r[:] = self.home_legs
             return 0
         self._rprev[:] = r  # the speed a STOP blends home from
+        if self.preview is not None:  # r_k (a pose motion through the IK) and the law's r*
+            self.preview.step(round(t * self._inv_dt), r)
+            self.known = True
+            return 0
         if motion.space == "pose":
             motion.sample_into(t, self.pose)
             return POSE

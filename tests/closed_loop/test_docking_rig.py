@@ -11,7 +11,7 @@ import pytest
 
 from controller.bench import closed_loop as harness
 from controller.config.backend import make_backend
-from controller.config.load import load
+from controller.config.load import derive, load
 from controller.ipc.protocol import Command, FaultCode, LoopState, SetpointMode
 from controller.loop.clock import SimClock
 from controller.loop.cycle import Loop
@@ -75,8 +75,12 @@ def test_the_legs_ramp_down_to_park_and_hold_there_without_a_limit_cycle():
 
 def test_one_feedback_gain_everywhere_rings_on_the_parking_ramp():
     """The same ramp and hold as above with the mid-stroke gain everywhere: it rings at park
-    (0.72 V RMS at 2.75e-4 V/N; at 0.02 m/s it latches LEG_FORCE 5.7 s down the ramp)."""
+    (0.72 V RMS at 2.75e-4 V/N; at 0.02 m/s it latches LEG_FORCE 5.7 s down the ramp). The
+    ramp as a stream or the ring gives it, through the prefilter's low-passes: played as a
+    built-in motion (the law given its exact ṙ, r̈, ``motion.preview_s``) the ramp's end
+    does not start the ring (0.15 V), but a stream's would."""
     config = replace(CONFIG, pressure=replace(CONFIG.pressure, feedback_dead_volume_m3=0.0))
+    config = derive(config, {"motion": {"preview_s": None}})
     seconds = -CONFIG.stroke.park_m / 0.05 + 0.6
     trace = harness.run(config, _to_park(0.05), seconds)
     holding = trace.t_s > seconds - 0.4
@@ -181,3 +185,21 @@ def test_with_half_the_bulk_modulus_the_10mm_step_down_settles_without_latching(
     trace = harness.run(config, harness.step_reference(0.1, 0.0, -0.010), 2.1)
     assert trace.fault == ""
     assert float(np.max(np.abs(trace.stroke_m[-500:] + 0.010))) < 0.2e-3
+
+
+def _leg1_error_at_2hz(law: str) -> float:
+    """max |y − r| of leg 1's 10 mm at 2 Hz (the others locked), 2.5 s of its 5 s: three
+    cycles at full amplitude; the true stroke, as bench paper judges it."""
+    config = derive(CONFIG, {"controller": {"law": law}})
+    trace = harness.run(config, make_motion("leg1_sine_10mm_2hz", config), 2.5)
+    assert not trace.fault
+    return float(np.max(np.abs(trace.stroke_m[:, 0] - trace.r_m[:, 0])))
+
+
+def test_leg_1_follows_10mm_at_2hz_within_2_5mm_and_better_than_pid():
+    """The sine outruns the valve extending (0.126 m/s against ~0.1): the preview leads half
+    that excess in before it (controller/loop/preview.py). 1.18 mm against pid's 4.19 mm;
+    3.77 mm before the preview."""
+    fuzzy = _leg1_error_at_2hz("fuzzy_mrac")
+    assert fuzzy <= 2.5e-3
+    assert fuzzy < _leg1_error_at_2hz("pid")

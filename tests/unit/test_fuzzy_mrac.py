@@ -95,6 +95,46 @@ def test_prefilter_makes_the_model_follow_a_slow_sine_without_the_models_lag() -
     assert worst_law < 1e-4
 
 
+def _model_error_on_a_2hz_sine(known: bool) -> float:
+    """max |y_m − r| after the first second, 8 mm at 2 Hz (0.1 m/s, 1.26 m/s²: within the
+    limits), r̃ built from filtered differences or from the exact ṙ, r̈."""
+    law, u, w, worst = channels(), [0.0] * 6, 2 * math.pi * 2.0, 0.0
+    law.reset([0.0] * 6)
+    for k in range(2000):
+        t = k * T
+        r = [0.008 * math.sin(w * t)] * 6
+        if known:
+            law.known_reference(r, [0.008 * w * math.cos(w * t)] * 6,
+                                [-0.008 * w * w * math.sin(w * t)] * 6)  # fmt: skip
+        law.update(r, law.ym_m, u)
+        if k > 1000:
+            worst = max(worst, abs(law.ym_m[0] - r[0]))
+    return worst
+
+
+def test_with_the_references_exact_derivatives_the_model_follows_a_fast_sine_exactly() -> None:
+    assert _model_error_on_a_2hz_sine(known=False) > 1e-3  # the filters' lag: 1.3 mm
+    assert _model_error_on_a_2hz_sine(known=True) < 1e-4  # the ZOH's half tick: ṙ·T/2 = 50 µm
+
+
+def test_a_known_reference_holds_for_one_update_only() -> None:
+    law, u = channels(), [0.0] * 6
+    law.reset([0.0] * 6)
+    law.known_reference([0.001] * 6, [0.0] * 6, [0.0] * 6)
+    law.update([0.0] * 6, [0.0] * 6, u)
+    assert law.r_model_m == [0.001] * 6 and law.known == [0.0]
+    law.update([0.0] * 6, [0.0] * 6, u)
+    assert law.r_prev_m == [0.0] * 6  # the r passed to update again
+
+
+def test_a_known_jump_is_a_step_for_the_model_not_a_speed() -> None:
+    law, u = channels(), [0.0] * 6
+    law.reset([0.0] * 6)
+    law.known_reference([0.01] * 6, [5.0] * 6, [1e4] * 6)  # 10 mm in two ticks
+    law.update([0.01] * 6, [0.0] * 6, u)
+    assert law.r_model_m == [0.01] * 6 and law.rdot1_m_s == [0.0] * 6
+
+
 def _largest_command_step(law: FuzzyMracChannels, frame_ticks: int) -> float:
     """Largest tick-to-tick change of u following a 40 mm/s ramp sampled every ``frame_ticks``."""
     law.reset([0.0] * 6)

@@ -51,9 +51,11 @@ def pair(**kwargs):
 
 def drive(laws, ticks: int, on_tick=None) -> int:
     """Both laws through the same ``ticks``: a demo-like motion, 30 mm steps that saturate, a
-    5 Hz ring (the margin watch), noise, frozen spells; u compared every tick. Saturated
-    ticks."""
+    5 Hz ring (the margin watch), noise, frozen spells, and spells of a known reference
+    (``known_reference``: speeds within, beyond and past twice the limits, accelerations
+    past a_max); u compared every tick. Saturated ticks."""
     rnd = random.Random(3)
+    known = random.Random(5)
     y = [0.002 * n for n in range(6)]
     for law in laws:
         law.reset(y)
@@ -66,8 +68,15 @@ def drive(laws, ticks: int, on_tick=None) -> int:
         ring = 0.002 * math.sin(2.0 * math.pi * 5.0 * k * T) if 1500 < k < 2500 else 0.0
         y = [y[n] + 0.03 * (r[n] - y[n]) + ring + rnd.gauss(0.0, 3e-5) for n in range(6)]
         frozen = 3000 <= k < 3200
+        exact = (k // 250) % 3 == 1
+        if exact:
+            rk = [x + known.gauss(0.0, 1e-3) for x in r]
+            vk = [known.gauss(0.0, 0.15) for _ in r]
+            ak = [known.gauss(0.0, 3.0) for _ in r]
         for law, u in zip(laws, outs, strict=True):
             law.freeze(frozen)
+            if exact:
+                law.known_reference(rk, vk, ak)
             law.update(r, y, u)
         assert outs[0] == outs[1], f"tick {k}"
         saturated += sum(abs(v) in (10.0, 9.0, 8.0, 7.0) for v in outs[0])

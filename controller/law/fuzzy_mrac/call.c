@@ -37,9 +37,30 @@ static PyObject *update(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
     Py_RETURN_NONE;
 }
 
+/* known(consts, r, v, a): consts = known_r_m's address, known_v_m_s's, known_a_m_s2's and
+ * known's (uint64), as kernel.py packs them; the three copies, then the flag. */
+static PyObject *known(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "known(consts, r, v, a)");
+        return NULL;
+    }
+    if (!PyBytes_CheckExact(args[0]) || PyBytes_GET_SIZE(args[0]) != 4 * 8) {
+        PyErr_SetString(PyExc_TypeError, "known's constants are 4 packed 64-bit words");
+        return NULL;
+    }
+    const uint64_t *c = (const uint64_t *)PyBytes_AS_STRING(args[0]);
+    for (int k = 0; k < 3; k++)
+        if (read_doubles(args[1 + k], (double *)(uintptr_t)c[k], N) < 0)
+            return NULL;
+    *(double *)(uintptr_t)c[3] = 1.0;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"update", (PyCFunction)(void (*)(void))update, METH_FASTCALL,
      "update(consts, r, y, u): r, y in, one fmrac_update, u out"},
+    {"known", (PyCFunction)(void (*)(void))known, METH_FASTCALL,
+     "known(consts, r, v, a): the next update's reference and its exact derivatives"},
     {NULL, NULL, 0, NULL},
 };
 

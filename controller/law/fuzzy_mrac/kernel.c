@@ -19,8 +19,8 @@
 #define FIELDS(X)                                                                          \
     X(inv_t, 1) X(c1, 1) X(wn2, 1) X(two_zeta_wn, 1) X(v_ext, 1) X(v_ret_neg, 1)           \
     X(fv_ext, 1) X(fv_ret, 1) X(half_stroke, 1) X(p11, 1) X(p12, 1) X(p21, 1) X(p22, 1)    \
-    X(g1, 1) X(g2, 1) X(sixth, 1) X(frozen, 1)                                             \
-    X(r_in, N) X(y_in, N) X(u_out, N)                                                      \
+    X(g1, 1) X(g2, 1) X(sixth, 1) X(frozen, 1) X(c2, 1) X(known, 1)                        \
+    X(r_in, N) X(y_in, N) X(u_out, N) X(known_r_m, N) X(known_v_m_s, N) X(known_a_m_s2, N) \
     X(prefilter, N) X(alpha_v, N) X(alpha_a, N) X(a_max, N) X(c_acc, N) X(lead, N)         \
     X(r_prev_m, N) X(rdot_prev_m_s, N) X(rdot1_m_s, N) X(rdot2_m_s, N) X(rddot_m_s2, N)    \
     X(r_model_m, N) X(w_m_s, N) X(a_m_s2, N) X(model_y, N) X(model_v, N) X(ym_m, N)        \
@@ -51,10 +51,36 @@ const int fmrac_fields = sizeof fmrac_counts / sizeof fmrac_counts[0];
 static void prefilter(Law *b) {
     const double inv_t = b->inv_t[0], c1 = b->c1[0], wn2 = b->wn2[0], tzw = b->two_zeta_wn[0];
     const double v_ext = b->v_ext[0], v_ret = b->v_ret_neg[0];
-    const double fv_ext = b->fv_ext[0], fv_ret = b->fv_ret[0];
+    const double fv_ext = b->fv_ext[0], fv_ret = b->fv_ret[0], c2 = b->c2[0];
+    const int exact = b->known[0] != 0.0;
+    b->known[0] = 0.0;
     for (int n = 0; n < N; n++) {
         double r = b->r_in[n];
-        if (b->prefilter[n] != 0.0) {
+        if (exact) {
+            r = b->known_r_m[n];
+            double rd = b->known_v_m_s[n], rdd;
+            if (rd > fv_ext || rd < fv_ret) { /* a jump (a step motion): the model shapes it */
+                rd = 0.0;
+                rdd = 0.0;
+            } else if (rd > v_ext) {
+                rd = v_ext;
+                rdd = 0.0;
+            } else if (rd < v_ret) {
+                rd = v_ret;
+                rdd = 0.0;
+            } else {
+                double am = b->a_max[n];
+                rdd = b->known_a_m_s2[n];
+                rdd = rdd > am ? am : (rdd < -am ? -am : rdd);
+            }
+            b->rdot1_m_s[n] = rd;
+            b->rdot2_m_s[n] = rd;
+            b->rddot_m_s2[n] = rdd;
+            b->r_prev_m[n] = r;
+            b->rdot_prev_m_s[n] = rd;
+            if (b->prefilter[n] != 0.0)
+                r = r + c1 * rd + c2 * rdd;
+        } else if (b->prefilter[n] != 0.0) {
             double a = b->alpha_v[n];
             double rd = (r - b->r_prev_m[n]) * inv_t;
             rd = rd > fv_ext ? fv_ext : (rd < fv_ret ? fv_ret : rd);

@@ -91,7 +91,8 @@ class CompiledChannels(FuzzyMracChannels):
             "two_zeta_wn": self.two_zeta_wn, "v_ext": self.v_ext, "v_ret_neg": -self.v_ret,
             "fv_ext": fv_ext, "fv_ret": fv_ret, "half_stroke": self.half_stroke, "p11": d.p11,
             "p12": d.p12, "p21": d.p21, "p22": d.p22, "g1": d.g1, "g2": d.g2,
-            "sixth": 1.0 / N_CHANNELS, "frozen": float(self.frozen),
+            "sixth": 1.0 / N_CHANNELS, "frozen": float(self.frozen), "c2": self.c2,
+            "known": self.known[0],
         }  # fmt: skip
 
     def _into_block(self, lib: ctypes.CDLL) -> None:
@@ -130,6 +131,7 @@ class CompiledChannels(FuzzyMracChannels):
         self._adapt_out: object = None  # the last target of adaptation_into, and its view
         self._adapt_dst: memoryview | None = None
         self._frozen = view(next(at for name, at, _ in fields if name == "frozen"), 1)
+        self.known = view(next(at for name, at, _ in fields if name == "known"), 1)
         self.tracked_m = self.ym_m
         self._state_at_rest = tuple(views[id(s)] for s in self._state_at_rest)
         self._bind_passes()  # the Python passes, if called, see the same numbers
@@ -145,6 +147,19 @@ class CompiledChannels(FuzzyMracChannels):
                 ctypes.addressof(self._u_out), self._low31, self._high,
             )  # fmt: skip
             self.update = self._update_call  # type: ignore[method-assign]
+            self._c_known = call.known
+            self._c_known_consts = struct.pack(
+                "4Q", ctypes.addressof(self.known_r_m), ctypes.addressof(self.known_v_m_s),
+                ctypes.addressof(self.known_a_m_s2), ctypes.addressof(self.known),
+            )  # fmt: skip
+            self.known_reference = self._known_call  # type: ignore[method-assign]
+
+    def _known_call(
+        self, r_m: Sequence[float], rdot_m_s: Sequence[float], rddot_m_s2: Sequence[float]
+    ) -> None:
+        """:meth:`known_reference` through call.c (the three copies and the flag in one
+        CPython call). RT safe."""
+        self._c_known(self._c_known_consts, r_m, rdot_m_s, rddot_m_s2)
 
     def _update_call(
         self, r_m: Sequence[float], y_m: Sequence[float], out_u_v: MutableSequence[float]

@@ -11,6 +11,12 @@ the equations, the Lyapunov argument and the margins are in docs/control.md):
                r̈_c; clip₂: to twice the leg speed limits, :data:`FRAME_TICKS`. A setpoint
                staircase, such as a host stream slower than the loop, is not differentiated
                into valve steps)
+               known: on a tick given r with its exact ṙ, r̈ (:meth:`known_reference`, a
+               built-in motion played by the sequencer, :mod:`controller.loop.preview`) r̃ =
+               r + (2ζ/ωn)·ṙ_c + r̈_c/ωn², ṙ_c = ṙ within ±v (beyond: v, r̈_c = 0), r̈_c =
+               clip(r̈, ±a_max); a ṙ beyond clip₂'s bounds is a jump (a step motion), ṙ_c =
+               r̈_c = 0, and Gm shapes it. The filters' states are set to ṙ_c, r̈_c, so
+               filtering takes over bumplessly when the motion ends
     model      y_m, ẏ_m from Gm driven by r̃ (the one :class:`RefModel`), ÿ_m = ωn²(r̃ − y_m)
                − 2ζωn·ẏ_m; so y_m ≈ r wherever r is a motion the legs can follow
     error      e = y_m − y,  ė_f: the difference of e through two first-order low-passes at
@@ -262,6 +268,12 @@ class FuzzyMracChannels:
         self.rdot1_m_s = [0.0] * N_CHANNELS
         self.rdot2_m_s = [0.0] * N_CHANNELS
         self.rddot_m_s2 = [0.0] * N_CHANNELS
+        self.known = [0.0]
+        """1.0 on a tick whose reference came with its derivatives (:meth:`known_reference`);
+        the prefilter clears it."""
+        self.known_r_m = [0.0] * N_CHANNELS
+        self.known_v_m_s = [0.0] * N_CHANNELS
+        self.known_a_m_s2 = [0.0] * N_CHANNELS
         self.r_model_m = [0.0] * N_CHANNELS
         self.w_m_s = [0.0] * N_CHANNELS
         self.a_m_s2 = [0.0] * N_CHANNELS
@@ -285,7 +297,8 @@ class FuzzyMracChannels:
             -self.v_ret, fv_ext, fv_ret, self.r_prev_m, self.rdot_prev_m_s, self.r_model_m,
             self.w_m_s, self.a_m_s2, self.model.y_m, self.model.v_m_s, self.prefilter,
             self.a_max, self.lead, self.alpha_v, self.alpha_a, self.rdot1_m_s, self.rdot2_m_s,
-            self.rddot_m_s2,
+            self.rddot_m_s2, self.known, self.known_r_m, self.known_v_m_s, self.known_a_m_s2,
+            self.c2,
         )  # fmt: skip
         self._feedback_of = (
             self._inv_t, self.ym_m, self.e_m, self.edot_m_s, self.edot1_m_s, self.e_filtered_m,
@@ -348,6 +361,17 @@ class FuzzyMracChannels:
                 out[i] = value
                 i += 1
 
+    def known_reference(
+        self, r_m: Sequence[float], rdot_m_s: Sequence[float], rddot_m_s2: Sequence[float]
+    ) -> None:
+        """The next :meth:`update`'s reference with its exact speed and acceleration (a known
+        motion, :mod:`controller.loop.preview`): the prefilter takes ``r_m`` and these instead
+        of the r passed to update and its filtered differences, for that one tick. RT safe."""
+        self.known_r_m[:] = r_m
+        self.known_v_m_s[:] = rdot_m_s
+        self.known_a_m_s2[:] = rddot_m_s2
+        self.known[0] = 1.0
+
     def update(
         self, r_m: Sequence[float], y_m: Sequence[float], out_u_v: MutableSequence[float]
     ) -> None:
@@ -392,10 +416,39 @@ class FuzzyMracChannels:
             rd1,
             rd2,
             rdd_f,
+            known,
+            rk,
+            vk,
+            ak,
+            c2,
         ) = self._prefilter_of
+        exact = known[0] != 0.0
+        known[0] = 0.0
         for n in _CHANNELS:
             r = r_m[n]
-            if prefilter[n]:
+            if exact:
+                r = rk[n]
+                rd = vk[n]
+                if rd > fv_ext or rd < fv_ret:  # a jump (a step motion): the model shapes it
+                    rd = 0.0
+                    rdd = 0.0
+                elif rd > v_ext:
+                    rd = v_ext
+                    rdd = 0.0
+                elif rd < v_ret:
+                    rd = v_ret
+                    rdd = 0.0
+                else:
+                    am = a_max[n]
+                    rdd = ak[n]
+                    rdd = am if rdd > am else (-am if rdd < -am else rdd)
+                rd1[n] = rd
+                rd2[n] = rd
+                rdd_f[n] = rdd
+                rp[n], rdp[n] = r, rd
+                if prefilter[n]:
+                    r = r + c1 * rd + c2 * rdd
+            elif prefilter[n]:
                 a = av[n]
                 rd = (r - rp[n]) * inv_t
                 rd = fv_ext if rd > fv_ext else (fv_ret if rd < fv_ret else rd)
