@@ -252,7 +252,7 @@ def wait_for_verdicts(socket_path: Path, timeout_s: float = 600.0) -> None:
                 return
             if time.monotonic() > deadline:
                 raise RuntimeError(f"motion verdicts not in after {timeout_s:g} s")
-            time.sleep(0.5)
+            time.sleep(0.1)  # they take 0.2-0.3 s at load 28: a 0.5 s poll waited 0.6
 
 
 _SIGNALLED: weakref.WeakSet[subprocess.Popen] = weakref.WeakSet()
