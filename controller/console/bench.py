@@ -209,12 +209,12 @@ def _engage(control: _Control) -> None:
     while control.status()["state"] != "READY":
         if time.monotonic() > deadline:
             raise RuntimeError("the daemon never reached READY")
-        time.sleep(0.2)
+        time.sleep(0.05)
     control.ask("engage")
     while control.status()["state"] != "ENGAGED":
         if time.monotonic() > deadline:
             raise RuntimeError("the daemon never reached ENGAGED")
-        time.sleep(0.2)
+        time.sleep(0.05)
 
 
 def _window(n: int, control: _Control, rig: Path, sock: Path, args: Any) -> dict[str, Any]:
@@ -225,7 +225,10 @@ def _window(n: int, control: _Control, rig: Path, sock: Path, args: Any) -> dict
         page = new_page(browser)
         page.goto(url)
         page.wait_for_function("() => window.stewartConsole.rows > 10", timeout=60_000)
-        return {"console": True, **_count(control, args, page)}
+        counted = _count(control, args, page)
+        if n == args.windows - 1:
+            control.ask("park")  # the rig parks while the console and the browser close
+        return {"console": True, **counted}
 
 
 def _count(control: _Control, args: Any, page: Any) -> dict[str, Any]:
