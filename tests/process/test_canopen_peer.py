@@ -224,6 +224,8 @@ def test_without_the_guard_a_killed_loop_leaves_the_valves_where_they_were(ns, m
 
 
 STALLS, STALL_S = 8, 0.04  # 40 ms: under config/can-udp.yaml's stale_ticks (50 at 1 kHz)
+STALL_EVERY_S = 0.25  # after each stall: 8 of them in the sine's first 2.3 s
+SINE_S = "2.5"  # the stalls and a margin: its peak speed (78 mm/s) at 2 s, then a blend home
 LOOP_STALL = 10  # ticks: a run in which the loop itself overran this long is not judged
 
 
@@ -233,7 +235,7 @@ def _starved_run(ns: str, rig: Path) -> tuple[int, str, int]:
     peer = Peer(ns, rig)
     made = 0
     try:
-        daemon = Daemon(ns, rig, "--motion", "sine_50mm_0.25hz", "--duration", "4")
+        daemon = Daemon(ns, rig, "--motion", "sine_50mm_0.25hz", "--duration", SINE_S)
         if peer.wait_outputs(False, 60.0, enable=True, alive=daemon.alive):
             for _ in range(STALLS):
                 if not daemon.alive():
@@ -242,7 +244,7 @@ def _starved_run(ns: str, rig: Path) -> tuple[int, str, int]:
                 time.sleep(STALL_S)  # the stall itself, not a wait for something
                 os.kill(peer.proc.pid, signal.SIGCONT)
                 made += 1
-                peer.wait_for(lambda line: False, 0.25, daemon.alive)
+                peer.wait_for(lambda line: False, STALL_EVERY_S, daemon.alive)
         code, out = daemon.wait(120)
     finally:
         peer.close()
