@@ -7,6 +7,8 @@ only that backend (as python-can's ``BACKENDS``).
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from collections.abc import Mapping
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING
@@ -29,12 +31,39 @@ class UnknownBackendError(HalInitializationError):
     """The config names a backend nobody registered."""
 
 
+_INSTALLED: dict[str, tuple[tuple[object, ...], tuple[tuple[str, str], ...]]] = {}
+
+
+def _path_key() -> tuple[object, ...]:
+    """``sys.path`` and each of its directories' mtime: installing or removing a distribution
+    adds or removes its ``*.dist-info`` there, which changes the directory's mtime."""
+    key: list[object] = []
+    for entry in sys.path:
+        try:
+            key.append((entry, os.stat(entry or ".").st_mtime_ns))
+        except OSError:
+            key.append((entry, None))
+    return tuple(key)
+
+
+def installed(group: str) -> tuple[tuple[str, str], ...]:
+    """(name, ``module:attr``) of the group's installed entry points. Read from the
+    distributions' metadata again only when :func:`_path_key` changed (the scan of every
+    distribution took ~1.2 ms, six times per rig file loaded)."""
+    key = _path_key()
+    cached = _INSTALLED.get(group)
+    if cached is None or cached[0] != key:
+        found = tuple((ep.name, ep.value) for ep in entry_points(group=group))
+        _INSTALLED[group] = cached = (key, found)
+    return cached[1]
+
+
 def registered(group: str, builtins: Mapping[str, str]) -> dict[str, str]:
     """Name → ``module:attr`` of an entry-point group, ``builtins`` first (an installed entry
     point of a built-in's name does not replace it). Also the law registry's."""
     found = dict(builtins)
-    for ep in entry_points(group=group):
-        found.setdefault(ep.name, ep.value)
+    for name, value in installed(group):
+        found.setdefault(name, value)
     return found
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from importlib.metadata import entry_points
 
@@ -86,3 +87,29 @@ def test_opening_an_open_backend_is_an_initialisation_error():
     with pytest.raises(HalInitializationError, match="already open"):
         backend.open()
     backend.close()
+
+
+def test_the_installed_entry_points_are_read_once_while_nothing_is_installed(monkeypatch):
+    """Six lookups a rig file loaded scanned every distribution's metadata (~1.2 ms each)."""
+    scans = []
+
+    def counted(**kwargs):
+        scans.append(kwargs)
+        return entry_points(**kwargs)
+
+    monkeypatch.setattr(registry, "entry_points", counted)
+    monkeypatch.setattr(registry, "_INSTALLED", {})
+    for _ in range(3):
+        assert registry.available_backends()["sim"] == "hal.sim:SimBackend"
+    assert scans == [{"group": registry.ENTRY_POINT_GROUP}]
+
+
+def test_a_backend_installed_on_the_path_is_found_at_the_next_lookup(monkeypatch, tmp_path):
+    monkeypatch.syspath_prepend(str(tmp_path))
+    os.utime(tmp_path, ns=(0, 0))  # an old directory: the install below changes its mtime
+    assert "acme" not in registry.available_backends()
+    info = tmp_path / "acme_rig-1.0.dist-info"
+    info.mkdir()
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: acme-rig\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[stewartd.backends]\nacme = acme_rig:AcmeBackend\n")
+    assert registry.available_backends()["acme"] == "acme_rig:AcmeBackend"
