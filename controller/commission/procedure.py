@@ -8,8 +8,9 @@ turn while the others hold at home:
    operator's measured stroke at each: the sensor's scale and offset (and, from the hold
    commands, the load sensitivity); the leg then holds at its true mid-stroke;
 2. ``null`` (all legs at once): holding still at true mid-stroke, the platform at its true
-   home and so unloaded, the law frozen, until every leg's command has settled: the mean
-   command is the valve's null as the loop sees it;
+   home and so unloaded, the law frozen until every leg's command has settled, then
+   adapting for :data:`NULL_ADAPT_S`: the mean command is the valve's null as the loop sees
+   it;
 3. ``gain`` (open loop, each way): four passes through home, each a constant command from
    35 mm on one side to as far on the other (extending fast, retracting fast, extending
    slow, retracting slow, at about :data:`GAIN_SPEEDS_M_S`), each measured over the 10 mm
@@ -55,7 +56,13 @@ NULL_WINDOW_S = 2.0
 the platform's sway on the leaky plant behind the emulated CAN nodes (1.5 s), so a ring
 that is still decaying does not pass for a settled hold between two 1 s means."""
 NULL_MAX_S = 60.0
-"""The null hold's end if the commands never settle (s); the report then says so."""
+"""The null hold's frozen part ends here if the commands never settle (s); the report then
+says so."""
+NULL_ADAPT_S = 4.0
+"""The null hold's last part (s), the law adapting; the null is its last :data:`NULL_WINDOW_S`
+mean. Frozen, a leg at rest on a leaky plant with seal friction and a 12-bit sensor sat with
+its command where the reading's count put it: the emulated DAQ card's leg 1 read 0.207-0.210 V
+against 0.23 V (the law's bias, hunting through the friction and the counts, 0.214-0.221)."""
 SETTLE_S = 0.3  # the hold before the tests when the null is not measured
 MOVING_M_S = 0.003  # a leg moving faster than this is past its friction's smoothing
 
@@ -193,17 +200,20 @@ def _null_hold(session, plan: Plan, legs: Sequence[int]) -> tuple[np.ndarray, fl
     """Hold every leg still, **the law frozen**, until the means of the last two
     :data:`NULL_WINDOW_S` windows of every leg's command agree within
     :data:`NULL_SETTLED_V` and the last one's standard error is below it (at least
-    ``plan.null_s``, at most :data:`NULL_MAX_S`); the rows of the last window, and the
-    larger of the two (V) on the worst leg: under :data:`NULL_SETTLED_V` when settled.
+    ``plan.null_s``, at most :data:`NULL_MAX_S`), then :data:`NULL_ADAPT_S` more with the
+    law adapting; the rows of the last window, and the larger of the two (V) on the worst
+    leg when the frozen part ended: under :data:`NULL_SETTLED_V` when it had settled.
 
-    The command that holds a leg still under the frozen law is its valve's null as the loop
-    sees it: the law's bias integrator is not needed to read it, and adapting made it worse.
+    The command that holds a leg still is its valve's null as the loop sees it. The frozen
+    part lets a ring die first; the short adapting part lets the law's bias hunt through
+    seal friction and the sensor's counts (:data:`NULL_ADAPT_S`), too briefly for it to
+    grow a ring again.
     On the leaky plant behind the emulated CAN nodes (the docking geometry on PAPER Table 1's
     cylinder), the platform's sway is a 0.7 Hz mode with ζ ≈ 0.04 under the law's feedback;
     with a leg's null 0.2 V off, the legs engage from where that leg crept in READY, the
     engage rings the mode, and the adapting bias (its per-leg share at
     ``bias_differential_ratio`` 0.1) turned the ring into a growing limit cycle (±0.5 mm,
-    ±5 V) whose mean command was -3.2 ± 1.8 V. Frozen, the ring decays (in ~20 s there)."""
+    ±5 V) whose mean command was -3.2 ± 1.8 V. Frozen, the ring decays (in ~25 s there)."""
     session.channels.adapt = False
     rows = [session.hold(1.0) for _ in range(max(2 * round(NULL_WINDOW_S), round(plan.null_s)))]
     cols = [COL_U + n for n in legs]
@@ -215,8 +225,12 @@ def _null_hold(session, plan: Plan, legs: Sequence[int]) -> tuple[np.ndarray, fl
         sigma = max(idf.hold_command(last[:, c]).sigma for c in cols)
         apart = max(float(np.max(np.abs(a - b))), sigma)
         if apart < NULL_SETTLED_V or len(rows) >= NULL_MAX_S:
-            return last, apart
+            break
         rows.append(session.hold(1.0))
+    session.channels.adapt = True
+    tail = [session.hold(1.0) for _ in range(round(NULL_ADAPT_S))]
+    session.channels.adapt = False
+    return np.concatenate(tail[-w:]), apart
 
 
 LOAD_POSES = ((0.04, 0.0, 0.0, 0.0, 0.0, 0.0), (0.0, 0.04, 0.0, 0.0, 0.0, 0.0))

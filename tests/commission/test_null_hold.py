@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from controller.commission.lockstep import LockstepSession
-from controller.commission.procedure import NULL_MAX_S, commission
+from controller.commission.procedure import NULL_ADAPT_S, NULL_MAX_S, commission
 from controller.config.load import load
 from controller.ipc.protocol import COL_T, COL_U, N_COLUMNS
 from tests.conftest import SIM_YAML
@@ -62,10 +62,12 @@ def _null_run(session: RingingSession):
     return result, errors
 
 
-def test_the_null_hold_reads_a_ringing_rig_s_null_with_the_law_frozen_once_the_ring_has_died():
+def test_the_null_hold_lets_a_ringing_rig_settle_with_the_law_frozen_and_adapts_only_after():
     session = RingingSession(ring_v=2.5)  # the CAN rig's ring after its engage
     result, errors = _null_run(session)
-    assert not any(session.adapting[1:]), session.adapting  # the first: the settle before
+    tail = round(NULL_ADAPT_S)
+    frozen = session.adapting[1:-tail]  # the first: the settle before the null hold
+    assert len(frozen) > 20 and not any(frozen) and all(session.adapting[-tail:]), frozen
     assert max(abs(e) for e in errors) < 0.005, errors
     assert not any(leg.notes for leg in result.legs)
 
@@ -73,7 +75,7 @@ def test_the_null_hold_reads_a_ringing_rig_s_null_with_the_law_frozen_once_the_r
 def test_a_null_hold_that_never_settles_ends_and_says_so():
     session = RingingSession(ring_v=0.5, tau_s=math.inf)
     result, _ = _null_run(session)
-    assert session.t_s <= NULL_MAX_S + 1.0
+    assert session.t_s <= NULL_MAX_S + NULL_ADAPT_S + 1.0
     assert all("had not settled" in " ".join(leg.notes) for leg in result.legs)
 
 
@@ -93,7 +95,7 @@ hal:
 @pytest.mark.skipif(os.environ.get("STEWARTD_SOAK") != "1", reason="~2 CPU-s: STEWARTD_SOAK=1")
 def test_the_null_hold_finds_a_null_0_2_v_off_on_the_leaky_can_plant_in_lockstep(tmp_path: Path):
     """config/can-udp.yaml's rig on the sim backend as the CAN peer's plant (before: 1.78 ±
-    1.99 V; now 0.228 V against 0.23 V, ~36 s of loop time)."""
+    1.99 V; now 0.226 V against 0.23 V, ~40 s of loop time)."""
     text = (Path(SIM_YAML).parent / "can-udp.yaml").read_text()
     rig = tmp_path / "leaky.yaml"
     rig.write_text(text[: text.index("\nhal:")] + LEAKY_CAN_PLANT)
