@@ -7,18 +7,16 @@ heartbeat stopped for ``stall_timeout_s`` into valves null (the companion opens 
 itself, :func:`~.safe_outputs.null_valves`) and :class:`LoopGoneError`. ``set_gains``
 respawns the loop through :class:`~.restart.GainsRestart`. It knows nothing of the socket,
 the telemetry or the run plan; ``drain`` (the fan-out's) is called before it reads the
-loop's last words. Not real-time; only :func:`_loop_entry` runs in the loop process.
+loop's last words. Not real-time; the loop process begins in
+:func:`~controller.loop.entry.loop_entry`.
 """
 
 from __future__ import annotations
 
-import importlib
-import inspect
 import math
 import multiprocessing
 import os
 import signal
-import sys
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, NoReturn
@@ -36,6 +34,7 @@ from controller.ipc.protocol import (
     parse_hal_note,
     parse_kernels,
 )
+from controller.loop.entry import loop_entry
 
 if TYPE_CHECKING:
     from controller.companion.estop import EstopPath
@@ -64,23 +63,6 @@ class StartFailedError(Exception):
     def __init__(self, fault_text: str) -> None:
         super().__init__(fault_text)
         self.fault_text = fault_text
-
-
-def _loop_entry(
-    loop_main: str, config: RigConfig, shared_name: str, lockstep: bool, gate: Any
-) -> None:
-    """Body of the loop process: the companion owns SIGINT/SIGTERM, so they stay ignored.
-
-    (They arrive ignored from the parent; a terminal's Ctrl-C reaches the whole process
-    group.) ``gate`` goes to an entry point that takes one (lockstep: :mod:`.gate`).
-    """
-    for signum in STOP_SIGNALS:
-        signal.signal(signum, signal.SIG_IGN)
-    module_name, _, attr = loop_main.partition(":")
-    entry = getattr(importlib.import_module(module_name), attr)
-    if gate is not None and "gate" in inspect.signature(entry).parameters:
-        sys.exit(entry(config, shared_name, lockstep, gate=gate))
-    sys.exit(entry(config, shared_name, lockstep))
 
 
 class LoopSupervisor:
@@ -123,8 +105,8 @@ class LoopSupervisor:
         gate = LockstepGate(self.shared.heartbeat, config.loop.rate_hz) if lockstep else None
         ctx = multiprocessing.get_context("spawn")
         ends = None if gate is None else gate.loop_ends
-        args = (loop_main, config, self.shared.name, lockstep, ends)
-        self.proc = ctx.Process(target=_loop_entry, args=args, name="stewartd-loop")
+        args = (loop_main, config, self.shared.name, lockstep, ends, STOP_SIGNALS)
+        self.proc = ctx.Process(target=loop_entry, args=args, name="stewartd-loop")
         self.estop.before_start()
         self.shared.set_companion_pid(os.getpid())  # the loop's parent, from its first line
         with children_ignore_stop_signals():
