@@ -107,7 +107,7 @@ class Peer:
         config = load(rig)
         null = ",".join(f"{v:.6f}" for v in rig_io(config).valve_null_v)
         cmd = ["ip", "netns", "exec", ns, sys.executable, "-m", "controller.emulate.canopen_peer",
-               "--config", str(rig), "--null-v", null, "--rt-priority", "40",
+               "--config", str(rig), f"--null-v={null}", "--rt-priority", "40",
                "--stats", str(stats), *args]  # fmt: skip
         self.proc = subprocess.Popen(
             cmd, cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
@@ -115,7 +115,12 @@ class Peer:
         self.lines: queue.Queue[str] = queue.Queue()
         self.seen: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
-        self.wait_for(lambda line: line == "ready", 30.0)
+        if self.wait_for(lambda line: line == "ready", 30.0, self.alive) is None:
+            self.close()
+            raise RuntimeError(f"the canopen peer did not start (exit code {self.proc.poll()})")
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
 
     def _read(self) -> None:
         for line in self.proc.stdout:

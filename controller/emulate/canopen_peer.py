@@ -330,7 +330,10 @@ def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--config", required=True)
     parser.add_argument(
-        "--null-v", required=True, help="the six valves' null volts, comma-separated"
+        "--null-v",
+        required=True,
+        help="the six valves' null volts, comma-separated (--null-v=-0.27,... when the first "
+        "is negative)",
     )
     parser.add_argument("--tol-v", type=float, default=0.002)
     parser.add_argument("--stats", type=int, default=0, help="print frame counts every N SYNCs")

@@ -189,6 +189,18 @@ def test_open_refuses_the_peer_when_its_product_is_not_the_rig_file_s(ns, make_r
     ) in out
 
 
+def test_the_peer_starts_on_a_rig_whose_first_valve_null_is_negative(ns, make_rig):
+    """``--null-v -0.27,...`` was taken for an option: the peer exited, and Peer waited 30 s
+    for a "ready" that never came, then the daemon's SDO read of node 1 timed out."""
+    rig = make_rig()
+    rig.write_text(rig.read_text().replace("null_offset_v: [0.03,", "null_offset_v: [-0.27,"))
+    peer = Peer(ns, rig)
+    try:
+        assert peer.alive()
+    finally:
+        peer.close()
+
+
 def test_a_device_whose_mapping_count_is_read_only_is_mapped_by_canopen_s_pdomap(ns, rig):
     """Some devices refuse a write of a mapping's number of entries (0x1A0x:00 read-only,
     0x06010002). canopen's PdoMap.save fills the fixed count with empty entries and goes on;
