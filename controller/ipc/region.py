@@ -593,6 +593,16 @@ class Shared:
         hdr[H_TRJ_TAIL] = tail + 1
         return 1
 
+    def trajectory_peek(self, out: MutableSequence[float]) -> int:
+        """The sample the next :meth:`trajectory_next` takes, into ``out`` without taking it:
+        1; 0 if it is not written yet. RT safe."""
+        hdr = self._hdr
+        tail = hdr[H_TRJ_TAIL]
+        if tail == hdr[H_TRJ_HEAD]:
+            return 0
+        self._sample_into(tail, out)
+        return 1
+
     def trajectory_drop(self) -> None:
         """Playback over: discard what is left, so the companion's next trajectory has room."""
         self._hdr[H_TRJ_TAIL] = self._hdr[H_TRJ_HEAD]

@@ -346,7 +346,7 @@ class Loop:
             held = self._held()
             self.channels.freeze(seq.state != S_ENGAGED or held)
             if seq.known and self._known_reference is not None:
-                ahead = seq.preview
+                ahead = seq.ahead
                 self._known_reference(ahead.r, ahead.v, ahead.a)
             self.channels.update(seq.r, y, u)
             if held:

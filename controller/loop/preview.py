@@ -31,12 +31,15 @@ the supervisor's tracking check judges |y − y_m|, what the law tracks.
 Cost: one sample (and one IK) a tick, as without it, two a tick while the window fills after
 a start; a tick that is not the one after the last (a start, or a skipped deadline) starts the
 window again from there (three samples). Real-time safe: lists preallocated at construction.
-The setpoint stream has no preview: its future is not known (docs/control.md).
+The trajectory ring (file motions) is written ahead by the companion: :class:`Differences`
+gives the law its r with ṙ, r̈ from the next sample, read without taking it (no lead: how far
+ahead the ring is written is the companion's fill). The setpoint stream has no preview: its
+future is not known (docs/control.md).
 """
 
 from __future__ import annotations
 
-from collections.abc import MutableSequence
+from collections.abc import MutableSequence, Sequence
 from typing import TYPE_CHECKING
 
 from hal.schema import N_CHANNELS
@@ -45,7 +48,7 @@ if TYPE_CHECKING:
     from controller.rig.motions import Motion
     from hal.kinematics import Kinematics
 
-__all__ = ["SHARE", "MotionPreview"]
+__all__ = ["SHARE", "Differences", "MotionPreview"]
 
 SHARE = 0.5
 """κ: the share of the motion's excess over the valve that is led in before it (½: the lag
@@ -185,3 +188,29 @@ class MotionPreview:
             r[n] = after[n]
             value = row[n] + lead[n]
             after[n] = soft if value > soft else (-soft if value < -soft else value)
+
+
+class Differences:
+    """One tick's r, ṙ, r̈ from the references one tick before, at and one tick after it
+    (central differences, exact to O(T²)): the trajectory ring's, whose next sample is
+    written ahead (the sequencer reads it without taking it). RT safe."""
+
+    def __init__(self, period_s: float) -> None:
+        self.half_inv_dt = 0.5 / period_s
+        self.inv_dt2 = 1.0 / (period_s * period_s)
+        self.r = [0.0] * N_CHANNELS
+        self.v = [0.0] * N_CHANNELS
+        self.a = [0.0] * N_CHANNELS
+        self.next = [0.0] * N_CHANNELS
+        """The next tick's reference, written by the caller before :meth:`take`."""
+        self.raw = [0.0] * N_CHANNELS
+        """The next ring sample as written (a pose or six legs), for the caller."""
+
+    def take(self, before: Sequence[float], now: Sequence[float]) -> None:
+        """r = ``now``, ṙ and r̈ from ``before``, ``now`` and :attr:`next`."""
+        after, r, v, a = self.next, self.r, self.v, self.a
+        hdt, idt2 = self.half_inv_dt, self.inv_dt2
+        for n in _CHANNELS:
+            r[n] = now[n]
+            v[n] = (after[n] - before[n]) * hdt
+            a[n] = (after[n] - 2.0 * now[n] + before[n]) * idt2

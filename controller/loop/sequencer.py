@@ -28,6 +28,12 @@ rest at x0 + v0·T/2 (0.1 m/s at 1 m/s²: 7.5 mm beyond the last sample), then h
 Built-in motions do not use the ring: they are computed here, cannot starve, and start and
 end at home.
 
+With ``motion.preview_s`` set, the law gets the reference with its exact derivatives
+(:attr:`Sequencer.known`, :attr:`Sequencer.ahead`; :mod:`controller.loop.preview`): a built-in
+motion sampled ahead, with the preview's lead; the ring's next sample, read without taking
+it (the blend's and the halt's next reference computed as this tick's is); not the setpoint
+slot, whose future is not known.
+
 STOP_MOTION (a built-in motion or the ring) and HOME (ENGAGED, from wherever the reference
 rests) blend home through :attr:`Sequencer.homer`, a reference shaper started from the
 reference and its speed at that tick: acceleration ≤ ``motion.halt_decel_m_s2``, cruise at
@@ -58,7 +64,7 @@ from controller.ipc.protocol import (
     Reject,
     SetpointMode,
 )
-from controller.loop.preview import MotionPreview
+from controller.loop.preview import Differences, MotionPreview
 from controller.loop.shaper import ReferenceShaper
 from hal.schema import N_CHANNELS
 
@@ -155,8 +161,11 @@ class Sequencer:
         )  # fmt: skip
         """A built-in motion seen ahead (``motion.preview_s``; None: not set)."""
         self.known = False
-        """This tick's reference is a built-in motion's, and :attr:`preview` holds the law's
-        r*, ṙ*, r̈* (:mod:`controller.loop.preview`)."""
+        """This tick's reference came with its derivatives: :attr:`ahead` holds the law's r,
+        ṙ, r̈ (a built-in motion's r*, :mod:`controller.loop.preview`; the ring's next sample
+        read ahead, or its halt's)."""
+        self._ring_ahead = None if window is None else Differences(self.dt)
+        self.ahead: MotionPreview | Differences | None = self.preview
         self._inv_dt = 1.0 / self.dt
 
     @property
@@ -344,6 +353,8 @@ class Sequencer:
                 for n in range(N_CHANNELS):
                     prev[n] = r[n]
                     r[n] = r0[n] + s * (p[n] - r0[n])
+                if self._ring_ahead is not None:
+                    self._ring_next(t_s, r)
                 return 0
             self._halt(t_s, B_END if got < 0 else B_STARVED)
         x = (t_s - self._halt_t0) / self._halt_len
@@ -353,10 +364,45 @@ class Sequencer:
         for n in range(N_CHANNELS):
             prev[n] = r[n]
             r[n] = x0[n] + v0[n] * span
+        ahead = self._ring_ahead
+        if ahead is not None:  # the halt's next reference, and the law's ṙ, r̈ from it
+            x = x + self.dt / self._halt_len
+            g = 0.5 if x >= 1.0 else x - x * x * x + 0.5 * x * x * x * x
+            span, after = self._halt_len * g, ahead.next
+            for n in range(N_CHANNELS):
+                after[n] = x0[n] + v0[n] * span
+            ahead.take(prev, r)
+            self.known, self.ahead = True, ahead
         if done:
             self._target[:] = r
             self._end_buffer(self._halt_reason)
         return 0
+
+    def _ring_next(self, t_s: float, r: Sequence[float]) -> None:
+        """The ring's next sample, read without taking it, as the next tick's reference (the
+        blend's at t + T), and the law's ṙ, r̈ from it (:class:`Differences`); nothing when it
+        is not written yet (the law's filters then). RT safe."""
+        ahead = self._ring_ahead
+        raw, after = ahead.raw, ahead.next
+        if self.ring.trajectory_peek(raw) != 1:
+            return
+        for n in range(N_CHANNELS):
+            if not math.isfinite(raw[n]):
+                return
+        if self._ring_pose:
+            self.kin.leg_outputs_into(raw, after)
+        else:
+            after[:] = raw
+        s = 1.0
+        if self.phase == BLEND:
+            x = (t_s + self.dt - self._blend_t0) / self._blend_len
+            if x < 1.0:
+                s = 0.5 - 0.5 * math.cos(math.pi * x)
+        r0 = self._r0
+        for n in range(N_CHANNELS):
+            after[n] = r0[n] + s * (after[n] - r0[n])
+        ahead.take(self._rprev, r)
+        self.known, self.ahead = True, ahead
 
     def _halt(self, t_s: float, reason: int) -> None:
         """Decelerate from the last reference and its speed to rest (see the module doc)."""
@@ -514,7 +560,7 @@ class Sequencer:
         self._rprev[:] = r  # the speed a STOP blends home from
         if self.preview is not None:  # r_k (a pose motion through the IK) and the law's r*
             self.preview.step(round(t * self._inv_dt), r)
-            self.known = True
+            self.known, self.ahead = True, self.preview
             return 0
         if motion.space == "pose":
             motion.sample_into(t, self.pose)

@@ -12,7 +12,7 @@ import pytest
 from controller.bench import closed_loop as harness
 from controller.config.backend import make_backend
 from controller.config.load import derive, load
-from controller.ipc.protocol import Command, FaultCode, LoopState, SetpointMode
+from controller.ipc.protocol import COL_R, COL_YM, Command, FaultCode, LoopState, SetpointMode
 from controller.loop.clock import SimClock
 from controller.loop.cycle import Loop
 from controller.rig.motions import make_motion
@@ -203,3 +203,31 @@ def test_leg_1_follows_10mm_at_2hz_within_2_5mm_and_better_than_pid():
     fuzzy = _leg1_error_at_2hz("fuzzy_mrac")
     assert fuzzy <= 2.5e-3
     assert fuzzy < _leg1_error_at_2hz("pid")
+
+
+def _ring_model_error(config) -> float:
+    """max |y_m − r| on leg 1 over 1.5 s of an 8 mm, 2 Hz sine (0.1 m/s, within the limits)
+    played from the trajectory ring, after its blend in."""
+    loop = Loop(config, make_backend(config), SimClock(), telemetry_rows=4096)
+    try:
+        loop.request(Command.ENGAGE)
+        assert loop.run_until(lambda: loop.state == LoopState.ENGAGED, 20.0)
+        t = np.arange(3000) * config.loop.period_s
+        rows = np.tile(loop.seq.home_legs, (len(t), 1))
+        rows[:, 0] += 0.008 * np.sin(2.0 * np.pi * 2.0 * t)
+        start = loop.shared.trajectory_open(SetpointMode.LEGS)
+        assert loop.shared.trajectory_write(rows, last=True) == len(t)
+        loop.telemetry()
+        loop.request(Command.PLAY_BUFFER, start)
+        loop.run_for(2.2)
+        got = loop.telemetry()[700:]  # the blend is 0.5 s
+        assert loop.fault == FaultCode.NONE
+        return float(np.max(np.abs(got[:, COL_YM] - got[:, COL_R])))
+    finally:
+        loop.close()
+
+
+def test_a_ring_trajectory_reaches_the_law_with_its_exact_derivatives():
+    """The ring's next sample is written ahead: the law takes ṙ, r̈ from it, not from its
+    low-passes (which lag: y_m 1.2 mm off r on this sine)."""
+    assert _ring_model_error(CONFIG) < 1e-4

@@ -39,6 +39,18 @@ def test_samples_come_out_in_order_then_the_end_reads_as_the_end(pair):
     assert loop.trajectory_next(out) == -1
 
 
+def test_the_loop_reads_the_next_sample_ahead_without_taking_it(pair):
+    loop, companion = pair
+    start = companion.trajectory_open(SetpointMode.LEGS)
+    companion.trajectory_write(_samples(2), last=True)
+    out, ahead = [0.0] * 6, [9.0] * 6
+    loop.trajectory_begin(start, out)
+    assert loop.trajectory_next(out) == 1 and loop.trajectory_peek(ahead) == 1
+    assert ahead[0] == 1.0
+    assert loop.trajectory_next(out) == 1 and out[0] == 1.0
+    assert loop.trajectory_peek(ahead) == 0 and ahead[0] == 1.0
+
+
 def test_an_empty_ring_before_the_end_reads_as_dry_not_as_the_end(pair):
     loop, companion = pair
     start = companion.trajectory_open(SetpointMode.POSE)
