@@ -73,6 +73,10 @@ safety:
   sensor_valid_v: [0.05, 9.95]   # outside: wire break or sensor fault
   max_jump_m: 0.002              # per period since the last read; more is implausible (2 m/s)
   tracking_error_max_m: 0.010
+  drift_speed_m_s: 0.002         # valves null (READY, FAULT): a leg rising faster is reported,
+  drift_sink_speed_m_s: 0.005    # or sinking faster (the leakage sinks the rig 0.65-0.84 mm/s),
+  drift_fault_speed_m_s: 0.020   # either way faster: LEG_DRIFT latches (heading for a stop)
+  drift_time_s: 0.5              # for this long (docs/operating.md)
   park_timeout_s: 30
 
 controller:

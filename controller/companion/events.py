@@ -83,6 +83,14 @@ _EVENT_RECORDS: dict[int, Callable[[int, int, float], tuple[str, str, dict[str, 
         {"leg": a, "raised": bool(b), "mean_v": v,
          "meaning": "mean valve command while holding: drifting null or leaking seal"},
     ),
+    EventCode.LEG_DRIFT: lambda a, b, v: (
+        "warning", "leg_drift",
+        {"leg": a, "position_m": b * 1e-6, "speed_m_s": v,
+         "meaning": "the leg moves with the valves null: a drifted null, a stuck spool, a leak"},
+    ),
+    EventCode.LEG_DRIFT_ENDED: lambda a, b, v: (
+        "info", "leg_drift_ended", {"leg": a, "position_m": b * 1e-6, "travel_m": v}
+    ),
 }  # fmt: skip
 
 

@@ -35,6 +35,8 @@ __all__ = ["LoopView"]
 
 _DETAILED = (FaultCode.HAL_READ, FaultCode.HAL_WRITE, FaultCode.SENSOR_FOLLOWS)
 """Faults whose text carries the detail (the backend's words, or the channels)."""
+_WARNINGS = (EventCode.VALVE_BIAS, EventCode.LEG_DRIFT, EventCode.LEG_DRIFT_ENDED)
+"""Events that change the status line's warnings."""
 
 
 class LoopView:
@@ -56,6 +58,8 @@ class LoopView:
         self.last_row: np.ndarray | None = None
         self.engaged_at: float | None = None
         self.diagnostics: dict[int, float] = {}  # leg → mean valve command while holding (V)
+        self.drifting: dict[int, tuple[float, float]] = {}
+        """Legs reported moving with the valves null: leg → (position m, speed m/s)."""
         self.warnings: list[str] = []
         self.overruns = OverrunTally(period_s)
 
@@ -82,7 +86,8 @@ class LoopView:
         return (float(row[COL_TICK]) - self.motion[1]) * self.period_s
 
     def on_event(self, tick: int, code: int, a: int, b: int, value: float) -> bool:
-        """One event from the loop: logged, and the view updated; True if a VALVE_BIAS.
+        """One event from the loop: logged, and the view updated; True if a warning of the
+        status line changed (VALVE_BIAS, LEG_DRIFT, LEG_DRIFT_ENDED).
 
         Overruns are tallied (:class:`OverrunTally`); any other event logs the tally first,
         so the records stay in the loop's order."""
@@ -96,6 +101,10 @@ class LoopView:
                 self.diagnostics[a] = value
             else:
                 self.diagnostics.pop(a, None)
+        elif code == EventCode.LEG_DRIFT:
+            self.drifting[a] = (b * 1e-6, value)
+        elif code == EventCode.LEG_DRIFT_ENDED:
+            self.drifting.pop(a, None)
         elif code == EventCode.FAULT_CLEARED:
             self.latched = False
             self.fault_text = self.fault_detail = None  # ack: status no longer shows it
@@ -122,7 +131,7 @@ class LoopView:
         elif code == EventCode.MOTION_STARTED and motion is not None:
             fields["motion"] = motion[0]  # a file motion by its file name, not BUFFER_MOTION
         getattr(self.log, level)(name, tick=tick, **fields)
-        return code == EventCode.VALVE_BIAS
+        return code in _WARNINGS
 
     def flush_overruns(self, heartbeat: int | None = None) -> None:
         """Log the overruns tallied so far: at once, or (``heartbeat``: the loop's tick) only
@@ -160,13 +169,17 @@ class LoopView:
         return motion_name(index), tick, value
 
     def status_text(self, ticks: int, overruns: int) -> str:
-        """systemd's STATUS= line: the state (and fault), ticks, valve-bias warnings."""
+        """systemd's STATUS= line: the state (and fault), ticks, drift and valve-bias warnings."""
         text = enum_name(LoopState, self.state)
         if self.state == LoopState.FAULT:
             text += f" {enum_name(FaultCode, self.fault)}: {fault_message(self.fault)}"
             if self.fault_detail and self.fault in _DETAILED:
                 text += f": {self.fault_detail}"
         text = f"{text} · {ticks} ticks, {overruns} overruns"
+        if self.drifting:
+            legs = ", ".join(f"leg {n} {v * 1e3:+.1f} mm/s at {y * 1e3:+.1f} mm"
+                             for n, (y, v) in sorted(self.drifting.items()))  # fmt: skip
+            text += f" · warning: moving with the valves null {legs}"
         if not self.diagnostics:
             return text
         legs = ", ".join(f"leg {n} {v:+.2f} V" for n, v in sorted(self.diagnostics.items()))

@@ -35,6 +35,7 @@ __all__ = [
     "adaptive_columns",
     "adaptive_values",
     "axis_limits",
+    "drift_info",
     "fault_info",
     "hydraulics_info",
     "legs_info",
@@ -94,6 +95,13 @@ def fault_info(
         name = str(fault)
     return {"code": int(fault), "name": name, "message": fault_message(fault),
             "leg": leg or None, "value": value, "detail": detail}  # fmt: skip
+
+
+def drift_info(drifting: dict[int, tuple[float, float]]) -> list[dict[str, Any]]:
+    """The legs reported moving with the valves null (LEG_DRIFT events not yet ended), by
+    leg: where (m) and how fast (m/s, + extending) when reported."""
+    return [{"leg": leg, "position_m": y, "speed_m_s": speed}
+            for leg, (y, speed) in sorted(drifting.items())]  # fmt: skip
 
 
 def legs_info(row: np.ndarray | None, config: RigConfig) -> list[dict[str, Any]]:

@@ -103,7 +103,20 @@ def _thresholds(config: RigConfig) -> list[Problem]:
         if not value < hard:
             allowed = f"must be < stroke.hard_limit_m ({hard:g} m), or the check never acts"
             out.append(Problem(f"safety.{key}", value, allowed))
-    return out + _follow(config)
+    return out + _follow(config) + _drift(config)
+
+
+def _drift(config: RigConfig) -> list[Problem]:
+    """LEG_DRIFT's speed over the two speeds it reports (controller/loop/safety.py)."""
+    s = config.safety
+    report = max(s.drift_speed_m_s, s.drift_sink_speed_m_s)
+    if s.drift_fault_speed_m_s > report:
+        return []
+    allowed = (
+        f"must be > safety.drift_speed_m_s and safety.drift_sink_speed_m_s ({report:g} m/s): "
+        "a leg is reported drifting before LEG_DRIFT latches"
+    )
+    return [Problem("safety.drift_fault_speed_m_s", s.drift_fault_speed_m_s, allowed)]
 
 
 def _follow(config: RigConfig) -> list[Problem]:

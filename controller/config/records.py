@@ -350,6 +350,35 @@ class SafetyConfig:
     oscillation_rms_v: float = num(
         4.0, gt=0.0, le=20.0, unit="V", doc="the band's valve RMS (over 0.1 s) that is oscillating"
     )  # fmt: skip
+    drift_speed_m_s: float = num(
+        0.002, gt=0.0, le=0.1, unit="m/s",
+        doc="a leg moving away from its bottom stop faster than this with the valves null, "
+        "for drift_time_s, is reported (LEG_DRIFT event: a drifted null, a stuck spool)",
+        why="with the valves null nothing should lift a leg: 2 mm/s is a null shift of ~0.3 V "
+        "against the docking rig's load; at rest the sensor noise reads 0.17 mm/s at most "
+        "(0.42 on 12-bit cards, 0.81 at 5x the noise), and never for drift_time_s",
+    )  # fmt: skip
+    drift_sink_speed_m_s: float = num(
+        0.005, gt=0.0, le=0.1, unit="m/s",
+        doc="the same towards the bottom stop (the side stroke.park_m is on): a rig sinks "
+        "there under its load through the cylinders' leakage, which is not reported",
+        why="the docking rig sinks 0.65-0.84 mm/s onto its bottom stops (config/sim.yaml); "
+        "six times that is a leak or a valve, not the seals",
+    )  # fmt: skip
+    drift_fault_speed_m_s: float = num(
+        0.02, gt=0.0, le=1.0, unit="m/s",
+        doc="a leg heading for a stop faster than this with the valves null, for "
+        "drift_time_s, latches LEG_DRIFT (valves already null; acknowledged at rest)",
+        why="a fifth of full valve speed (~2 V of null shift or a stuck spool): the leg "
+        "reaches its stop at speed within seconds, and nothing should engage before the "
+        "operator has looked; over drift_speed_m_s and drift_sink_speed_m_s (checked at load)",
+    )  # fmt: skip
+    drift_time_s: float = num(
+        0.5, ge=0.05, le=10.0, unit="s",
+        doc="how long a leg must stay over a drift speed to be reported (or to latch)",
+        why="an e-stop at 150 mm/s leaves the legs over 2 mm/s for 0.25 s as they stop "
+        "(config/sim.yaml), which must not be reported",
+    )  # fmt: skip
     park_timeout_s: float = num(
         30.0, gt=0.0, lt=PARK_TIMEOUT_MAX_S, unit="s",
         why="the unit's TimeoutStopSec=45s must exceed it by 5 s, or systemd kills the loop "

@@ -59,6 +59,7 @@ class FaultCode(IntEnum):
     LEG_FORCE = 13  # |A1·P1 − A2·P2| of a leg over safety.leg_force_max_n (pressure transducers)
     SENSOR_FOLLOWS = 14  # a leg's reading follows another's (value: that leg, 1-6): a broken wire
     COMPANION_SILENT = 15  # no pulse of the companion for loop.companion_timeout_ms (value: s)
+    LEG_DRIFT = 16  # a leg heading for a stop with the valves null (value: its speed, m/s)
 
 
 FAULT_MESSAGES: dict[int, str] = {
@@ -82,6 +83,9 @@ FAULT_MESSAGES: dict[int, str] = {
     ),
     FaultCode.COMPANION_SILENT: (
         "the companion's pulse stopped (killed or stopped: nobody could e-stop); valves null"
+    ),
+    FaultCode.LEG_DRIFT: (
+        "a leg runs towards a stop with the valves null (a drifted null, a stuck spool, a leak)"
     ),
 }
 
@@ -112,6 +116,8 @@ class EventCode(IntEnum):
     SHUTDOWN_TIMEOUT = 10  # value = seconds spent parking
     BUFFER_HALT = 11  # ring playback halting: a = BufferEnd, b = samples played, value = halt (s)
     VALVE_BIAS = 12  # warning, not a fault: a = leg 1–6, b = 1 raised / 0 cleared, value = mean (V)
+    LEG_DRIFT = 13  # warning, valves null: a = leg 1–6, b = where (µm), value = speed (m/s)
+    LEG_DRIFT_ENDED = 14  # stopped, or the law drives: a = leg, b = where (µm), value = travel (m)
 
 
 class BufferEnd(IntEnum):

@@ -218,6 +218,65 @@ static PyObject *oscillation(PyObject *self, PyObject *const *args, Py_ssize_t n
     return PyLong_FromLong(found);
 }
 
+/* drift(consts, primed, y, state, faulted): Supervisor._drift_kernel, one tick of the drift
+ * watch; 0, or 4 * leg (1-6) + 1 reported, 2 ended, 3 would latch LEG_DRIFT. consts: the
+ * position and speed low-passes' alphas, the rate (1/s), the bottom stop's sign, the speeds
+ * away from it, towards it and of the fault (m/s), the ticks needed. state: the
+ * Supervisor's _d_state, 7 x 6 doubles (y, v, over, fast, quiet, raised, at), in place. */
+static PyObject *drift(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    ARGS(5, "drift(consts, primed, y, state, faulted)");
+    const double *c = constants(args[0], 8);
+    int primed = PyObject_IsTrue(args[1]), faulted = PyObject_IsTrue(args[4]);
+    double y[N];
+    if (c == NULL || primed < 0 || faulted < 0 || read_doubles(args[2], y, N) < 0)
+        return NULL;
+    Py_buffer view;
+    if (!buffer_of_doubles(args[3], &view, 1, 7 * N)) {
+        PyErr_SetString(PyExc_TypeError, "drift's state is a writable buffer of 42 doubles");
+        return NULL;
+    }
+    double *st = (double *)view.buf;
+    double *ys = st, *vs = st + N, *over = st + 2 * N, *fast = st + 3 * N, *quiet = st + 4 * N;
+    double *raised = st + 5 * N, *at = st + 6 * N;
+    const double af = c[0], av = c[1], rate = c[2], bottom = c[3], rise_lim = c[4];
+    const double sink_lim = c[5], fault_lim = c[6], need = c[7];
+    long code = 0;
+    if (!primed) {
+        for (int n = 0; n < N; n++) {
+            ys[n] = y[n];
+            vs[n] = over[n] = fast[n] = quiet[n] = 0.0;
+        }
+        PyBuffer_Release(&view);
+        return PyLong_FromLong(0);
+    }
+    for (int n = 0; n < N; n++) {
+        double d = af * (y[n] - ys[n]);
+        ys[n] += d;
+        double v = vs[n] + av * (d * rate - vs[n]);
+        vs[n] = v;
+        double limit = v * bottom > 0.0 ? sink_lim : rise_lim;
+        double a = fabs(v);
+        over[n] = a > limit ? over[n] + 1.0 : 0.0;
+        fast[n] = a > fault_lim ? fast[n] + 1.0 : 0.0;
+        quiet[n] = a < 0.5 * limit ? quiet[n] + 1.0 : 0.0;
+        if (code)
+            continue;
+        if (!raised[n]) {
+            if (over[n] >= need) {
+                raised[n] = 1.0, at[n] = ys[n];
+                code = 4 * (n + 1) + 1;
+            }
+        } else if (quiet[n] >= need) {
+            raised[n] = 0.0;
+            code = 4 * (n + 1) + 2;
+        }
+        if (!code && fast[n] >= need && !faulted)
+            code = 4 * (n + 1) + 3;
+    }
+    PyBuffer_Release(&view);
+    return PyLong_FromLong(code);
+}
+
 /* limit_reference(soft, hard, r): Supervisor.limit_reference's clamp of r in place; None,
  * or (leg 0-5, value) of the first reference that would latch KINEMATICS. */
 static PyObject *limit_reference(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
@@ -346,6 +405,7 @@ static PyMethodDef methods[] = {
     METHOD(reference, "Supervisor.check_reference's loop"),
     METHOD(leg_force, "Supervisor.check_leg_force's loop"),
     METHOD(hold_bias, "HoldBias.update after the tick count"),
+    METHOD(drift, "one tick of Supervisor._drift_kernel, state in place"),
     {NULL, NULL, 0, NULL},
 };
 

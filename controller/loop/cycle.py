@@ -3,11 +3,11 @@
 Each tick, in this order (ros2_control's read → update → write, with the supervisor around
 it): read sensors → volts to metres → safety checks → current setpoint (commands, setpoint
 slot, state machine) → inverse kinematics (and the setpoint rate limit, the soft-stroke
-limit of the reference) → six channel updates → safety clamp (tracking check, soft-stroke
-command clamp, null when faulted) → write valves → telemetry (row, heartbeat, state). The
-backend's raw events (an EMCY, a silent node) are copied into the region's HAL ring right
-after each HAL call, so they precede the fault they cause; what ``open()`` found
-(``Backend.notes``) goes to the message area once. A tick
+limit of the reference) → six channel updates (or, valves null, the drift watch) → safety
+clamp (tracking check, soft-stroke command clamp, null when faulted) → write valves →
+telemetry (row, heartbeat, state). The backend's raw events (an EMCY, a silent node) are
+copied into the region's HAL ring right after each HAL call, so they precede the fault they
+cause; what ``open()`` found (``Backend.notes``) goes to the message area once. A tick
 logs nothing, allocates nothing that outlives it, never blocks and never raises by design;
 an unexpected exception nulls the valves and ends the loop.
 
@@ -357,6 +357,9 @@ class Loop:
                 self.pressure_feedback.apply(self.pressures_f, u, y)
         self._was_active = active
         sup.drive(active, y)  # HARD_LIMIT from the next tick's reading on (Supervisor.drive)
+        drift = sup.check_drift(not active, y)  # a leg moving with the valves null
+        if drift:
+            self._drift(drift)
         st[6] = now()
         if active:
             tracked = self.channels.tracked_m
@@ -432,6 +435,19 @@ class Loop:
                 self._on_fault()
         elif watch.silent and sup.trip(FaultCode.COMPANION_SILENT, 0, watch.silent_s):
             self._on_fault()
+
+    def _drift(self, change: int) -> None:
+        """What the drift watch found (:meth:`Supervisor.check_drift`): an event, or the
+        LEG_DRIFT fault it latched. RT safe."""
+        leg, kind = change >> 2, change & 3
+        if kind == 3:
+            self._on_fault()
+            return
+        at_m, speed, travel = self.supervisor.drift_at(leg)
+        if kind == 1:
+            self._event(EventCode.LEG_DRIFT, leg, round(at_m * 1e6), speed)
+        else:
+            self._event(EventCode.LEG_DRIFT_ENDED, leg, round(at_m * 1e6), travel)
 
     def _held(self) -> bool:
         """Whether any leg's reading is held this tick (no new sample: a late TPDO). RT."""

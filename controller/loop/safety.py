@@ -28,15 +28,29 @@ valve and delay limit cycles are 8–15 Hz). A leg oscillates while either, for
   but a fraction of a volt from zero (0.2 V RMS on config/sim.yaml, 0.5 V with noise ×5), so
   it never counts; a step's transient is one or two swings, under 0.3 s.
 
+Drift watch (:meth:`Supervisor.check_drift`): with the valves null (READY, FAULT: the law
+does not drive) each leg's speed is estimated from its reading (a low-pass at
+``DRIFT_POSITION_S``, differentiated and low-passed at ``DRIFT_SPEED_S``: ~0.15 mm/s of noise
+at rest, 14 µm sensors). A leg over ``safety.drift_speed_m_s`` away from its bottom stop (the
+side ``stroke.park_m`` is on), or over ``drift_sink_speed_m_s`` towards it, for
+``drift_time_s``, is reported (``EventCode.LEG_DRIFT``: the leg, where it is, its speed), and
+again once it has been under half that speed as long (``LEG_DRIFT_ENDED``: stopped, on its
+stop, or the law drives it). A rig sinking onto its bottom stops through the cylinders'
+leakage (0.65–0.84 mm/s on config/sim.yaml) is under the sink speed and its motion ends at the
+stop: it is not reported. A leg over ``drift_fault_speed_m_s`` either way for ``drift_time_s``
+heads for a stop at speed: ``LEG_DRIFT`` latches (the valves are null already; the fault
+keeps the rig from being engaged until the operator acknowledges, which needs every leg at
+rest: under its reporting speed).
+
 Follow check (:meth:`Supervisor.check_follow`, :mod:`controller.loop.follow`): a reading that
 follows the channel converted before it while the two legs are commanded apart latches
 ``SENSOR_FOLLOWS`` on it (a broken wire read through the multiplexer).
 
 Every method on the cyclic path is real-time safe: plain floats, no allocation, no raise.
-The input, leg-force, tracking, clamp, oscillation and reference checks and :class:`HoldBias` run
-checks.c when gcc can build it (:mod:`hal.native`): the same statements in C on the same
-lists, bit-identical (tests/unit/test_checks_kernel.py); the methods here stay the reference
-and the fallback.
+The input, leg-force, tracking, clamp, oscillation, drift and reference checks and
+:class:`HoldBias` run checks.c when gcc can build it (:mod:`hal.native`): the same
+statements in C on the same lists, bit-identical (tests/unit/test_checks_kernel.py); the
+methods here stay the reference and the fallback.
 """
 
 from __future__ import annotations
@@ -78,6 +92,10 @@ class Supervisor:
 
     OSCILLATION_POWER_S = 0.1
     """Time constant of the band power's exponential mean (s): a few cycles of a limit cycle."""
+    DRIFT_POSITION_S = 0.02
+    """The drift watch's low-pass on each reading (s), before it is differentiated."""
+    DRIFT_SPEED_S = 0.05
+    """The drift watch's low-pass on the speed (s): 2 mm/s stands out of 14 µm of noise."""
 
     def __init__(self, config: RigConfig, *, compiled: bool = True) -> None:
         self.volts_lo, self.volts_hi = (float(v) for v in config.safety.sensor_valid_v)
@@ -134,6 +152,7 @@ class Supervisor:
         chain it ends, the last tick the band power was under its limit."""
         self._o_tick = 0.0
         self.reset_oscillation()
+        self._init_drift(config)
         self.leg_force_max_n = float(config.safety.leg_force_max_n)
         self.cap_area_m2 = float(config.pressure.cap_area_m2)
         self.rod_area_m2 = float(config.pressure.rod_area_m2)
@@ -181,6 +200,8 @@ class Supervisor:
         self._k_force = struct.pack("3d", self.cap_area_m2, self.rod_area_m2,
                                     self.leg_force_max_n)  # fmt: skip
         self.check_leg_force = self._check_leg_force_c  # type: ignore[method-assign]
+        self._k_drift = struct.pack("8d", *self._drift_consts)
+        self._drift_kernel = self._drift_c  # type: ignore[method-assign]
 
     # ---- latch ---------------------------------------------------------------------------
 
@@ -212,6 +233,8 @@ class Supervisor:
             return any(not abs(f) <= self.leg_force_max_n for f in self.leg_force_n)
         if code == FaultCode.SENSOR_FOLLOWS:
             return not self.sensors_ok or self.follow.follows(self._volts)
+        if code == FaultCode.LEG_DRIFT:
+            return not self.sensors_ok or any(over > 0.0 for over in self._d_over)
         return False
 
     def acknowledge(self) -> bool:
@@ -415,6 +438,108 @@ class Supervisor:
         if over < 0:
             return False
         return self.trip(FaultCode.TRACKING_ERROR, over + 1, tracked_m[over] - y_m[over])
+
+    # ---- drift watch (valves null) --------------------------------------------------------
+
+    def _init_drift(self, config: RigConfig) -> None:
+        """The drift watch's constants and state (module doc: the criteria). Not RT."""
+        s, period = config.safety, config.loop.period_s
+        self._drift_consts = (
+            1.0 - math.exp(-period / self.DRIFT_POSITION_S),
+            1.0 - math.exp(-period / self.DRIFT_SPEED_S),
+            1.0 / period,
+            -1.0 if config.stroke.park_m <= 0.0 else 1.0,  # the bottom stop's side
+            float(s.drift_speed_m_s),
+            float(s.drift_sink_speed_m_s),
+            float(s.drift_fault_speed_m_s),
+            float(round(s.drift_time_s / period)),
+        )
+        self._d_state = array.array("d", bytes(8 * 7 * N_CHANNELS))
+        """The watch's seven per-leg vectors below, one buffer (checks.c copies it whole)."""
+        view = memoryview(self._d_state)
+        (self._d_y, self._d_v, self._d_over, self._d_fast, self._d_quiet, self._d_raised,
+         self._d_at) = (view[k * N_CHANNELS : (k + 1) * N_CHANNELS] for k in range(7))  # fmt: skip
+        """Per leg: the low-passed reading (m), the speed (m/s, + extends), ticks in a row over
+        its reporting speed, over the fault speed, under half the reporting speed, 1 while
+        reported, the low-passed reading when it was reported (m)."""
+        self._d_primed = False
+        """The watch ran on the previous tick (else it starts afresh from the reading)."""
+        self.drifting = 0
+        """How many legs are reported drifting (LEG_DRIFT raised, not yet ended)."""
+
+    def drift_at(self, leg: int) -> tuple[float, float, float]:
+        """Leg ``leg`` (1–6) as the drift watch sees it: where (m), speed (m/s), travel since
+        it was reported (m). RT safe."""
+        n = leg - 1
+        return self._d_y[n], self._d_v[n], self._d_y[n] - self._d_at[n]
+
+    def check_drift(self, watching: bool, y_m: Sequence[float]) -> int:
+        """One tick of the drift watch (module doc); ``watching``: the valves are null (the
+        loop calls it every tick). Returns 0, or 4·leg + what changed: 1 reported, 2 ended,
+        3 ``LEG_DRIFT`` newly latched. One change a tick (the next leg's in the next tick).
+
+        Not watching (the law drives) or without trusted readings, the watch starts afresh
+        from the next reading, and each leg still reported ends, one a tick. RT safe.
+        """
+        if not watching or not self.sensors_ok:
+            self._d_primed = False
+            if not self.drifting:
+                return 0
+            raised = self._d_raised
+            for n in range(N_CHANNELS):
+                if raised[n]:
+                    raised[n] = 0
+                    self.drifting -= 1
+                    return 4 * (n + 1) + 2
+            return 0
+        primed, self._d_primed = self._d_primed, True
+        code = self._drift_kernel(primed, y_m, self.fault != NO_FAULT)
+        kind, leg = code & 3, code >> 2
+        if kind == 1:
+            self.drifting += 1
+        elif kind == 2:
+            self.drifting -= 1
+        elif kind == 3 and not self.trip(FaultCode.LEG_DRIFT, leg, self._d_v[leg - 1]):
+            return 0
+        return code
+
+    def _drift_kernel(self, primed: bool, y_m: Sequence[float], faulted: bool) -> int:
+        """The watch's per-leg filters and counts (checks.c ``drift``); its change or 0."""
+        af, av, rate, bottom, rise_lim, sink_lim, fault_lim, need = self._drift_consts
+        ys, vs, over, fast, quiet = self._d_y, self._d_v, self._d_over, self._d_fast, self._d_quiet
+        raised, at = self._d_raised, self._d_at
+        if not primed:
+            for n in range(N_CHANNELS):
+                ys[n] = y_m[n]
+                vs[n] = over[n] = fast[n] = quiet[n] = 0.0
+            return 0
+        code = 0
+        for n in range(N_CHANNELS):
+            d = af * (y_m[n] - ys[n])
+            ys[n] += d
+            v = vs[n] + av * (d * rate - vs[n])
+            vs[n] = v
+            limit = sink_lim if v * bottom > 0.0 else rise_lim
+            a = abs(v)
+            over[n] = over[n] + 1.0 if a > limit else 0.0
+            fast[n] = fast[n] + 1.0 if a > fault_lim else 0.0
+            quiet[n] = quiet[n] + 1.0 if a < 0.5 * limit else 0.0
+            if code:
+                continue
+            if not raised[n]:
+                if over[n] >= need:
+                    raised[n], at[n] = 1.0, ys[n]
+                    code = 4 * (n + 1) + 1
+            elif quiet[n] >= need:
+                raised[n] = 0.0
+                code = 4 * (n + 1) + 2
+            if not code and fast[n] >= need and not faulted:
+                code = 4 * (n + 1) + 3
+        return code
+
+    def _drift_c(self, primed: bool, y_m: Sequence[float], faulted: bool) -> int:
+        """:meth:`_drift_kernel` by checks.c. RT safe."""
+        return self._k.drift(self._k_drift, primed, y_m, self._d_state, faulted)
 
     def reset_oscillation(self) -> None:
         """Forget the oscillation watch's history (the law restarts: engage). Not per tick."""

@@ -264,13 +264,15 @@ def test_a_leg_driven_beyond_the_hard_limit_latches_hard_limit(make_loop):
     _assert_null_and_latched(loop, FaultCode.HARD_LIMIT)
 
 
-def test_a_leg_beyond_the_hard_limit_with_the_valves_null_latches_nothing(make_loop):
-    """HARD_LIMIT latches only while the law drives (a leg rests on its stop in READY)."""
+def test_a_leg_beyond_the_hard_limit_with_the_valves_null_latches_no_hard_limit(make_loop):
+    """HARD_LIMIT latches only while the law drives (a leg rests on its stop in READY); a leg
+    that runs out there with the valves null latches LEG_DRIFT on its way (drift watch)."""
     loop = make_loop(config=NARROW, backend=FlakySim(CONFIG))
     loop.run_for(0.1)
     loop.backend.faults.valve_offset(1, 5.0)  # valves at null, yet leg 1 runs out
-    assert loop.run_until(lambda: loop.y[0] > 0.120 or loop.fault != FaultCode.NONE, 5.0)
-    assert loop.fault == FaultCode.NONE and loop.state == LoopState.READY
+    assert loop.run_until(lambda: loop.y[0] > NARROW.stroke.hard_limit_m, 5.0)
+    loop.run_for(0.1)
+    assert (loop.fault, loop.supervisor.channel) == (FaultCode.LEG_DRIFT, 1)
 
 
 def test_a_failed_hal_read_latches_hal_read(make_loop):

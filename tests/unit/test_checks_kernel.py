@@ -23,7 +23,7 @@ CONFIG = load(Path(__file__).resolve().parents[2] / "config" / "sim.yaml")
 STATE = ("fault", "channel", "value", "read_ok", "sensors_ok", "legs_inside", "_have_prev",
          "_prev_y", "_span", "_sample_periods", "_grace", "_o_tick", "_o_prev", "_o_h1",
          "_o_h2", "_o_power", "_o_sign", "_o_last", "_o_start", "_o_quiet", "driving",
-         "_exempt", "_edge", "_lifting")  # fmt: skip
+         "_exempt", "_edge", "_lifting", "_d_state", "_d_primed", "drifting")  # fmt: skip
 
 needs_gcc = pytest.mark.skipif(safety.load_kernel() is None, reason="no C compiler")
 
@@ -106,30 +106,35 @@ def one_tick(sup: Supervisor, k: dict) -> tuple:
     sup.clamp_command(k["y"], u)
     got.append(sup.check_oscillation(u))
     sup.drive(k["driving"], k["y"])
+    got.append(sup.check_drift(not k["driving"], k["y"]))
     return got, bits(r), bits(u)
 
 
 @needs_gcc
 @pytest.mark.parametrize("seed", [1, 2])
 def test_compiled_checks_equal_the_python_methods_bit_for_bit(seed) -> None:
-    compiled, reference = Supervisor(CONFIG), Supervisor(CONFIG, compiled=False)
+    config = replace(CONFIG, safety=replace(CONFIG.safety, drift_time_s=0.05))  # in 250 ticks
+    compiled, reference = Supervisor(config), Supervisor(config, compiled=False)
     assert compiled.compiled and not reference.compiled
     scenario, seen = Scenario(seed), Counter()
     for tick in range(6000):
         k = scenario.tick()
-        assert one_tick(compiled, k) == one_tick(reference, k), tick
+        got = one_tick(compiled, k)
+        assert got == one_tick(reference, k), tick
         assert state(compiled) == state(reference), tick
         seen[FaultCode(compiled.fault).name] += 1
         seen["exempt"] += any(compiled._exempt)
+        seen[("drift", got[0][-1] & 3)] += 1
         if tick % 10 == 0:
             assert compiled.acknowledge() == reference.acknowledge()
         if tick % 2000 == 1999:
             compiled.reset_oscillation()
             reference.reset_oscillation()
     assert seen["exempt"] > 100  # ticks with a leg exempt from HARD_LIMIT
-    latched = {name for name in seen if name not in ("NONE", "exempt")}
+    assert all(seen["drift", kind] for kind in (1, 2, 3))  # reported, ended, latched
+    latched = {name for name in seen if isinstance(name, str) and name not in ("NONE", "exempt")}
     assert {"SENSOR_RANGE", "HAL_READ", "SENSOR_JUMP", "HARD_LIMIT", "TRACKING_ERROR",
-            "OSCILLATION", "KINEMATICS"} <= latched  # fmt: skip
+            "OSCILLATION", "KINEMATICS", "LEG_DRIFT"} <= latched  # fmt: skip
 
 
 @needs_gcc

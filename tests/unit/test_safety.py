@@ -499,3 +499,112 @@ def test_leg_force_from_the_chamber_pressures_over_its_limit_latches_leg_force(s
 def test_pressure_transducers_that_cannot_be_read_latch_hal_read(sup):
     assert sup.check_leg_force(Status.READ_FAILED, [0.0] * 12)
     assert sup.fault == FaultCode.HAL_READ
+
+
+# ---- drift watch (valves null) ----------------------------------------------------------
+
+DRIFT_TICKS = round(CONFIG.safety.drift_time_s / CONFIG.loop.period_s)
+
+
+def _drift(sup: Supervisor, speeds, seconds: float, y: list[float] | None = None,
+           watching: bool = True) -> list[tuple[int, int, int]]:  # fmt: skip
+    """Legs moving at ``speeds(t)`` (m/s each) for ``seconds`` from ``y`` (mid-stroke), the
+    watch fed each tick: its changes as (tick, leg, kind), ``y`` moved in place."""
+    y, period, out = y if y is not None else [0.0] * 6, CONFIG.loop.period_s, []
+    for k in range(round(seconds / period)):
+        v = speeds(k * period)
+        for n in range(6):
+            y[n] += v[n] * period
+        change = sup.check_drift(watching, y)
+        if change:
+            out.append((k, change >> 2, change & 3))
+    return out
+
+
+def _leg(leg: int, speed: float) -> list[float]:
+    return [speed if n == leg - 1 else 0.0 for n in range(6)]
+
+
+def test_a_leg_rising_with_the_valves_null_is_reported_with_where_it_is_and_its_speed(sup):
+    changes = _drift(sup, lambda t: _leg(3, 0.003), 1.0)
+    assert [(leg, kind) for _, leg, kind in changes] == [(3, 1)]
+    tick = changes[0][0]
+    assert DRIFT_TICKS <= tick < DRIFT_TICKS + 100  # over 2 mm/s (its filters) for drift_time_s
+    at, speed, _ = sup.drift_at(3)
+    assert speed == pytest.approx(0.003, rel=0.01)
+    assert at == pytest.approx(0.003, abs=1e-4)  # after 1 s, its low-pass 0.06 mm behind
+    assert not sup.faulted
+
+
+def test_a_leg_rising_slower_than_the_drift_speed_is_not_reported(sup):
+    assert _drift(sup, lambda t: _leg(3, 0.0015), 2.0) == []
+
+
+def test_a_leg_sinking_towards_its_bottom_stop_under_the_sink_speed_is_not_reported(sup):
+    """Faster than a rising leg may (2 mm/s), slower than drift_sink_speed_m_s (5 mm/s): a rig
+    sinking through its cylinders' leakage onto its bottom stops (park is on that side)."""
+    assert _drift(sup, lambda t: _leg(3, -0.004), 2.0) == []
+
+
+def test_a_leg_sinking_faster_than_the_sink_speed_is_reported(sup):
+    changes = _drift(sup, lambda t: _leg(5, -0.008), 1.0)
+    assert [(leg, kind) for _, leg, kind in changes] == [(5, 1)]
+    assert sup.drift_at(5)[1] == pytest.approx(-0.008, rel=0.01)
+
+
+def test_a_sinking_leg_that_comes_to_rest_on_its_stop_is_not_reported(sup):
+    y = [-HARD + 0.001] * 6  # 1 mm above the stops, sinking 0.8 mm/s, then on them
+    speeds = lambda t: [-0.0008 if yn > -HARD else 0.0 for yn in y]  # noqa: E731
+    assert _drift(sup, speeds, 3.0, y) == []
+
+
+def test_an_estop_at_speed_as_the_legs_stop_is_not_reported(sup):
+    """The legs decelerate from 150 mm/s over ~0.1 s once the valves are null (config/sim.yaml
+    e-stopped in the 20° yaw: over 2 mm/s for 0.25 s of the 0.5 s drift_time_s)."""
+    assert _drift(sup, lambda t: [0.15 * math.exp(-t / 0.04)] * 6, 1.0) == []
+
+
+def test_a_reported_leg_that_stops_ends_its_report_with_its_travel(sup):
+    changes = _drift(sup, lambda t: _leg(2, 0.004 if t < 1.0 else 0.0), 2.0)
+    assert [(leg, kind) for _, leg, kind in changes] == [(2, 1), (2, 2)]
+    at, _, travel = sup.drift_at(2)
+    assert at == pytest.approx(0.004, abs=1e-4) and 0.001 < travel < 0.003
+
+
+def test_a_reported_leg_ends_its_report_when_the_law_drives_it(sup):
+    _drift(sup, lambda t: _leg(2, 0.004), 1.0)
+    assert sup.drifting == 1
+    assert sup.check_drift(False, [0.0] * 6) == 4 * 2 + 2
+    assert sup.drifting == 0 and sup.check_drift(False, [0.0] * 6) == 0
+
+
+def test_legs_the_law_drives_are_not_watched(sup):
+    assert _drift(sup, lambda t: [0.05] * 6, 1.0, watching=False) == []
+
+
+def test_a_leg_heading_for_a_stop_at_speed_latches_leg_drift_after_its_report(sup):
+    changes = _drift(sup, lambda t: _leg(4, 0.03), 0.6)
+    assert [(leg, kind) for _, leg, kind in changes] == [(4, 1), (4, 3)]
+    assert (sup.fault, sup.channel) == (FaultCode.LEG_DRIFT, 4)
+    assert sup.value == pytest.approx(0.03, rel=0.01)
+
+
+def test_leg_drift_is_acknowledged_once_the_legs_are_at_rest(sup):
+    y = [0.0] * 6
+    _drift(sup, lambda t: _leg(4, -0.05), 0.6, y)
+    assert sup.fault == FaultCode.LEG_DRIFT
+    assert not sup.acknowledge()  # still running to its stop
+    _drift(sup, lambda t: [0.0] * 6, 0.3, y)  # on its stop
+    assert sup.acknowledge()
+
+
+def test_the_drift_watch_allocates_nothing_that_outlives_a_tick(sup):
+    from simrig import allocations
+
+    y = [0.0] * 6
+
+    def prepare(k: int) -> None:  # leg 2 reported, then ending, then again
+        y[1] += (0.004 if (k // 700) % 2 == 0 else 0.0) * 1e-3
+
+    retained, transient = allocations(prepare, lambda: sup.check_drift(True, y), 500, 2000)
+    assert retained < 1024 and transient < 512

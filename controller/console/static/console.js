@@ -88,8 +88,12 @@ function onStatus(message) {
   showFault(s.fault);
   showCommission(s.commission);
   const warnings = $("warnings");
-  warnings.hidden = !(s.warnings && s.warnings.length);
-  setText(warnings, (s.warnings || []).join(" · "));
+  // legs moving with the valves null (LEG_DRIFT events): a drifted null, a stuck spool, a leak
+  const drift = (s.drift || []).map((d) => `leg ${d.leg} moving ${(d.speed_m_s * 1e3).toFixed(1)} ` +
+    `mm/s at ${(d.position_m * 1e3).toFixed(1)} mm with the valves null`);
+  const lines = (s.warnings || []).concat(drift);
+  warnings.hidden = !lines.length;
+  setText(warnings, lines.join(" · "));
   updateButtons();
   view.panelsDue = true;   // the clocks and tables: in an animation frame, at most at 5 Hz
   requestFrame();
