@@ -16,6 +16,7 @@ import dataclasses
 import math
 import types
 import typing
+import weakref
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -268,7 +269,7 @@ class _Walker:
             value = {}
         if not isinstance(value, Mapping):
             return self.fail(path, value, f"expected a mapping of {_field_list(cls)}")
-        hints = typing.get_type_hints(cls)
+        hints = _hints(cls)
         fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
         for key in value:
             if key not in fields:
@@ -295,6 +296,19 @@ class _Walker:
             for key, bad, allowed in exc.items:
                 self.fail(_join(path, key), bad, allowed)
             return _MISSING
+
+
+_HINTS: weakref.WeakKeyDictionary[type, dict[str, Any]] = weakref.WeakKeyDictionary()
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    """``cls``'s resolved field types, once per record type (``typing.get_type_hints``
+    evaluates every annotation string again each call: ~10 % of a rig file's load). Weakly
+    held: a record type made for one load (the controller section's) leaves with it."""
+    hints = _HINTS.get(cls)
+    if hints is None:
+        hints = _HINTS[cls] = typing.get_type_hints(cls)
+    return hints
 
 
 def _join(path: str, name: str) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import weakref
 from pathlib import Path
 
 import pytest
@@ -11,6 +12,7 @@ import yaml
 
 from controller.config.load import load, load_text
 from controller.config.records import ConfigError
+from hal import schema
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -218,3 +220,23 @@ def test_a_companion_timeout_the_can_nodes_guard_time_cannot_hold_is_refused_nam
 def test_a_companion_timeout_under_five_pulse_periods_is_refused_with_its_reason(sim_data):
     (line,) = _errors(_set(sim_data, "loop.companion_timeout_ms", 5))
     assert "loop.companion_timeout_ms: got 5" in line and "one late beat would trip" in line
+
+
+def test_each_record_types_field_types_are_resolved_once_not_at_every_load(monkeypatch):
+    """typing.get_type_hints evaluates every annotation string again: ~14 % of a load."""
+    resolved = []
+    real = schema.typing.get_type_hints
+
+    def counted(cls):
+        resolved.append(cls)
+        return real(cls)
+
+    monkeypatch.setattr(schema.typing, "get_type_hints", counted)
+    monkeypatch.setattr(schema, "_HINTS", weakref.WeakKeyDictionary())
+    first = load(ROOT / "config" / "sim.yaml")
+    assert len(resolved) > 10 and len(resolved) == len(set(resolved))
+    once = set(resolved)
+    resolved.clear()
+    assert load(ROOT / "config" / "sim.yaml") == first
+    # only a type made for that load (the controller section's, from the registered laws)
+    assert len(resolved) <= 1 and not once & set(resolved), resolved
