@@ -88,11 +88,11 @@ def test_with_the_patch_the_six_leg_sines_worst_error_is_at_least_30_percent_low
     config, patched = rig_and_patch
     shipped = bench.worst_error_m(bench.sine_trace(config))
     mended = bench.worst_error_m(bench.sine_trace(patched))
-    assert mended <= (1.0 - bench.SINE_FLOOR) * shipped, (shipped, mended)  # 5.43 -> 1.99 mm
+    assert mended <= (1.0 - bench.SINE_FLOOR) * shipped, (shipped, mended)  # 5.99 -> 2.37 mm
 
 
 def test_with_the_patch_the_legs_settle_within_1_percent_of_each_other(rig_and_patch):
     _, patched = rig_and_patch
     step = bench.settling_s(patched)
-    assert bench.spread(step.settle_s) <= bench.STEP_FLOOR, step  # 0.54 %
+    assert bench.spread(step.settle_s) <= bench.STEP_FLOOR, step  # 0.53 %
     assert np.ptp(step.final_m) < 2e-5, step.final_m  # the gauge's resolution, twice
