@@ -124,8 +124,8 @@ def test_the_can_commissioning_finds_a_plant_null_0_2_v_off_the_rig_file_s_in_re
     somewhat): that leg creeps in READY, the engage from there rings the platform's sway
     (~0.7 Hz, ζ ≈ 0.04 on this leaky plant), and while the null hold adapted the law's bias
     that ring grew into a limit cycle and the null came out -3.2 ± 1.8 V (-0.37, -3.46,
-    -2.78 V in three runs). Now the hold is frozen and waits for the ring to die (~30 s):
-    0.221-0.224 V against 0.23 V at load 29-31 (docs/commissioning.md, "null")."""
+    -2.78 V in three runs). Now the hold is frozen until the ring has died (~20-25 s), then
+    adapts for 4 s: 0.222-0.223 V against 0.23 V at load ~30 (docs/commissioning.md, "null")."""
     rig_file = rig_copy(tmp_path)
     plant = tmp_path / "plant.yaml"
     plant.write_text(shifted_null(rig_file.read_text()))
