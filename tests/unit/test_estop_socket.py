@@ -62,7 +62,12 @@ class _Estop:
 
 
 class _Loop(threading.Thread):
-    """The loop's side of the region: takes the e-stop words, latches, beats every 1 ms."""
+    """The loop's side of the region: takes the e-stop words, latches, beats every 1 ms.
+
+    The listener replies ``pending`` when the heartbeat stalls 5 ms (no loop ticking), so this
+    thread runs as the real loop does where it may (SCHED_FIFO), and takes the GIL back from
+    the test's thread within 0.2 ms, not the interpreter's 5 ms: on a loaded machine an
+    ordinary thread stalled that long and the reply was, rightly, ``pending``."""
 
     def __init__(self, name: str) -> None:
         super().__init__(daemon=True)
@@ -70,8 +75,15 @@ class _Loop(threading.Thread):
         self.shared.set_state(LoopState.ENGAGED, FaultCode.NONE)
         self.halt = threading.Event()
         self.latched = 0
+        self._switch_s = sys.getswitchinterval()
+
+    def start(self) -> None:
+        sys.setswitchinterval(0.0002)
+        super().start()
 
     def run(self) -> None:
+        with contextlib.suppress(OSError):  # not permitted: an ordinary thread, as before
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(70))
         while not self.halt.wait(0.001):
             if self.shared.take_estop():
                 self.latched += 1
@@ -81,6 +93,7 @@ class _Loop(threading.Thread):
     def stop(self) -> None:
         self.halt.set()
         self.join(10)
+        sys.setswitchinterval(self._switch_s)
         self.shared.close()
 
 
