@@ -37,6 +37,9 @@ ROOT = Path(__file__).resolve().parents[2]
 SIM = str(ROOT / "config" / "sim.yaml")
 CLI = [sys.executable, "-c", "import sys; from controller.cli import main; sys.exit(main())"]
 CTL = [sys.executable, "-c", "import sys; from controller.ctl import main; sys.exit(main())"]
+REPLY_S = 120.0
+"""A reply's wait: generous, since a file's check runs in a child niced below the daemon, and
+beside two CPU hogs (or at load 35) a `play` of a file waited over 20 s for it."""
 
 
 class Rig:
@@ -65,7 +68,7 @@ class Rig:
                 assert self.proc.poll() is None, self.log_path.read_text()
                 assert time.monotonic() < deadline, "no socket"
                 time.sleep(0.05)
-            self.client = Client(self.socket, timeout_s=20)
+            self.client = Client(self.socket, timeout_s=REPLY_S)
             self.wait_state("READY")
         except BaseException:
             self.kill()
@@ -93,7 +96,7 @@ class Rig:
         try:
             return self.client.request(cmd, **args)
         except (BrokenPipeError, ConnectionResetError):  # closed as idle (operator.idle_timeout_s)
-            self.client = Client(self.socket, timeout_s=20)
+            self.client = Client(self.socket, timeout_s=REPLY_S)
             return self.client.request(cmd, **args)
 
     def ok(self, cmd: str, **args: Any) -> dict[str, Any]:
