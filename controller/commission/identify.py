@@ -20,6 +20,7 @@ no loop, no rig: the same code judges a lockstep run and a real one. Every resul
   period is the I/O delay.
 - :func:`bandwidth_hz`: where |T| falls below 1/√2 for good (log-log interpolation);
   :func:`bandwidth` with its σ.
+- :func:`breakaway`: when a leg at rest starts to move on a slow ramp of its command.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ __all__ = [
     "at_home",
     "bandwidth",
     "bandwidth_hz",
+    "breakaway",
     "delay_from_force",
     "hold_command",
     "phase_margin_deg",
@@ -546,23 +548,29 @@ def stability_margins(
     return Estimate(gain_db, sg), Estimate(fg, sf), modulus
 
 
+BANDWIDTH_DRAWS = 200
+""":func:`bandwidth`'s σ: the spread of the crossing over this many draws of the magnitudes."""
+
+
 def bandwidth(freqs_hz: Sequence[float], h: np.ndarray, rel_err: np.ndarray) -> Estimate:
-    """:func:`bandwidth_hz` with its σ, propagated from the relative errors (the σ of
-    ln |h|) of the two frequencies the crossing is read between: in ln f it is
-    Δln f·√(((L − y₁)·r₀)² + ((L − y₀)·r₁)²)/(y₁ − y₀)², y = ln |h|, L = ln(1/√2). A curve
-    that flattens through −3 dB has a large one."""
+    """:func:`bandwidth_hz` with its σ: the spread of the crossing when each frequency's h is
+    drawn with its error (complex, each part's σ the relative error times |h|;
+    :data:`BANDWIDTH_DRAWS` draws, seeded), so a
+    response that flattens through −3 dB, or one whose neighbouring frequency lies within
+    its error of −3 dB on the other side (the crossing read between other frequencies),
+    has a large one."""
     f = np.asarray(freqs_hz, dtype=float)
     bw = bandwidth_hz(f, h)
     if not math.isfinite(bw):
         return Estimate(bw, math.nan)
-    mag = np.abs(h)
-    k = int(np.nonzero(mag >= 1.0 / math.sqrt(2.0))[0][-1])
-    x0, x1 = math.log(f[k]), math.log(f[k + 1])
-    y0, y1 = math.log(mag[k]), math.log(mag[k + 1])
-    level = math.log(1.0 / math.sqrt(2.0))
-    r0, r1 = float(rel_err[k]), float(rel_err[k + 1])
-    s = abs(x1 - x0) * math.hypot((level - y1) * r0, (level - y0) * r1) / (y1 - y0) ** 2
-    return Estimate(bw, bw * s)
+    h = np.asarray(h)
+    scale = np.abs(h) * np.nan_to_num(np.asarray(rel_err, dtype=float), nan=1.0, posinf=1.0)
+    rng = np.random.default_rng(0)
+    draws = [bandwidth_hz(f, h + scale * (rng.normal(size=len(f)) + 1j * rng.normal(size=len(f))))
+             for _ in range(BANDWIDTH_DRAWS)]  # fmt: skip
+    ok = np.log([d for d in draws if math.isfinite(d)])
+    sigma = bw * float(np.std(ok, ddof=1)) if len(ok) > 1 else math.nan
+    return Estimate(bw, sigma)
 
 
 def bandwidth_hz(freqs_hz: Sequence[float], h: np.ndarray) -> float:
@@ -581,3 +589,56 @@ def bandwidth_hz(freqs_hz: Sequence[float], h: np.ndarray) -> float:
     x0, x1 = math.log(f[k]), math.log(f[k + 1])
     y0, y1 = math.log(mag[k]), math.log(mag[k + 1])
     return math.exp(x0 + (math.log(level) - y0) * (x1 - x0) / (y1 - y0))
+
+
+BREAKAWAY_DRAWS = 8
+""":func:`breakaway`'s σ: the spread of this many refits of the fitted onset plus noise drawn
+like the residual (a creeping onset is shallow, and the residual's profile alone read σ
+half the spread over noise seeds)."""
+
+
+def breakaway(t_s: np.ndarray, x_m: np.ndarray) -> Estimate:
+    """When (s from the first sample) a leg at rest starts to move: ``x_m`` its displacement
+    the way the command ramps, fitted with x = c + A·(t − t_b)₊² + B·(t − t_b)₊ (A, B ≥ 0),
+    t_b on a 10 ms grid and then a 1 ms one about the best: a leg that creeps off as its
+    command passes what holds it (A) or one that sticks and then jumps to a speed (B), or
+    both. σ from :data:`BREAKAWAY_DRAWS` refits of the fit plus white noise of the
+    residual's variance; NaNs if it never moved."""
+    t = np.asarray(t_s, dtype=float) - float(t_s[0])
+    x = np.asarray(x_m, dtype=float)
+    if len(t) < 20 or t[-1] < 0.05:
+        return Estimate(math.nan, math.nan)
+    tb, fit = _onset(t, x)
+    if not math.isfinite(tb):
+        return Estimate(math.nan, math.nan)
+    noise = float(np.std(x - fit))
+    rng = np.random.default_rng(0)
+    draws = [_onset(t, fit + rng.normal(0.0, noise, len(t)))[0] for _ in range(BREAKAWAY_DRAWS)]
+    return Estimate(tb, max(float(np.nanstd(draws, ddof=1)), 0.0005))
+
+
+def _onset(t: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
+    """(t_b, the fitted x) of :func:`breakaway`'s model; NaN at the grid's end."""
+    ones = np.ones_like(t)
+
+    def fit(tb: float) -> tuple[float, np.ndarray]:
+        d = np.maximum(t - tb, 0.0)
+        basis = (ones, d * d, d)
+        best, model = math.inf, x
+        for cols in ((0, 1, 2), (0, 1), (0, 2)):  # A and B not negative
+            a = np.vstack([basis[c] for c in cols]).T
+            coef, *_ = np.linalg.lstsq(a, x, rcond=None)
+            if np.all(coef[1:] >= 0.0):
+                m = a @ coef
+                rss = float(np.sum((x - m) ** 2))
+                if rss < best:
+                    best, model = rss, m
+        return best, model
+
+    coarse = np.arange(0.0, t[-1] - 0.02, 0.01)
+    k = int(np.argmin([fit(tb)[0] for tb in coarse]))
+    if k == len(coarse) - 1:
+        return math.nan, x
+    fine = np.arange(max(coarse[k] - 0.03, 0.0), coarse[k] + 0.03, 0.001)
+    j = int(np.argmin([fit(tb)[0] for tb in fine]))
+    return float(fine[j]), fit(float(fine[j]))[1]

@@ -109,6 +109,10 @@ class LegResult:
     load_sensitivity: idf.Estimate | None = None
     """The hold command's change per newton of the leg's static load (V/N), from the null
     hold at home and the hold at the second pose (``load`` test)."""
+    breakaway_v: tuple[idf.Estimate, idf.Estimate] | None = None
+    """(extending, retracting): the command past the null hold's (V, each ≥ 0 when the leg
+    needs a push that way) at which the leg at rest at home starts to move on a slow ramp
+    (``gain`` test, :func:`_breakaway`)."""
     bandwidth_hz: idf.Estimate | None = None
     bandwidth_true_hz: float | None = None
     home_m: float = 0.0
@@ -186,6 +190,7 @@ def commission(
     for res in results:
         n, centre, home = res.leg, res.hold_v.value, res.home_m
         if "gain" in tests:
+            res.breakaway_v = _breakaway(session, res, centre)
             res.extend, res.retract = _gain(session, res, config, centre)
         if "delay" in tests and res.extend is not None and math.isfinite(res.extend.gain.value):
             _delay(session, res, config, plan, centre, v_top, home)
@@ -327,6 +332,43 @@ def _gain(session, res: LegResult, config: RigConfig, centre: float):
             continue
         lines.append(idf.two_levels([slow[0], fast[0]], [slow[1], fast[1]], sign))
     return lines[0], lines[1]
+
+
+BREAK_RAMP_V_S, BREAK_STOP_M, BREAK_MAX_V = 0.1, 0.0003, 0.8
+"""The breakaway ramps: the command rises this fast (V/s) from the hold command until the
+leg has moved this far (m), or this much command (V) did not move it."""
+BREAK_SETTLE_S = 0.3
+
+
+def _breakaway(session, res: LegResult, centre: float) -> tuple[idf.Estimate, idf.Estimate]:
+    """Open loop from rest at home, each way: the command ramps from the null hold's
+    (``centre``) at :data:`BREAK_RAMP_V_S` until the leg has moved :data:`BREAK_STOP_M`;
+    when it started to move (:func:`~identify.breakaway`, the stroke through the
+    identified calibration) times the ramp is the breakaway command that way, σ with the
+    hold command's. The lag of the leg's speed behind its command (tens of ms on the
+    docking rig) reads as ~1-5 mV more."""
+    n, home = res.leg, res.home_m
+    out = []
+    for sign in (1.0, -1.0):
+        rows = session.move(n, home, settle_s=BREAK_SETTLE_S)
+        y0 = float(np.mean(rows[-100:, COL_Y + n])) if len(rows) else float(session.loop.y[n])
+        test = Test("breakaway", n, OPEN, BREAK_MAX_V / BREAK_RAMP_V_S,
+                    lambda t, s=sign: s * BREAK_RAMP_V_S * t,
+                    stop=lambda t, y, v, s=sign, y0=y0: s * (y - y0) > BREAK_STOP_M,
+                    centre_v=centre)  # fmt: skip
+        rows, why = session.run(test)
+        if why != "stop" or len(rows) < 50:
+            res.notes.append(f"breakaway ({'extend' if sign > 0 else 'retract'}): the leg "
+                             f"did not move {BREAK_STOP_M * 1e3:g} mm ({why})")  # fmt: skip
+            out.append(idf.Estimate(math.nan, math.nan))
+            continue
+        t, y, _ = _leg_rows(rows, n)
+        onset = idf.breakaway(t, sign * (y - y0) * res.scale)
+        sigma_hold = res.hold_v.sigma if res.hold_v is not None else 0.0
+        out.append(idf.Estimate(BREAK_RAMP_V_S * onset.value,
+                                math.hypot(BREAK_RAMP_V_S * onset.sigma, sigma_hold)))  # fmt: skip
+    session.move(n, home, settle_s=0.1)
+    return out[0], out[1]
 
 
 def _slope_guess(point) -> float:

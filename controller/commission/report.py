@@ -94,7 +94,7 @@ def leg_json(r: LegResult) -> dict[str, Any]:
         if v is None:
             return None
         return {"gain_m_v_s": v.gain.as_dict(), "friction_v": v.friction_v.as_dict(),
-                "breakaway_v": v.breakaway_v, "nonlinearity": v.nonlinearity,
+                "nonlinearity": v.nonlinearity,
                 "lag_s": v.lag_s, "samples": v.samples,
                 "levels_v": [float(x) for x in v.u_v],
                 "levels_m_s": [float(x) for x in v.v_m_s]}  # fmt: skip
@@ -105,6 +105,8 @@ def leg_json(r: LegResult) -> dict[str, Any]:
         "null_offset_v": _est(r.null_v),
         "extend": line(r.extend),
         "retract": line(r.retract),
+        "breakaway_v": None if r.breakaway_v is None else {
+            "extend": r.breakaway_v[0].as_dict(), "retract": r.breakaway_v[1].as_dict()},
         "plant": None if r.plant is None else {
             "gain_m_v_s": r.plant.gain_m_v_s, "pole_rad_s": r.plant.pole_rad_s,
             "lag_s": r.plant.lag_s, "delay_ticks": r.plant.delay.as_dict(), "rms": r.plant.rms},
@@ -145,6 +147,15 @@ def figure_lines(result: Result, truths: list[LegTruth] | None = None) -> list[s
             known = f", one leg's formula {t.resonance_hz:.3g}" if t else ""
             parts.append(f"resonance {_pm(r.plant.resonance_hz)} Hz (ζ {r.plant.damping:.2g}"
                          f"{known})")  # fmt: skip
+        if r.extend is not None and r.retract is not None:
+            known = (f" (truth {t.friction_extend_v:.3g} / {t.friction_retract_v:.3g})"
+                     if t else "")  # fmt: skip
+            parts.append(f"Coulomb friction ext/ret {_pm(r.extend.friction_v)} / "
+                         f"{_pm(r.retract.friction_v)} V{known}")  # fmt: skip
+        if r.breakaway_v is not None:
+            known = f" (truth {t.breakaway_v:.3g}: no static friction)" if t else ""
+            parts.append(f"breakaway ext/ret {_pm(r.breakaway_v[0])} / "
+                         f"{_pm(r.breakaway_v[1])} V{known}")  # fmt: skip
         if r.load_sensitivity is not None:
             known = f" (truth {t.load_sensitivity_v_per_n * 1e6:.4g})" if t else ""
             parts.append(f"load sensitivity {_pm(r.load_sensitivity, 1e6)} µV/N{known}")
@@ -192,9 +203,10 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
         f"{', '.join(result.tests)}; {data['loop_time_s']:.1f} s of loop time.",
         "",
         "| leg | null V | ext. gain mm/(V·s) | ret. gain mm/(V·s) | friction ext/ret V | "
+        "breakaway ext/ret V | "
         "sensor gain mm/V | sensor offset mm | delay ticks | bandwidth Hz | phase margin ° | "
         "resonance Hz | load sensitivity µV/N |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result.legs:
         md.append(
@@ -202,6 +214,8 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
             f"{_pm(r.retract.gain if r.retract else None, 1e3)} | "
             f"{_pm(r.extend.friction_v if r.extend else None)} / "
             f"{_pm(r.retract.friction_v if r.retract else None)} | "
+            f"{_pm(r.breakaway_v[0] if r.breakaway_v else None)} / "
+            f"{_pm(r.breakaway_v[1] if r.breakaway_v else None)} | "
             f"{_pm(r.sensor_gain_m_per_v, 1e3)} | {_pm(r.sensor_offset_m, 1e3)} | "
             f"{_pm(r.plant.delay if r.plant else None)} | {_pm(r.bandwidth_hz)} | "
             f"{_pm(r.phase_margin_deg)} | {_pm(r.plant.resonance_hz if r.plant else None)} | "

@@ -74,6 +74,12 @@ class LegTruth:
     delay_ticks: int
     load_sensitivity_v_per_n: float = math.nan
     """The hold command's change per newton of static load about the load at home (V/N)."""
+    breakaway_v: float = 0.0
+    """The command past the hold at which the leg at rest starts to move, each way (V): 0 on
+    the simulated rig, whose seal friction Fc·tanh(v/v_c) has no static part and whose
+    valve is zero-lapped with a laminar null leakage, so any command past the one that holds
+    the leg moves it (creeping off at first: below v_c the friction is a steep damper).
+    Its friction is the Coulomb one, ``friction_extend_v``/``friction_retract_v``."""
     resonance_hz: float = math.nan
     """The closed-chamber mode's ω_h = √(β·(A1²/V1 + A2²/V2)/Mt) at the delay test's stroke
     (:data:`RESONANCE_STROKE_M`), over 2π: the one leg's formula, not the coupled platform's
@@ -146,7 +152,9 @@ def truth(config: RigConfig) -> list[LegTruth]:
                                        RESONANCE_STROKE_M)  # fmt: skip
         fh = wh / (2.0 * math.pi)
         return [
-            LegTruth(null[n] + h, ge, gr, fc[n], fe, fr, sg[n], so[n], p.delay_ticks, ls, fh)
+            LegTruth(
+                null[n] + h, ge, gr, fc[n], fe, fr, sg[n], so[n], p.delay_ticks, ls, resonance_hz=fh
+            )
             for n, (h, ge, gr, fe, fr, ls) in enumerate(_nonlinear(config, tuple(fc)))
         ]
     out = []

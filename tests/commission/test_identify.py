@@ -1,5 +1,5 @@
 """The commissioning fits on synthetic samples: the gain test's steady speeds and line, the
-delay, the closed loop's response and bandwidth."""
+delay, the closed loop's response and bandwidth, the breakaway."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from controller.commission.identify import (
     Estimate,
     _spool,
     bandwidth,
+    breakaway,
     delay_from_force,
     response,
     steady_speed,
@@ -82,3 +83,26 @@ def test_the_bandwidths_sigma_grows_where_the_response_flattens_through_3_db():
     flat = bandwidth(f, np.array([1.0, 0.9, 0.68, 0.6]), rel)
     assert 30.0 < steep.value < 40.0 and 38.0 < flat.value < 40.0
     assert 0.0 < steep.sigma < 0.02 * steep.value and flat.sigma > 2.5 * steep.sigma
+
+
+def _ramp_response(onset):
+    t = np.arange(1500) * 0.001
+    moved = np.maximum(t - 0.6, 0.0)  # starts to move 0.6 s into the ramp
+    noise = np.random.default_rng(3).normal(0.0, 14e-6, len(t))
+    return t, onset(moved) + noise
+
+
+def test_a_leg_that_sticks_and_then_jumps_breaks_away_where_it_jumped():
+    est = breakaway(*_ramp_response(lambda d: 0.004 * d))  # off at 4 mm/s at once
+    assert abs(est.value - 0.6) < 0.003 and 0.0 < est.sigma < 0.003
+
+
+def test_a_leg_that_creeps_off_breaks_away_where_its_speed_leaves_zero():
+    est = breakaway(*_ramp_response(lambda d: 3.7e-4 * d * d))  # 0.3 mm 0.9 s later
+    # late by up to ~0.1 s: its first 0.1 s moves it 4 µm, under the 14 µm of noise
+    assert 0.55 < est.value < 0.72 and 0.0 < est.sigma < 0.05, est
+
+
+def test_a_leg_that_never_moved_has_no_breakaway():
+    t, x = _ramp_response(lambda d: 0.0 * d)
+    assert np.isnan(breakaway(t, x).value)

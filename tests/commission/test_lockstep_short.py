@@ -72,6 +72,14 @@ def test_the_velocity_gain_meets_its_floor_each_way_from_two_passes_through_home
                for line in (leg.extend, leg.retract))  # fmt: skip
 
 
+def test_the_breakaway_each_way_is_read_from_slow_ramps_off_rest_against_the_truth(gain_run):
+    config, result = gain_run
+    t = truth(config)[3]
+    assert t.breakaway_v == 0.0  # the simulated seal friction has no static part
+    for est in result.legs[0].breakaway_v:  # the lag of the leg behind its ramp: a few mV
+        assert 0.0 < est.sigma < 0.01 and abs(est.value - t.breakaway_v) < 0.015, est
+
+
 def test_the_io_delay_is_within_a_fifth_of_a_tick_from_the_chamber_force(gain_run):
     config, result = gain_run
     (row,) = [r for r in judge(result, truth(config)) if r.name == "delay_ticks"]
