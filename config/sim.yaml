@@ -103,9 +103,9 @@ controller:
     # Each adaptation gain is the rate of the legs' mean (what every leg shares: supply
     # pressure, oil temperature, the payload); *_differential_ratio is the share its
     # legs' differences adapt at (yaw and sway reach the legs as those, through the leak).
-    gamma_ff: 5.0e6             # adaptation gain of k±
+    gamma_ff: 1.0e7             # adaptation gain of k±
     feedforward_differential_ratio: 0.24
-    feedforward_direction_ratio: 0.1  # k⁺:k⁻ learnt at this share of γ_ff (1: each on its own)
+    feedforward_direction_ratio: 0.4  # k⁺:k⁻ learnt at this share of γ_ff (1: each on its own)
     gamma_bias: 21750.0         # adaptation gain of the bias consequents b_i
     bias_differential_ratio: 1.0  # closed chambers hold yaw and sway without the leak that
                                   # made the upright linear rig's 0.1 (config/sim-upright.yaml)
@@ -116,7 +116,9 @@ controller:
     friction_extend_v: 0.92     # seed of k_c⁺: 1.5 × Kc·Fc/(Ap1·Ku) (0.61 V at Fc = 150 N)
     friction_retract_v: 1.79    # seed of k_c⁻: 1.5 × Kc·Fc/(Ap2·Ku) (1.19 V)
     friction_filter_hz: 10.0    # low-pass on c: a halt crossing w = 0 is no valve step
-    gamma_friction: 30000.0     # adaptation gain of k_c±
+    friction_learn_speed_m_s: 0.01  # k_c± learn at half rate at this model speed: at speed k±
+                                    # explain the lag (docs/control.md, issue 28)
+    gamma_friction: 60000.0     # adaptation gain of k_c± (twice 3e4: they learn at ρ_c)
     friction_differential_ratio: 0.0097
     friction_direction_ratio: 0.4
     margin_amplitude_v: 1.0     # the margin watch: a swing of the band's command past ±1 V counts

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from controller.bench import closed_loop as harness
+from controller.bench import robustness as rb
 from controller.config.backend import make_backend
 from controller.config.load import derive, load
 from controller.ipc.protocol import COL_R, COL_YM, Command, FaultCode, LoopState, SetpointMode
@@ -231,3 +232,10 @@ def test_a_ring_trajectory_reaches_the_law_with_its_exact_derivatives():
     """The ring's next sample is written ahead: the law takes ṙ, r̈ from it, not from its
     low-passes (which lag: y_m 1.2 mm off r on this sine)."""
     assert _ring_model_error(CONFIG) < 1e-4
+
+
+def test_after_the_valves_lose_40_percent_mid_sine_the_law_is_back_within_0_18mm_in_2s():
+    """Issue 9's adaptation row on the docking rig (bench robustness: 0.2 mm; 0.245 mm when
+    the friction term took what k⁺ should learn, 0.158 mm with k_c± learning at ρ_c)."""
+    check = rb.adaptation_recovery(CONFIG)
+    assert check.value < 0.18, check.line()
