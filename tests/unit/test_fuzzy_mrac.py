@@ -135,6 +135,16 @@ def test_a_known_jump_is_a_step_for_the_model_not_a_speed() -> None:
     assert law.r_model_m == [0.01] * 6 and law.rdot1_m_s == [0.0] * 6
 
 
+def test_a_known_motion_that_starts_at_speed_reaches_it_at_the_acceleration_bound() -> None:
+    law, u = channels(), [0.0] * 6  # a_max 2 m/s²: 2 mm/s a tick
+    law.reset([0.0] * 6)
+    for k in range(3):  # a sine from rest at its peak speed, 78.5 mm/s
+        law.known_reference([0.0785 * (k + 1) * T] * 6, [0.0785] * 6, [0.0] * 6)
+        law.update([0.0] * 6, [0.0] * 6, u)
+    assert law.rdot1_m_s == pytest.approx([3 * 2.0 * T] * 6)
+    assert law.rddot_m_s2 == [2.0] * 6
+
+
 def _largest_command_step(law: FuzzyMracChannels, frame_ticks: int) -> float:
     """Largest tick-to-tick change of u following a 40 mm/s ramp sampled every ``frame_ticks``."""
     law.reset([0.0] * 6)

@@ -68,10 +68,18 @@ static void prefilter(Law *b) {
             } else if (rd < v_ret) {
                 rd = v_ret;
                 rdd = 0.0;
-            } else {
+            } else { /* ṙ rises at most a_max a tick: a motion may start at speed */
                 double am = b->a_max[n];
                 rdd = b->known_a_m_s2[n];
                 rdd = rdd > am ? am : (rdd < -am ? -am : rdd);
+                double rise = am / inv_t, prev = b->rdot_prev_m_s[n];
+                if (rd > prev + rise) {
+                    rd = prev + rise;
+                    rdd = am;
+                } else if (rd < prev - rise) {
+                    rd = prev - rise;
+                    rdd = -am;
+                }
             }
             b->rdot1_m_s[n] = rd;
             b->rdot2_m_s[n] = rd;

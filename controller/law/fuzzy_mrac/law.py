@@ -438,10 +438,18 @@ class FuzzyMracChannels:
                 elif rd < v_ret:
                     rd = v_ret
                     rdd = 0.0
-                else:
+                else:  # ṙ rises at most a_max a tick: a motion may start at speed (a sine)
                     am = a_max[n]
                     rdd = ak[n]
                     rdd = am if rdd > am else (-am if rdd < -am else rdd)
+                    rise = am / inv_t
+                    prev = rdp[n]
+                    if rd > prev + rise:
+                        rd = prev + rise
+                        rdd = am
+                    elif rd < prev - rise:
+                        rd = prev - rise
+                        rdd = -am
                 rd1[n] = rd
                 rd2[n] = rd
                 rdd_f[n] = rdd
