@@ -30,6 +30,7 @@ from controller.companion.motion_files import MotionFiles
 from controller.companion.recorder import RecordingError
 from controller.companion.requests import ProtocolError, Request
 from controller.companion.server import Deferred, Peer
+from controller.companion.signals import start_thread
 from controller.companion.status import (
     ACCEPTS,
     PoseTracker,
@@ -467,7 +468,7 @@ class Operator:
                 box["crash"] = exc
 
         worker = threading.Thread(target=validate, name="stewartd-set-gains", daemon=True)
-        worker.start()
+        start_thread(worker)
 
         def poll() -> dict[str, Any] | None:
             if then:

@@ -41,6 +41,7 @@ from typing import IO
 
 import numpy as np
 
+from controller.companion.signals import start_thread
 from controller.ipc.protocol import COL_TICK, TELEMETRY_COLUMNS
 
 __all__ = [
@@ -156,7 +157,7 @@ class Recorder:
             self._sink = _Sink(fd, self.path, gz)
             self._sink.emit(head.encode("utf-8"), 0)
         self._thread = threading.Thread(target=self._run, name="stewartd-recorder", daemon=True)
-        self._thread.start()
+        start_thread(self._thread)
 
     @property
     def rows(self) -> int:

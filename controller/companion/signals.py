@@ -9,9 +9,10 @@ from __future__ import annotations
 import contextlib
 import signal
 import socket
+import threading
 from collections.abc import Iterator
 
-__all__ = ["STOP_SIGNALS", "SignalPipe", "children_ignore_stop_signals"]
+__all__ = ["STOP_SIGNALS", "SignalPipe", "children_ignore_stop_signals", "start_thread"]
 
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
@@ -60,4 +61,20 @@ def children_ignore_stop_signals() -> Iterator[None]:
     finally:
         for signum, handler in handlers.items():
             signal.signal(signum, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+
+
+def start_thread(thread: threading.Thread) -> None:
+    """Start ``thread`` with SIGINT/SIGTERM blocked in it (a new thread inherits the mask of
+    the one that starts it), so that the kernel hands them to the main thread only.
+
+    While a child starts, the main thread blocks them and ignores them
+    (:func:`children_ignore_stop_signals`); one handed meanwhile to a thread that did not block
+    them was discarded as ignored: a SIGTERM a few milliseconds into start-up was lost, and the
+    daemon ran on until it was killed. The companion's pulse thread (pulse.c) blocks all.
+    """
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+    try:
+        thread.start()
+    finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)

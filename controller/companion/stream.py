@@ -56,6 +56,7 @@ import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from controller.companion.signals import start_thread
 from controller.companion.stream_frame import (
     FRAME_SIZE,
     MAGIC,
@@ -178,7 +179,7 @@ class StreamReceiver:
         # datagram while the main thread computes.
         sys.setswitchinterval(min(sys.getswitchinterval(), GIL_SWITCH_S))
         self._thread = threading.Thread(target=self._serve, name="stream", daemon=True)
-        self._thread.start()
+        start_thread(self._thread)
 
     def deliver_events(self, on_event: EventSink) -> None:
         """Hand the events the thread queued to ``on_event`` (the caller's thread)."""

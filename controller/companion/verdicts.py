@@ -26,6 +26,7 @@ import threading
 from typing import TYPE_CHECKING
 
 from controller.companion import verdict_cache
+from controller.companion.signals import start_thread
 from controller.rig.feasibility import check_motion
 from controller.rig.motions import all_motions
 
@@ -53,7 +54,7 @@ class MotionVerdicts:
 
     def _start(self) -> None:
         if self._thread.ident is None:
-            self._thread.start()
+            start_thread(self._thread)
 
     def _collect(self) -> None:
         names = [m.name for m in all_motions(self._config)]
