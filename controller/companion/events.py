@@ -91,6 +91,11 @@ _EVENT_RECORDS: dict[int, Callable[[int, int, float], tuple[str, str, dict[str, 
     EventCode.LEG_DRIFT_ENDED: lambda a, b, v: (
         "info", "leg_drift_ended", {"leg": a, "position_m": b * 1e-6, "travel_m": v}
     ),
+    EventCode.BUFFER_HALT: lambda a, b, v: (
+        "warning" if a in (BufferEnd.STARVED, BufferEnd.FAULT) else "info", "buffer_halt",
+        {"reason": enum_name(BufferEnd, a).lower(), "samples_played": b, "halt_s": v,
+         "meaning": "the motion file's playback decelerates to rest"},
+    ),
 }  # fmt: skip
 
 
