@@ -38,8 +38,11 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from controller.companion.lock import lock_key
 from controller.config.backend import rig_io
 from controller.config.load import load
+from controller.config.records import RigConfig
+from controller.ipc.region import remove_stale
 from hal.can import CanBackend, setup
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -323,37 +326,45 @@ def run(config_path: str | None, argv: list[str]) -> int:
         rig = rig_copy(Path(tmp))
         limit_s = consumer_time_s(rig)
         config = load(rig)
-        deadline = setup.rpdo_deadline_ms(config.hal.params, config.loop.period_s)
-        print(f"bench can-kill: {args.kills} kills, {CanBackend.__name__} on udp_multicast "
-              f"against the canopen peer; RPDO deadline {deadline} ms, heartbeat consumer "
-              f"{1000 * limit_s:.0f} ms", flush=True)  # fmt: skip
-        times: list[float] = []
-        by_target: dict[str, list[float]] = {}
-        attempts = 0
-        while len(times) < args.kills and attempts < 2 * args.kills:
-            attempts += 1
-            k = len(times)
-            target = args.target if args.target != "alternate" else TARGETS[k % len(TARGETS)]
-            try:
-                kill = one_kill(ns, rig, target)
-            except NotMovingError as exc:
-                print(f"  attempt {attempts}: not moving, no kill ({exc})", flush=True)
-                continue
-            except RuntimeError as exc:  # the outputs never went null: the worst case
-                print(f"  kill {k + 1:2d} ({target:9s}): {exc}", flush=True)
-                times.append(math.inf)
-                by_target.setdefault(target, []).append(math.inf)
-                continue
-            dt = kill.null_s
-            times.append(dt)
-            by_target.setdefault(target, []).append(dt)
-            gone = (
-                ""
-                if kill.gone_s is None
-                else f" (the companion gone after {1000 * kill.gone_s:.1f} ms)"
-            )
-            print(f"  kill {k + 1:2d} ({target:9s}): outputs null, enable low after "
-                  f"{1000 * dt:6.1f} ms{gone}", flush=True)  # fmt: skip
+        try:
+            return _rounds(args, ns, rig, config, limit_s)
+        finally:  # the last killed daemon's region (the next daemon of the rig would remove it)
+            remove_stale(lock_key(config))
+
+
+def _rounds(args: argparse.Namespace, ns: str, rig: Path, config: RigConfig, limit_s: float) -> int:
+    """The bench's kills and its verdict (:func:`run`'s body inside the namespace)."""
+    deadline = setup.rpdo_deadline_ms(config.hal.params, config.loop.period_s)
+    print(f"bench can-kill: {args.kills} kills, {CanBackend.__name__} on udp_multicast "
+          f"against the canopen peer; RPDO deadline {deadline} ms, heartbeat consumer "
+          f"{1000 * limit_s:.0f} ms", flush=True)  # fmt: skip
+    times: list[float] = []
+    by_target: dict[str, list[float]] = {}
+    attempts = 0
+    while len(times) < args.kills and attempts < 2 * args.kills:
+        attempts += 1
+        k = len(times)
+        target = args.target if args.target != "alternate" else TARGETS[k % len(TARGETS)]
+        try:
+            kill = one_kill(ns, rig, target)
+        except NotMovingError as exc:
+            print(f"  attempt {attempts}: not moving, no kill ({exc})", flush=True)
+            continue
+        except RuntimeError as exc:  # the outputs never went null: the worst case
+            print(f"  kill {k + 1:2d} ({target:9s}): {exc}", flush=True)
+            times.append(math.inf)
+            by_target.setdefault(target, []).append(math.inf)
+            continue
+        dt = kill.null_s
+        times.append(dt)
+        by_target.setdefault(target, []).append(dt)
+        gone = (
+            ""
+            if kill.gone_s is None
+            else f" (the companion gone after {1000 * kill.gone_s:.1f} ms)"
+        )
+        print(f"  kill {k + 1:2d} ({target:9s}): outputs null, enable low after "
+              f"{1000 * dt:6.1f} ms{gone}", flush=True)  # fmt: skip
     if len(times) < args.kills:
         print(f"bench can-kill: only {len(times)} of {args.kills} rounds reached motion in "
               f"{attempts} attempts: NOT met")  # fmt: skip
