@@ -11,7 +11,9 @@ Signal chain, per channel n (0–5):
 - valve: volts → saturate ±``input_limit_v`` → effective command
   ``u = polarity_true·volts − null_true`` (the inverse of ``ValveCalibration``; the "true"
   values default to the configured calibration, so a wrong calibration can be simulated)
-  → valve faults → transport delay of ``delay_ticks`` whole periods (a command written at
+  → valve faults → the spool's overlap ``valve_deadband_v`` (about the true null, a
+  ``valve_offset`` fault's shift included: no flow within ±db, beyond it (|u| − db)·sign(u))
+  → transport delay of ``delay_ticks`` whole periods (a command written at
   tick k acts over tick k + d: a synchronous fieldbus cycle, D/A update at the next SYNC)
   → spool dynamics and cylinder (:mod:`hal.sim.cylinder`, eq 6; with ``fidelity:
   nonlinear`` the two-chamber legs of :mod:`hal.sim.hydraulics`, which carry the platform's
@@ -81,6 +83,10 @@ class SimParams:
     valve_gain: Six = per_channel(
         1.0, gt=0.0, le=5.0, doc="each leg's valve flow gain as a factor on cylinder.ku"
     )
+    valve_deadband_v: Six = per_channel(
+        0.0, ge=0.0, le=1.0, unit="V",
+        doc="each valve's deadband (spool overlap) about its true null: no flow within ±this",
+    )  # fmt: skip
     friction_n: Six | None = field(
         default=None,
         metadata={"broadcast": True, "ge": 0.0, "le": 1e5, "unit": "N",
@@ -166,6 +172,7 @@ class SimBackend(Backend):
         fc = (p.cylinder.coulomb_friction_n,) * N_CHANNELS if p.friction_n is None else p.friction_n
         self._fc = tuple(float(f) for f in fc)
         self._ku = tuple(float(k) for k in p.valve_gain)
+        self._deadband = tuple(float(d) for d in p.valve_deadband_v)
         self._inv_vc = 1.0 / p.cylinder.coulomb_velocity_m_s
         self._delay = p.delay_ticks
         self._queue = [[0.0] * N_CHANNELS for _ in range(max(1, p.delay_ticks))]
@@ -299,6 +306,17 @@ class SimBackend(Backend):
 
         Before ``enable()`` the valves get the calibrated null instead and the result has
         ``NOT_ENABLED`` set (the plant still advances: time runs while the rig is opened).
+
+        The deadband (``valve_deadband_v``, db) is an overlapped spool's: the command about
+        the valve's true null (a ``valve_offset`` fault's shift included) passes no flow
+        within ±db and beyond it (|u| − db)·sign(u): the textbook model of an overlapped
+        spool (e.g. Merritt, *Hydraulic Control Systems*, on overlapped valves; not
+        re-checked in this session), whose metering edges open db past null, each then
+        with the zero-lapped edge's gain, so the flow gain outside the band is unchanged.
+        It acts on the command, before the transport delay and the spool's dynamics: the
+        spool's travel through the overlap is then part of its own lag, and the band is
+        where the valve's electronics put it; the null leakage is the zero-lapped valve's,
+        inside the band as at null.
         """
         if not self._opened:
             return Status.WRITE_FAILED
@@ -310,13 +328,16 @@ class SimBackend(Backend):
         faults.apply(self.time_s)
         u, limit, pol, null = self._u, self._limit, self._polarity, self._null_true
         offset, stuck, hold = faults.valve_offset_v, faults.valve_is_stuck, faults.valve_hold_v
-        blocked = not self._pressure
+        blocked, deadband = not self._pressure, self._deadband
         for n in range(N_CHANNELS):
             volts = float(valve_v[n])
             if volts != volts:
                 volts = 0.0
             volts = limit if volts > limit else (-limit if volts < -limit else volts)
             cmd = pol[n] * volts - null[n] + offset[n]
+            db = deadband[n]
+            if db:
+                cmd = cmd - db if cmd > db else (cmd + db if cmd < -db else 0.0)
             if stuck[n]:
                 held = hold[n]
                 if held != held:

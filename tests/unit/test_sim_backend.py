@@ -233,6 +233,22 @@ def test_a_legs_friction_slows_it_under_the_same_command():
     assert sim.stroke_m[0] == pytest.approx(sim.stroke_m[2], abs=1e-12)
 
 
+def test_a_valve_deadband_passes_no_flow_within_it_and_the_rest_of_the_command_beyond():
+    db = (0.2, 0.0, 0.2, 0.2, 0.2, 0.2)
+    sim = backend(valve_deadband_v=db, coupling=False)
+    plain = backend(coupling=False)
+    sim.run(np.array([0.19, 0.19, -0.19, 0.7, -0.7, 0.0]), 0.5)
+    plain.run(np.array([0.19, 0.19, -0.19, 0.5, -0.5, 0.0]), 0.5)
+    assert sim.stroke_m[0] == sim.stroke_m[2] == 0.0 < sim.stroke_m[1] == plain.stroke_m[1]
+    assert sim.stroke_m[3:] == pytest.approx(plain.stroke_m[3:], abs=1e-12)
+
+
+def test_a_valve_deadband_is_centred_on_the_valves_true_null():
+    sim = backend(valve_deadband_v=(0.2,) * 6, valve_null_offset_v=(0.3,) * 6, coupling=False)
+    sim.run(np.full(6, 0.3 - 0.19), 0.5)  # the file's null is 0: 0.11 V is -0.19 V off true
+    assert max(abs(y) for y in sim.stroke_m) == 0.0
+
+
 def test_friction_defaults_to_the_cylinders_on_every_leg():
     cylinder = replace(CONFIG.hal.params.cylinder, coulomb_friction_n=2000.0)
     a = backend(cylinder=cylinder, coupling=False)
@@ -255,6 +271,8 @@ def test_the_sensors_true_calibration_can_differ_from_the_rig_files():
     [
         ({"valve_gain": 0.0}, "hal.sim.valve_gain[0]: got 0.0"),
         ({"friction_n": [0, 0, -5, 0, 0, 0]}, "hal.sim.friction_n[2]: got -5"),
+        ({"valve_deadband_v": [0, 0, 0, -0.1, 0, 0]}, "hal.sim.valve_deadband_v[3]: got -0.1"),
+        ({"valve_deadband_v": 1.5}, "hal.sim.valve_deadband_v[0]: got 1.5"),
         ({"sensor_gain_m_per_v": 0.0}, "hal.sim.sensor_gain_m_per_v[0]: got 0.0; expected a"),
         ({"sensor_offset_m": 3.0}, "hal.sim.sensor_offset_m[0]: got 3.0"),
     ],
