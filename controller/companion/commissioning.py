@@ -36,13 +36,12 @@ import enum
 import importlib
 import math
 import multiprocessing
-import signal
 import sys
 import time
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from controller.companion.signals import STOP_SIGNALS, children_ignore_stop_signals
+from controller.companion.signals import children_ignore_stop_signals, ignore_stop_signals
 from controller.ipc import commission_table as ct
 from controller.ipc.protocol import COL_Y, Command, LoopState
 
@@ -78,8 +77,7 @@ class Phase(enum.Enum):
 
 def _child_entry(main: str, config: Any, shared_name: str, conn: Any, request: dict) -> None:
     """Body of the commissioning process: the companion owns SIGINT/SIGTERM."""
-    for signum in STOP_SIGNALS:
-        signal.signal(signum, signal.SIG_IGN)
+    ignore_stop_signals()
     module_name, _, attr = main.partition(":")
     sys.exit(getattr(importlib.import_module(module_name), attr)(config, shared_name, conn,
                                                                   request))  # fmt: skip

@@ -23,12 +23,14 @@ def loop_entry(
     """Body of the loop process: the ``ignored`` signals (the companion's SIGINT/SIGTERM)
     stay ignored: the companion owns them.
 
-    (They arrive ignored from the parent; a terminal's Ctrl-C reaches the whole process
-    group.) ``loop_main`` is ``module:function``; ``gate`` goes to an entry point that takes
-    one (lockstep: :mod:`.gate`).
+    (They arrive blocked from the parent and are ignored before they are unblocked, so one
+    sent meanwhile is discarded; a terminal's Ctrl-C reaches the whole process group.)
+    ``loop_main`` is ``module:function``; ``gate`` goes to an entry point that takes one
+    (lockstep: :mod:`.gate`).
     """
     for signum in ignored:
         signal.signal(signum, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, ignored)
     module_name, _, attr = loop_main.partition(":")
     entry = getattr(importlib.import_module(module_name), attr)
     if gate is not None and "gate" in inspect.signature(entry).parameters:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import multiprocessing
 import os
 import sys
 import traceback
@@ -42,7 +43,18 @@ def loop_process_main(
     ``gate`` (lockstep: the loop ends of the companion's :class:`~.gate.GatedClock` pipes,
     ``(reached, limits)``) makes the simulated clock wait for the companion at each limit.
     """
-    shared = Shared.attach(shared_name)
+    try:
+        shared = Shared.attach(shared_name)
+    except FileNotFoundError:
+        # The companion died while this process started, and the next daemon on the rig
+        # removed its region as stale (region.remove_stale) before we attached it: nothing to
+        # run for, and only the journal to tell.
+        spawner = multiprocessing.parent_process()
+        parent = spawner.pid if spawner is not None else None
+        if parent is None or os.getppid() == parent:
+            raise
+        _tell_journal(LoopExit.PARENT_DIED, parent, 0)
+        return int(LoopExit.PARENT_DIED)
     parent = shared.companion_pid() or os.getppid()
     try:
         code = _run(config, shared, lockstep, gate, parent)

@@ -11,6 +11,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -265,6 +266,31 @@ def test_a_companion_killed_while_its_loop_starts_leaves_no_loop_running(
             os.kill(loop_pid, signal.SIGKILL)
     records = [json.loads(x) for x in d.proc.stderr.read().splitlines() if x.startswith("{")]
     assert records and records[-1]["exit"] == "PARENT_DIED", records
+
+
+ORPHAN = """
+import multiprocessing, os, sys
+from controller.config.load import load
+from controller.loop.process import loop_process_main
+proc = multiprocessing.get_context("spawn").Process(
+    target=loop_process_main, args=(load(sys.argv[1]), sys.argv[2], False))
+proc.start()
+os._exit(0)
+"""
+
+
+def test_a_loop_whose_companion_died_and_whose_region_is_gone_tells_the_journal_and_ends(
+    tmp_path: Path,
+) -> None:
+    """The companion killed while its loop imports, and the next daemon on the rig removes its
+    region as stale before the loop attaches it (remove_stale): the loop ends with its one-line
+    PARENT_DIED record, not a traceback. Seen as the test above failing in parallel runs."""
+    gone = str(tmp_path / "stewartd.gone")
+    done = subprocess.run([sys.executable, "-c", ORPHAN, SIM, gone], capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0
+    records = [json.loads(x) for x in done.stderr.splitlines() if x.startswith("{")]
+    assert [r["exit"] for r in records] == ["PARENT_DIED"], done.stderr
 
 
 class CrashingSim(SimBackend):
