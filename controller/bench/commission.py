@@ -27,8 +27,12 @@ from controller.commission.patch import PATCH_KEY, patch_text
 from controller.commission.procedure import commission
 from controller.commission.report import figure_lines, judge, verdict_lines
 from controller.commission.truth import perturbed, truth
+from controller.config.backend import rig_io
 from controller.config.load import derive, load
 from controller.config.records import RigConfig
+from hal.base import Status
+from hal.schema import N_CHANNELS
+from hal.sim import SimBackend
 
 SINE_M, SINE_HZ, SINE_S = 0.050, 0.25, 4.0
 SINE_FLOOR = 0.30
@@ -66,30 +70,72 @@ def worst_error_m(trace) -> float:
     return float(np.max(np.abs(trace.stroke_m - trace.r_m)))
 
 
-def valve_bound(trace, limit_v: Sequence[float]) -> tuple[int, float, float] | None:
-    """The leg the sine asks more speed of than its valve gives, if any: (leg 0-5, the
-    speed it reached at the valve's limit (m/s), the least worst |y − r| any law could reach
-    on it (m)). The sine starts from rest at home at t = 0 at its peak speed A·ω (no time
-    before it to lead, even knowing the motion ahead), so a leg held to v < A·ω falls behind
-    until A·ω·cos(ωt₁) = v: by A·sin(ωt₁) − v·t₁ at least, as if it reached v at once (no
-    delay, no inertia)."""
-    w = 2.0 * math.pi * SINE_HZ
-    peak = SINE_M * w
-    dt = float(trace.t_s[1] - trace.t_s[0])
-    speed = np.gradient(trace.stroke_m, dt, axis=0)
-    worst = None
-    for n in range(6):
-        for sign in (1.0, -1.0):
-            held = sign * trace.u_v[:, n] >= 0.999 * limit_v[n] - 0.35  # within the nulls' ±0.3 V
-            if held.sum() < 50:
-                continue
-            v = float(np.median(sign * speed[held, n]))
-            if 0.0 < v < peak:
-                t1 = math.acos(v / peak) / w
-                bound = SINE_M * math.sin(w * t1) - v * t1
-                if worst is None or bound > worst[2]:
-                    worst = (n, v, bound)
-    return worst
+class FullValve(SimBackend):
+    """The simulated rig whose valves in ``legs`` (0-5) are held at ``input_limit_v`` the way
+    that extends (the valve's true polarity), the fastest they extend, from :attr:`armed` on,
+    whatever the loop writes (its commands to the other legs pass)."""
+
+    def __init__(self, config: RigConfig, legs: Sequence[int]) -> None:
+        super().__init__(config.hal.params, rig_io(config))
+        self.armed = False
+        limit = self.params.cylinder.input_limit_v
+        self._full = {n: self._polarity[n] * limit for n in legs}
+        self._volts = np.zeros(N_CHANNELS)
+
+    def write(self, valve_v: np.ndarray) -> Status:
+        if not self.armed:
+            return super().write(valve_v)
+        self._volts[:] = valve_v
+        for n, volts in self._full.items():
+            self._volts[n] = volts
+        return super().write(self._volts)
+
+
+def full_valve_lag_m(config: RigConfig, legs: Sequence[int]) -> np.ndarray:
+    """Per leg, the largest lag r − y (true stroke) over the sine's first quarter with the
+    valves of ``legs`` held at their limit from its first tick (the loop's own tick that
+    starts the motion), on ``config``'s simulated rig: its delay, spool and chambers, the
+    platform, the other legs as the loop drives them."""
+    sim = FullValve(config, legs)
+
+    def arm(backend: SimBackend, _t0_s: float) -> None:
+        backend.armed = True
+
+    trace = closed_loop(config, _sine, 0.25 / SINE_HZ, backend=sim, schedule=arm)
+    return np.max(trace.r_m - trace.stroke_m, axis=0)
+
+
+@dataclass(frozen=True)
+class ValveBound:
+    """The least worst |y − r| any command gives the sine on a rig (:func:`valve_bound`): the
+    leg (0-5), its lag at full valve alone (the other legs as the law drives them) and with
+    all six at full valve (m)."""
+
+    leg: int
+    alone_m: float
+    all_m: float
+
+    @property
+    def least_m(self) -> float:
+        """The smaller of the two: no law gets below it (see :func:`valve_bound`)."""
+        return min(self.alone_m, self.all_m)
+
+
+def valve_bound(config: RigConfig) -> ValveBound:
+    """The least worst |y − r| any command can give the sine on ``config``'s simulated rig, by
+    simulation. The sine starts from rest at home at its peak speed, so every leg lags at
+    first; the fastest a flow-controlled leg extends is its valve at the limit, so no command
+    puts its true stroke further at any instant of the first quarter than the valve held at
+    the limit from the first tick (checked, not assumed: on rigs 6 and 9 the law's own
+    command, full valve from tick 1 or 3, 9.5 V, dips to 0, −10 or 5 V and random 8-10 V all
+    stay behind it at every tick, docs/commissioning.md), and its lag there bounds the run's
+    worst |y − r| for any law and any patch. The legs share the platform: the others at full
+    valve too (each far ahead of r, which no law that tracks would do) let the slow leg reach
+    0.1-0.2 mm further, so the bound is the smaller reading. The leg is the one that lags most
+    with all six at the limit."""
+    every = full_valve_lag_m(config, range(N_CHANNELS))
+    leg = int(np.argmax(every))
+    return ValveBound(leg, float(full_valve_lag_m(config, (leg,))[leg]), float(every[leg]))
 
 
 def settle_time_s(t_s: np.ndarray, y_m: np.ndarray, target_m: float, band_m: float) -> float:
@@ -194,8 +240,9 @@ def run(config_path: str, argv: Sequence[str]) -> int:
         print("\n".join(verdict_lines(rows)))
         print("\n".join(figure_lines(result, truths)))
         if args.sine:
-            mended_trace = sine_trace(patched(config, result))
-            shipped, mended = worst_error_m(sine_trace(config)), worst_error_m(mended_trace)
+            mended_config = patched(config, result)
+            shipped = worst_error_m(sine_trace(config))
+            mended = worst_error_m(sine_trace(mended_config))
             cut = 1.0 - mended / shipped
             ok_sine = cut >= SINE_FLOOR
             met += ok_sine
@@ -204,14 +251,15 @@ def run(config_path: str, argv: Sequence[str]) -> int:
                   f"shipped file {shipped * 1e3:.3f} mm, patched {mended * 1e3:.3f} mm, "
                   f"{cut * 100:.0f} % lower (floor {SINE_FLOOR * 100:g} %) "
                   f"{'MET' if ok_sine else 'NOT MET'}")  # fmt: skip
-            bound = valve_bound(mended_trace, config.valves.limit_v)
-            if bound is not None:
-                n, v, least = bound
-                print(f"  leg {n + 1} reaches {v * 1e3:.1f} mm/s at its valve's limit where the "
-                      f"sine asks {SINE_M * 2e3 * math.pi * SINE_HZ:.1f} from its start: no "
-                      f"law gets below {least * 1e3:.2f} mm "
-                      f"({(1.0 - least / shipped) * 100:.0f} % lower at most)")  # fmt: skip
-            a, b = settling_s(config), settling_s(patched(config, result))
+            vb = valve_bound(mended_config)
+            most = 1.0 - vb.least_m / shipped
+            beyond = "" if most >= SINE_FLOOR else ": the floor cannot be met on this rig"
+            print(f"  full valve from the sine's first tick (the rig's delay, spool, chambers and "
+                  f"platform): leg {vb.leg + 1} still lags {vb.alone_m * 1e3:.3f} mm "
+                  f"({vb.all_m * 1e3:.3f} with all six at full valve): no law or patch gets "
+                  f"below {vb.least_m * 1e3:.3f} mm, at most {most * 100:.1f} % lower"
+                  f"{beyond}")  # fmt: skip
+            a, b = settling_s(config), settling_s(mended_config)
             ok_step = spread(b.settle_s) <= STEP_FLOOR
             met += ok_step
             total += 1

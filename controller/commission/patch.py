@@ -69,6 +69,15 @@ def patch_text(config: RigConfig, result, when: str) -> str:
 FRICTION_SEED_RATIO = 1.5
 """The law's friction seeds are this multiple of the friction's command (config/sim.yaml's
 convention, ``controller.fuzzy_mrac.friction_*_v``)."""
+SPEED_LIMITED_ACCEL_M_S2 = 10.0
+"""``prefilter_accel_max_m_s2`` for a leg whose valve cannot reach the speed the rig file lets
+a motion ask (:func:`_speed_limited`): its reference may gain speed this fast, so a motion
+that starts at speed takes the leg's full valve from its first tick instead of ramping the
+command over ~25 ticks (the file's 2 m/s²). A leg at full valve from rest gains speed at up
+to ~8 m/s² on the simulated rig (rig seed 9, leg 5: 5.6 → 45 mm/s in 5 ms). Swept on rig 9's
+leg 5 (the bench's sine; the least any command gives is 3.124 mm): 2 m/s² 3.714 mm, 5 3.240,
+10 and 20 3.165, 50 3.183, 100 3.909 (the speed then arrives in one tick and the
+acceleration's lead with it is lost)."""
 
 
 def _law_lines(config: RigConfig, result) -> list[str]:
@@ -95,6 +104,11 @@ def _law_lines(config: RigConfig, result) -> list[str]:
         out.append(f"        kff_retract_v_s_per_m: {1.0 / gr:.4g}   # 1/gain ⁻ "
                    f"({gr * 1e3:.4g} ± {ret.gain.sigma * 1e3:.2g} mm/(V·s)); "
                    f"the file had {old.kff_retract_v_s_per_m:.4g}")  # fmt: skip
+        slow = _speed_limited(config, r.leg, ge, gr)
+        if slow and hasattr(old, "prefilter_accel_max_m_s2"):
+            accel = SPEED_LIMITED_ACCEL_M_S2
+            out.append(f"        prefilter_accel_max_m_s2: {accel:g}   # {slow}; the file had "
+                       f"{old.prefilter_accel_max_m_s2:g}")  # fmt: skip
         for key, line in (("friction_extend_v", ext), ("friction_retract_v", ret)):
             f = line.friction_v.value
             if hasattr(old, key) and math.isfinite(f) and f > 0.0:
@@ -110,6 +124,23 @@ def _law_lines(config: RigConfig, result) -> list[str]:
     head = ["controller:   # the law's seeds per leg from the gain test",
             "  channel_overrides:   # per leg 1-6; a leg not listed keeps the file's"]  # fmt: skip
     return head + out
+
+
+def _speed_limited(config: RigConfig, leg: int, extend: float, retract: float) -> str:
+    """Why leg ``leg`` (0-5) is speed-limited, "" if it is not: its identified gain times the
+    valve's limit is below what the rig file lets a motion ask of a leg
+    (``motion.*_speed_max_m_s`` × ``preview_speed_ratio``, the speed the preview takes a leg to
+    reach at full valve)."""
+    m, limit = config.motion, config.valves.limit_v[leg]
+    for way, gain, key in (("extending", extend, "extend"), ("retracting", retract, "retract")):
+        asked = getattr(m, f"{key}_speed_max_m_s") * m.preview_speed_ratio
+        if gain * limit < asked:
+            return (f"speed-limited: {gain * limit * 1e3:.1f} mm/s {way} at {limit:g} V "
+                    f"(gain × valves.limit_v) < {asked * 1e3:.0f} (motion.{key}_speed_max_m_s "
+                    f"× preview_speed_ratio): its reference gains speed at "
+                    f"{SPEED_LIMITED_ACCEL_M_S2:g} m/s², the full valve from a motion's "
+                    f"first tick")  # fmt: skip
+    return ""
 
 
 def _read(path: Path) -> dict:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from controller.bench import commission as bench
+from controller.commission import patch
 from controller.commission.identify import Estimate, VelocityLine
 from controller.commission.procedure import LegResult, Result
 from controller.commission.truth import perturbed, truth
@@ -84,11 +85,42 @@ def rig_and_patch():
     return config, bench.patched(config, Result(config, False, ("null", "gain", "sensor"), legs))
 
 
-def test_with_the_patch_the_six_leg_sines_worst_error_is_at_least_30_percent_lower(rig_and_patch):
+@pytest.fixture(scope="module")
+def sines(rig_and_patch):
+    """The bench's sine on rig seed 1 with the shipped file and with the patch."""
     config, patched = rig_and_patch
-    shipped = bench.worst_error_m(bench.sine_trace(config))
-    mended = bench.worst_error_m(bench.sine_trace(patched))
-    assert mended <= (1.0 - bench.SINE_FLOOR) * shipped, (shipped, mended)  # 5.99 -> 2.37 mm
+    return bench.sine_trace(config), bench.sine_trace(patched)
+
+
+def test_with_the_patch_the_six_leg_sines_worst_error_is_at_least_30_percent_lower(sines):
+    shipped, mended = (bench.worst_error_m(t) for t in sines)
+    assert mended <= (1.0 - bench.SINE_FLOOR) * shipped, (shipped, mended)  # 5.62 -> 1.55 mm
+
+
+def test_the_patch_lets_a_speed_limited_leg_take_its_full_valve_from_a_motions_first_tick(
+    rig_and_patch,
+):
+    config, patched = rig_and_patch
+    gains = patched.controller.channel_gains["fuzzy_mrac"]
+    # rig seed 1: legs 1 and 4 reach 74.7 and 81.6 mm/s at 10 V, below the 90 mm/s a motion
+    # may ask (motion.extend_speed_max_m_s × preview_speed_ratio); the others 92.5-116.5
+    accel = [g.prefilter_accel_max_m_s2 for g in gains]
+    shipped = config.controller.channel_gains["fuzzy_mrac"][0].prefilter_accel_max_m_s2
+    assert accel == [patch.SPEED_LIMITED_ACCEL_M_S2, shipped, shipped,
+                     patch.SPEED_LIMITED_ACCEL_M_S2, shipped, shipped], accel  # fmt: skip
+
+
+def test_no_law_gets_below_the_lag_of_a_leg_at_full_valve_from_the_sines_first_tick(
+    rig_and_patch, sines
+):
+    _, patched = rig_and_patch
+    bound = bench.valve_bound(patched)
+    mended = sines[1]
+    lag = float(np.max(mended.r_m[:, bound.leg] - mended.stroke_m[:, bound.leg]))
+    assert bound.leg == 0, bound  # valve x0.78
+    # 1.328 mm: the valve's delay, spool and chambers, far more than an ideal leg at its steady
+    # full-valve speed (74.7 mm/s) from t = 0 would lag (0.51 mm); the law's 1.384 mm
+    assert 1.1e-3 < bound.least_m <= lag < bound.least_m + 0.3e-3, (bound, lag)
 
 
 def test_with_the_patch_the_legs_settle_within_1_percent_of_each_other(rig_and_patch):
