@@ -19,8 +19,8 @@ from pathlib import Path
 
 from controller.commission import args as commission_args
 from controller.commission.patch import is_patch, load_patched
-from controller.companion import daemon, logs, unit_check
-from controller.companion.paths import candidate_paths, daemon_socket_path
+from controller.companion import daemon, logs
+from controller.companion.paths import INSTALLED_UNIT, candidate_paths, daemon_socket_path
 from controller.config.checks import workspace_condition
 from controller.config.load import load
 from controller.config.records import ConfigError, RigConfig, is_loopback
@@ -58,8 +58,9 @@ BENCHES = {
 }
 
 # The commands whose modules pull heavy libraries (aiohttp; python-can and canopen; the
-# closed-loop harness; commissioning's lockstep engine), imported when run as the benches
-# are: every other command, and each daemon start, is spared about 1 s of CPU of imports.
+# closed-loop harness; commissioning's lockstep engine; the DAQ backend for the unit's
+# device check), imported when run as the benches are: every other command, and each daemon
+# start, is spared about 1 s of CPU of imports.
 LAZY = {
     "serve": "controller.console.process:serve",
     "Settings": "controller.console.server:Settings",
@@ -69,6 +70,7 @@ LAZY = {
     "can_map": "controller.can_map:run",
     "commission": "controller.commission.cli:run",
     "kernel_forms": "controller.loop.cycle:kernel_forms",
+    "service_problems": "controller.companion.unit_check:service_problems",
 }
 
 EMULATORS = {
@@ -127,9 +129,9 @@ def _parser() -> argparse.ArgumentParser:
                        "(the unit's ExecStartPre); and build the loop's compiled kernels into "
                        "the cache the daemon will load them from, saying which form each will "
                        "run (compiled, or the Python fallback)")  # fmt: skip
-    check.add_argument("--unit", type=Path, default=unit_check.INSTALLED_UNIT, metavar="FILE",
+    check.add_argument("--unit", type=Path, default=INSTALLED_UNIT, metavar="FILE",
                        help=f"the unit --service checks against (default "
-                       f"{unit_check.INSTALLED_UNIT})")  # fmt: skip
+                       f"{INSTALLED_UNIT})")  # fmt: skip
     check.set_defaults(handler=_check_config)
 
     motion = sub.add_parser(
@@ -225,7 +227,7 @@ def _check_config(args: argparse.Namespace) -> int:
         print(f"OK: {args.file} applies to {base}")
     else:
         config = load(args.file)
-    problems = unit_check.service_problems(config, args.unit) if args.service else []
+    problems = load_target(LAZY["service_problems"])(config, args.unit) if args.service else []
     if problems:
         lines = "\n".join(f"  {line}" for line in problems)
         print(f"{args.file}: refused for the service:\n{lines}", file=sys.stderr)

@@ -1,13 +1,15 @@
 """``stewartd commission``'s arguments: kept apart from its run so that every other
-``stewartd`` command (each daemon start) does not import the lockstep engine."""
+``stewartd`` command (each daemon start) does not import the lockstep engine, nor the
+procedure (the names of its tests are here, and :mod:`.procedure` takes them from here)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-from controller.commission.procedure import TESTS
+__all__ = ["QUICK_TESTS", "TESTS", "add_parser", "parse_legs", "parse_tests"]
 
-__all__ = ["QUICK_TESTS", "add_parser", "parse_legs", "parse_tests"]
+TESTS = ("null", "load", "gain", "delay", "sensor", "bandwidth", "margin")
+"""The procedure's tests, in the order it runs them (:func:`.procedure.commission`)."""
 
 QUICK_TESTS = ("null", "sensor")
 

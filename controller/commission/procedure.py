@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.commission import identify as idf
+from controller.commission.args import TESTS
 from controller.commission.excite import CLOSED, OPEN, Test, multisine
 from controller.config.records import RigConfig
 from controller.ipc.protocol import COL_T, COL_TRUE_STROKE, COL_U, COL_Y
@@ -46,7 +47,6 @@ from hal.schema import N_CHANNELS
 
 __all__ = ["TESTS", "LegResult", "Plan", "Result", "commission"]
 
-TESTS = ("null", "load", "gain", "delay", "sensor", "bandwidth", "margin")
 NULL_SETTLED_V = 0.004
 """The null hold ends when two consecutive :data:`NULL_WINDOW_S` means of every leg's command
 agree within this (V), and the last one's standard error (from its block means) is below it:

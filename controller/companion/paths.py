@@ -26,6 +26,7 @@ import tempfile
 from pathlib import Path
 
 __all__ = [
+    "INSTALLED_UNIT",
     "SERVICE_USER",
     "SOCKET_ENV",
     "SOCKET_NAME",
@@ -37,6 +38,8 @@ __all__ = [
     "trusted_server_uids",
 ]
 
+INSTALLED_UNIT = Path("/etc/systemd/system/stewartd.service")
+"""The systemd unit ``check-config --service`` checks against (:mod:`.unit_check`)."""
 SOCKET_ENV = "STEWARTD_SOCKET"
 SOCKET_NAME = "control.sock"  # the e-stop socket beside it: estop_socket_path
 SYSTEM_DIR = Path("/run/stewartd")

@@ -19,10 +19,12 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
+from controller.companion.paths import INSTALLED_UNIT
 from controller.config.records import RigConfig
 from hal.daq import DaqParams
 
-INSTALLED_UNIT = Path("/etc/systemd/system/stewartd.service")
+__all__ = ["INSTALLED_UNIT", "rig_devices", "service_problems"]
+
 PROC_DEVICES = Path("/proc/devices")
 
 

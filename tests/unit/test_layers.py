@@ -191,3 +191,16 @@ def test_importing_the_hal_pulls_in_nothing_of_the_controller(module: str) -> No
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == ""
+
+
+def test_a_daemon_start_imports_neither_the_commissioning_procedure_nor_the_daq_backend() -> None:
+    """Every ``stewartd`` process imports controller.cli: the procedure (for its test names) and
+    hal.daq (for check-config's device check) cost each daemon start ~20 ms of CPU."""
+    probe = (
+        "import sys, controller.cli; "
+        "print(','.join(m for m in sys.modules if m in ('controller.commission.procedure', "
+        "'controller.commission.identify', 'controller.companion.unit_check', 'hal.daq')))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == ""
