@@ -13,14 +13,14 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import yaml
 
+from controller.bench.closed_loop import Trace, step_reference
 from controller.bench.closed_loop import run as closed_loop
-from controller.bench.closed_loop import step_reference
 from controller.commission.args import parse_legs, parse_tests
 from controller.commission.lockstep import CommissionAbortedError, LockstepSession
 from controller.commission.patch import PATCH_KEY, patch_text
@@ -30,6 +30,7 @@ from controller.commission.truth import perturbed, truth
 from controller.config.backend import rig_io
 from controller.config.load import derive, load
 from controller.config.records import RigConfig
+from controller.rig.motions import FADE_S, make_motion
 from hal.base import Status
 from hal.schema import N_CHANNELS
 from hal.sim import SimBackend
@@ -37,6 +38,11 @@ from hal.sim import SimBackend
 SINE_M, SINE_HZ, SINE_S = 0.050, 0.25, 4.0
 SINE_FLOOR = 0.30
 """Issue 31: with the applied patch the six-leg sine's worst |y − r| at least 30 % lower."""
+BOUND_SLACK_M = 1e-7
+"""How far (m) another command may get the bound's leg ahead of the full valve (rounding)."""
+PRODUCT_SINE = "sine_50mm_0.25hz"
+"""The built-in motion of the same sine, printed beside the judged one (docs/commissioning.md,
+"Floors": why the floor reads the plain sine)."""
 STEP_M, STEP_AT_S, STEP_S, STEP_BAND = 0.010, 0.2, 3.0, 0.02
 STEP_FLOOR = 0.01
 """Issue 31: with the applied patch "the legs are within 1 % of each other in step
@@ -70,38 +76,45 @@ def worst_error_m(trace) -> float:
     return float(np.max(np.abs(trace.stroke_m - trace.r_m)))
 
 
-class FullValve(SimBackend):
-    """The simulated rig whose valves in ``legs`` (0-5) are held at ``input_limit_v`` the way
-    that extends (the valve's true polarity), the fastest they extend, from :attr:`armed` on,
-    whatever the loop writes (its commands to the other legs pass)."""
+Command = Callable[[int, float], float]
+"""A forced leg's valve volts at tick k of the motion (0: the tick that starts it), in the
+valve's extending sense, given what the loop wrote for it (in that sense too)."""
 
-    def __init__(self, config: RigConfig, legs: Sequence[int]) -> None:
+
+class Forced(SimBackend):
+    """The simulated rig whose valves in ``commands`` (leg 0-5 → :data:`Command`) take those
+    volts from the motion's first tick on (:attr:`start`, the tick count then; set by the
+    harness's schedule), whatever the loop writes; the other legs get the loop's."""
+
+    def __init__(self, config: RigConfig, commands: dict[int, Command]) -> None:
         super().__init__(config.hal.params, rig_io(config))
-        self.armed = False
-        limit = self.params.cylinder.input_limit_v
-        self._full = {n: self._polarity[n] * limit for n in legs}
+        self.start: int | None = None
+        self._commands = commands
         self._volts = np.zeros(N_CHANNELS)
 
     def write(self, valve_v: np.ndarray) -> Status:
-        if not self.armed:
+        if self.start is None:
             return super().write(valve_v)
+        k, pol = self.ticks - self.start, self._polarity
         self._volts[:] = valve_v
-        for n, volts in self._full.items():
-            self._volts[n] = volts
+        for n, command in self._commands.items():
+            self._volts[n] = pol[n] * command(k, pol[n] * float(valve_v[n]))
         return super().write(self._volts)
 
 
-def full_valve_lag_m(config: RigConfig, legs: Sequence[int]) -> np.ndarray:
-    """Per leg, the largest lag r − y (true stroke) over the sine's first quarter with the
-    valves of ``legs`` held at their limit from its first tick (the loop's own tick that
-    starts the motion), on ``config``'s simulated rig: its delay, spool and chambers, the
-    platform, the other legs as the loop drives them."""
-    sim = FullValve(config, legs)
+def forced_quarter(config: RigConfig, commands: dict[int, Command]) -> Trace:
+    """The sine's first quarter on ``config``'s simulated rig (its delay, spool, chambers and
+    platform) with the valves of ``commands``' legs forced (:class:`Forced`), the others as
+    the loop drives them."""
+    sim = Forced(config, commands)
 
     def arm(backend: SimBackend, _t0_s: float) -> None:
-        backend.armed = True
+        backend.start = backend.ticks
 
-    trace = closed_loop(config, _sine, 0.25 / SINE_HZ, backend=sim, schedule=arm)
+    return closed_loop(config, _sine, 0.25 / SINE_HZ, backend=sim, schedule=arm)
+
+
+def _lag_m(trace: Trace) -> np.ndarray:
     return np.max(trace.r_m - trace.stroke_m, axis=0)
 
 
@@ -109,11 +122,13 @@ def full_valve_lag_m(config: RigConfig, legs: Sequence[int]) -> np.ndarray:
 class ValveBound:
     """The least worst |y − r| any command gives the sine on a rig (:func:`valve_bound`): the
     leg (0-5), its lag at full valve alone (the other legs as the law drives them) and with
-    all six at full valve (m)."""
+    all six at full valve (m), and that leg's true stroke over the first quarter at full
+    valve alone (m, a tick a row)."""
 
     leg: int
     alone_m: float
     all_m: float
+    stroke_m: np.ndarray = field(repr=False)
 
     @property
     def least_m(self) -> float:
@@ -126,16 +141,88 @@ def valve_bound(config: RigConfig) -> ValveBound:
     simulation. The sine starts from rest at home at its peak speed, so every leg lags at
     first; the fastest a flow-controlled leg extends is its valve at the limit, so no command
     puts its true stroke further at any instant of the first quarter than the valve held at
-    the limit from the first tick (checked, not assumed: on rigs 6 and 9 the law's own
-    command, full valve from tick 1 or 3, 9.5 V, dips to 0, −10 or 5 V and random 8-10 V all
-    stay behind it at every tick, docs/commissioning.md), and its lag there bounds the run's
-    worst |y − r| for any law and any patch. The legs share the platform: the others at full
-    valve too (each far ahead of r, which no law that tracks would do) let the slow leg reach
-    0.1-0.2 mm further, so the bound is the smaller reading. The leg is the one that lags most
-    with all six at the limit."""
-    every = full_valve_lag_m(config, range(N_CHANNELS))
+    the limit from the first tick (checked on every rig, not assumed: :func:`bound_checks`),
+    and its lag there bounds the run's worst |y − r| for any law and any patch. The legs share
+    the platform: the others at full valve too (each far ahead of r, which no law that
+    tracks would do) let the slow leg reach 0.1-0.2 mm further, so the bound is the smaller
+    reading. The leg is the one that lags most with all six at the limit."""
+    limit = config.hal.params.cylinder.input_limit_v
+
+    def full(_k: int, _volts: float) -> float:
+        return limit
+
+    every = _lag_m(forced_quarter(config, dict.fromkeys(range(N_CHANNELS), full)))
     leg = int(np.argmax(every))
-    return ValveBound(leg, float(full_valve_lag_m(config, (leg,))[leg]), float(every[leg]))
+    alone = forced_quarter(config, {leg: full})
+    return ValveBound(leg, float(_lag_m(alone)[leg]), float(every[leg]), alone.stroke_m[:, leg])
+
+
+def alternatives(limit_v: float) -> list[tuple[str, Command]]:
+    """Other commands for the bound's leg (:func:`bound_checks`): what the law does, the full
+    valve late, less than full, dips (to null, reversed, to half) and random volts."""
+    rng = np.random.default_rng(1)
+
+    def at(level: float, lo: int = 0, hi: int = 1 << 30, rest: float = limit_v) -> Command:
+        return lambda k, _volts: level if lo <= k < hi else rest
+
+    return [
+        ("the law's own command", lambda _k, volts: volts),
+        ("0 V, full from tick 1", at(0.0, 0, 1)),
+        ("0 V, full from tick 3", at(0.0, 0, 3)),
+        ("95 % of full", at(0.95 * limit_v)),
+        ("0 V for ticks 5-9", at(0.0, 5, 10)),
+        ("reversed for ticks 0-2", at(-limit_v, 0, 3)),
+        ("half for ticks 100-129", at(0.5 * limit_v, 100, 130)),
+        ("random 80-100 %", lambda _k, _volts: float(rng.uniform(0.8, 1.0)) * limit_v),
+    ]
+
+
+def bound_checks(config: RigConfig, bound: ValveBound) -> list[tuple[str, float, float]]:
+    """The bound's premise, checked: per :func:`alternatives` command of the bound's leg (the
+    other legs as the law drives them), how far its true stroke gets ahead of the full valve's
+    at any tick of the first quarter (m; ≤ 0 where the premise holds) and the lag it leaves."""
+    out = []
+    leg = bound.leg
+    for name, command in alternatives(config.hal.params.cylinder.input_limit_v):
+        trace = forced_quarter(config, {leg: command})
+        ahead = float(np.max(trace.stroke_m[:, leg] - bound.stroke_m))
+        out.append((name, ahead, float(_lag_m(trace)[leg])))
+    return out
+
+
+def sine_lines(config: RigConfig, mended: RigConfig) -> tuple[bool, list[str]]:
+    """The sine's floor on ``config``'s rig, the shipped file against ``mended`` (the patched
+    file): whether it is met, and the bench's lines (the floor, the full-valve bound, its
+    checks, the product's motion beside)."""
+    shipped = worst_error_m(sine_trace(config))
+    worst = worst_error_m(sine_trace(mended))
+    cut = 1.0 - worst / shipped
+    ok = cut >= SINE_FLOOR
+    lines = [f"sine {SINE_M * 1e3:g} mm / {SINE_HZ:g} Hz, worst |y − r| (true stroke): shipped "
+             f"file {shipped * 1e3:.3f} mm, patched {worst * 1e3:.3f} mm, {cut * 100:.0f} % "
+             f"lower (floor {SINE_FLOOR * 100:g} %) {'MET' if ok else 'NOT MET'}"]  # fmt: skip
+    vb = valve_bound(mended)
+    most = 1.0 - vb.least_m / shipped
+    beyond = "" if most >= SINE_FLOOR else ": the floor cannot be met on this rig"
+    lines.append(f"  full valve from the sine's first tick (the rig's delay, spool, chambers and "
+                 f"platform): leg {vb.leg + 1} still lags {vb.alone_m * 1e3:.3f} mm "
+                 f"({vb.all_m * 1e3:.3f} with all six at full valve): no law or patch gets "
+                 f"below {vb.least_m * 1e3:.3f} mm, at most {most * 100:.1f} % lower"
+                 f"{beyond}")  # fmt: skip
+    checks = bound_checks(mended, vb)
+    held = all(ahead <= BOUND_SLACK_M for _, ahead, _ in checks)
+    lines.append(f"  {'no' if held else 'NOT A BOUND: some'} other command of leg {vb.leg + 1} "
+                 f"gets it further at any tick of the quarter (µm ahead of full valve, lag "
+                 f"mm): " + "; ".join(f"{name} {ahead * 1e6:+.2f}, {lag * 1e3:.3f}"
+                                      for name, ahead, lag in checks))  # fmt: skip
+    motion = make_motion(PRODUCT_SINE, config)
+    product = [worst_error_m(closed_loop(c, motion, motion.duration_s)) for c in (config, mended)]
+    lower = 1.0 - product[1] / product[0]
+    lines.append(f"  the product's {PRODUCT_SINE} ({motion.duration_s:g} s, {FADE_S:g} s fades; "
+                 f"not judged): shipped file {product[0] * 1e3:.3f} mm, patched "
+                 f"{product[1] * 1e3:.3f} mm, {abs(lower) * 100:.0f} % "
+                 f"{'lower' if lower >= 0.0 else 'higher'}")  # fmt: skip
+    return ok, lines
 
 
 def settle_time_s(t_s: np.ndarray, y_m: np.ndarray, target_m: float, band_m: float) -> float:
@@ -241,24 +328,10 @@ def run(config_path: str, argv: Sequence[str]) -> int:
         print("\n".join(figure_lines(result, truths)))
         if args.sine:
             mended_config = patched(config, result)
-            shipped = worst_error_m(sine_trace(config))
-            mended = worst_error_m(sine_trace(mended_config))
-            cut = 1.0 - mended / shipped
-            ok_sine = cut >= SINE_FLOOR
+            ok_sine, lines = sine_lines(config, mended_config)
             met += ok_sine
             total += 1
-            print(f"sine {SINE_M * 1e3:g} mm / {SINE_HZ:g} Hz, worst |y − r| (true stroke): "
-                  f"shipped file {shipped * 1e3:.3f} mm, patched {mended * 1e3:.3f} mm, "
-                  f"{cut * 100:.0f} % lower (floor {SINE_FLOOR * 100:g} %) "
-                  f"{'MET' if ok_sine else 'NOT MET'}")  # fmt: skip
-            vb = valve_bound(mended_config)
-            most = 1.0 - vb.least_m / shipped
-            beyond = "" if most >= SINE_FLOOR else ": the floor cannot be met on this rig"
-            print(f"  full valve from the sine's first tick (the rig's delay, spool, chambers and "
-                  f"platform): leg {vb.leg + 1} still lags {vb.alone_m * 1e3:.3f} mm "
-                  f"({vb.all_m * 1e3:.3f} with all six at full valve): no law or patch gets "
-                  f"below {vb.least_m * 1e3:.3f} mm, at most {most * 100:.1f} % lower"
-                  f"{beyond}")  # fmt: skip
+            print("\n".join(lines))
             a, b = settling_s(config), settling_s(mended_config)
             ok_step = spread(b.settle_s) <= STEP_FLOOR
             met += ok_step

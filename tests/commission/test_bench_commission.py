@@ -110,11 +110,12 @@ def test_the_patch_lets_a_speed_limited_leg_take_its_full_valve_from_a_motions_f
                      patch.SPEED_LIMITED_ACCEL_M_S2, shipped, shipped], accel  # fmt: skip
 
 
-def test_no_law_gets_below_the_lag_of_a_leg_at_full_valve_from_the_sines_first_tick(
-    rig_and_patch, sines
-):
-    _, patched = rig_and_patch
-    bound = bench.valve_bound(patched)
+@pytest.fixture(scope="module")
+def bound(rig_and_patch):
+    return bench.valve_bound(rig_and_patch[1])
+
+
+def test_no_law_gets_below_the_lag_of_a_leg_at_full_valve_from_the_sines_first_tick(sines, bound):
     mended = sines[1]
     lag = float(np.max(mended.r_m[:, bound.leg] - mended.stroke_m[:, bound.leg]))
     assert bound.leg == 0, bound  # valve x0.78
@@ -128,3 +129,22 @@ def test_with_the_patch_the_legs_settle_within_1_percent_of_each_other(rig_and_p
     step = bench.settling_s(patched)
     assert bench.spread(step.settle_s) <= bench.STEP_FLOOR, step  # 0.53 %
     assert np.ptp(step.final_m) < 2e-5, step.final_m  # the gauge's resolution, twice
+
+
+def test_a_forced_leg_that_takes_the_loops_own_command_runs_the_sine_as_the_loop_does(
+    rig_and_patch, sines
+):
+    _, patched = rig_and_patch
+    passed = bench.forced_quarter(patched, {0: lambda _k, volts: volts})
+    ticks = len(passed.t_s)
+    assert np.array_equal(passed.stroke_m, sines[1].stroke_m[:ticks])
+
+
+def test_a_leg_whose_valve_dips_below_its_limit_stays_behind_the_full_valve_at_every_tick(
+    rig_and_patch, bound
+):
+    _, patched = rig_and_patch
+    limit = patched.hal.params.cylinder.input_limit_v
+    dipped = bench.forced_quarter(patched, {bound.leg: lambda k, _v: 0.0 if 5 <= k < 10 else limit})
+    behind = bound.stroke_m - dipped.stroke_m[:, bound.leg]
+    assert behind.min() >= 0.0 and behind.max() > 0.2e-3, (behind.min(), behind.max())
