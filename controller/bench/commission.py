@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 
-from controller.bench.closed_loop import Trace, step_reference
+from controller.bench.closed_loop import Reference, Trace, step_reference
 from controller.bench.closed_loop import run as closed_loop
 from controller.commission.args import parse_legs, parse_tests
 from controller.commission.lockstep import CommissionAbortedError, LockstepSession
@@ -102,16 +102,18 @@ class Forced(SimBackend):
         return super().write(self._volts)
 
 
-def forced_quarter(config: RigConfig, commands: dict[int, Command]) -> Trace:
+def forced_quarter(
+    config: RigConfig, commands: dict[int, Command], reference: Reference = _sine
+) -> Trace:
     """The sine's first quarter on ``config``'s simulated rig (its delay, spool, chambers and
     platform) with the valves of ``commands``' legs forced (:class:`Forced`), the others as
-    the loop drives them."""
+    the loop drives them (to ``reference``: the sine unless told)."""
     sim = Forced(config, commands)
 
     def arm(backend: SimBackend, _t0_s: float) -> None:
         backend.start = backend.ticks
 
-    return closed_loop(config, _sine, 0.25 / SINE_HZ, backend=sim, schedule=arm)
+    return closed_loop(config, reference, 0.25 / SINE_HZ, backend=sim, schedule=arm)
 
 
 def _lag_m(trace: Trace) -> np.ndarray:
@@ -120,41 +122,61 @@ def _lag_m(trace: Trace) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ValveBound:
-    """The least worst |y − r| any command gives the sine on a rig (:func:`valve_bound`): the
-    leg (0-5), its lag at full valve alone (the other legs as the law drives them) and with
-    all six at full valve (m), and that leg's true stroke over the first quarter at full
-    valve alone (m, a tick a row)."""
+    """The least worst |y − r| any command of one leg gives the sine on a rig, the other legs
+    as the law drives them (:func:`valve_bound`): the leg (0-5), its lag (m) and its true
+    stroke over the first quarter (m, a tick a row), both with its valve at the limit."""
 
     leg: int
-    alone_m: float
-    all_m: float
+    lag_m: float
     stroke_m: np.ndarray = field(repr=False)
-
-    @property
-    def least_m(self) -> float:
-        """The smaller of the two: no law gets below it (see :func:`valve_bound`)."""
-        return min(self.alone_m, self.all_m)
 
 
 def valve_bound(config: RigConfig) -> ValveBound:
-    """The least worst |y − r| any command can give the sine on ``config``'s simulated rig, by
-    simulation. The sine starts from rest at home at its peak speed, so every leg lags at
-    first; the fastest a flow-controlled leg extends is its valve at the limit, so no command
-    puts its true stroke further at any instant of the first quarter than the valve held at
-    the limit from the first tick (checked on every rig, not assumed: :func:`bound_checks`),
-    and its lag there bounds the run's worst |y − r| for any law and any patch. The legs share
-    the platform: the others at full valve too (each far ahead of r, which no law that
-    tracks would do) let the slow leg reach 0.1-0.2 mm further, so the bound is the smaller
-    reading. The leg is the one that lags most with all six at the limit."""
+    """The least worst |y − r| any command of the slowest leg can give the sine on
+    ``config``'s simulated rig, by simulation. The sine starts from rest at home at its peak
+    speed, so every leg lags at first; the fastest a flow-controlled leg extends is its valve
+    at the limit, so no command puts its true stroke further at any instant of the first
+    quarter than the valve held at the limit from the first tick (checked on every rig, not
+    assumed: :func:`bound_checks`), and its lag there bounds the run's worst |y − r| for any
+    command of that leg. The other legs run as ``config``'s law drives them: they reach the
+    slow leg only through the platform's load, and within the floor's allowance of r that
+    moved its lag by ≤ 0.03 mm where probed (:func:`coupling_checks`; docs/commissioning.md).
+    The leg is the one that lags most with all six valves at the limit."""
     limit = config.hal.params.cylinder.input_limit_v
 
     def full(_k: int, _volts: float) -> float:
         return limit
 
-    every = _lag_m(forced_quarter(config, dict.fromkeys(range(N_CHANNELS), full)))
-    leg = int(np.argmax(every))
+    leg = int(np.argmax(_lag_m(forced_quarter(config, dict.fromkeys(range(N_CHANNELS), full)))))
     alone = forced_quarter(config, {leg: full})
-    return ValveBound(leg, float(_lag_m(alone)[leg]), float(every[leg]), alone.stroke_m[:, leg])
+    return ValveBound(leg, float(_lag_m(alone)[leg]), alone.stroke_m[:, leg])
+
+
+COUPLING_OFFSETS_M = (-0.0025, 0.0025)
+"""The other legs' references beside r for :func:`coupling_checks` (ramped in over 50 ms):
+within the floor's allowance of the bench's sine (≥ 2.9 mm on every rig)."""
+
+
+def coupling_checks(config: RigConfig, bound: ValveBound) -> list[tuple[float, float, float]]:
+    """How much the other legs can help the bound's leg through the platform: per offset of
+    :data:`COUPLING_OFFSETS_M`, the others following r plus it while the bound's leg is at
+    full valve: (the offset, the bound leg's lag, the others' worst |y − r|) (m)."""
+    w, leg = 2.0 * math.pi * SINE_HZ, bound.leg
+    limit = config.hal.params.cylinder.input_limit_v
+    out = []
+    for offset in COUPLING_OFFSETS_M:
+
+        def beside(t_s: float, ref: list[float], d: float = offset) -> None:
+            r = SINE_M * math.sin(w * t_s)
+            for n in range(N_CHANNELS):
+                ref[n] = r if n == leg else r + d * min(1.0, t_s / 0.05)
+
+        trace = forced_quarter(config, {leg: lambda _k, _volts: limit}, beside)
+        r = SINE_M * np.sin(w * trace.t_s)
+        error = np.max(np.abs(trace.stroke_m - r[:, None]), axis=0)
+        out.append((offset, float(np.max(r - trace.stroke_m[:, leg])),
+                    float(np.delete(error, leg).max())))  # fmt: skip
+    return out
 
 
 def alternatives(limit_v: float) -> list[tuple[str, Command]]:
@@ -202,13 +224,16 @@ def sine_lines(config: RigConfig, mended: RigConfig) -> tuple[bool, list[str]]:
              f"file {shipped * 1e3:.3f} mm, patched {worst * 1e3:.3f} mm, {cut * 100:.0f} % "
              f"lower (floor {SINE_FLOOR * 100:g} %) {'MET' if ok else 'NOT MET'}"]  # fmt: skip
     vb = valve_bound(mended)
-    most = 1.0 - vb.least_m / shipped
-    beyond = "" if most >= SINE_FLOOR else ": the floor cannot be met on this rig"
+    most = 1.0 - vb.lag_m / shipped
+    beyond = "" if most >= SINE_FLOOR else ": the floor is out of reach on this rig"
     lines.append(f"  full valve from the sine's first tick (the rig's delay, spool, chambers and "
-                 f"platform): leg {vb.leg + 1} still lags {vb.alone_m * 1e3:.3f} mm "
-                 f"({vb.all_m * 1e3:.3f} with all six at full valve): no law or patch gets "
-                 f"below {vb.least_m * 1e3:.3f} mm, at most {most * 100:.1f} % lower"
-                 f"{beyond}")  # fmt: skip
+                 f"platform): leg {vb.leg + 1} still lags {vb.lag_m * 1e3:.3f} mm, the other "
+                 f"legs as the law drives them: no command of it gets below that, at most "
+                 f"{most * 100:.1f} % lower{beyond}")  # fmt: skip
+    coupled = coupling_checks(mended, vb)
+    lines.append("  the other legs beside r (through the platform's load): " + "; ".join(
+        f"{d * 1e3:+g} mm: leg {vb.leg + 1} lags {lag * 1e3:.3f} mm, the others within "
+        f"{others * 1e3:.2f}" for d, lag, others in coupled))  # fmt: skip
     checks = bound_checks(mended, vb)
     held = all(ahead <= BOUND_SLACK_M for _, ahead, _ in checks)
     lines.append(f"  {'no' if held else 'NOT A BOUND: some'} other command of leg {vb.leg + 1} "

@@ -121,7 +121,7 @@ def test_no_law_gets_below_the_lag_of_a_leg_at_full_valve_from_the_sines_first_t
     assert bound.leg == 0, bound  # valve x0.78
     # 1.328 mm: the valve's delay, spool and chambers, far more than an ideal leg at its steady
     # full-valve speed (74.7 mm/s) from t = 0 would lag (0.51 mm); the law's 1.384 mm
-    assert 1.1e-3 < bound.least_m <= lag < bound.least_m + 0.3e-3, (bound, lag)
+    assert 1.1e-3 < bound.lag_m <= lag < bound.lag_m + 0.3e-3, (bound, lag)
 
 
 def test_with_the_patch_the_legs_settle_within_1_percent_of_each_other(rig_and_patch):
