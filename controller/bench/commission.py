@@ -6,12 +6,18 @@ offsets ±0.3 V, two sensors 2 % off in gain and one 0.5 mm in offset, friction 
 printed against the simulated rig's truth with its floor, and the six-leg 50 mm / 0.25 Hz
 sine's worst |y − r| and a six-leg 10 mm step's settling times (the true stroke) on the rig
 with the shipped file and with the proposed patch applied. Exit 1 if any floor is not met.
+
+The valve's deadband (``gain``: the ramps through null) is judged against ours, 0.02 V (the
+null's; the issue gives none); the issue's rigs have none (the truth 0). ``--deadband-v
+0.05..0.2`` gives each leg one, drawn apart from the issue's draws, so that its
+identification and the null proposed with it are judged on rigs that have one.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import random
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -320,6 +326,27 @@ def _ms(times: np.ndarray) -> str:
     return "/".join(f"{x * 1e3:.1f}" for x in times) + " ms"
 
 
+DEADBAND_SEED = 7919
+"""``--deadband-v LO..HI`` draws each leg's deadband from a generator of the rig's seed plus
+this, apart from :func:`~controller.commission.truth.perturbed`'s draws (which every other
+floor is judged on, so they stay as they are)."""
+
+
+def with_deadband(config: RigConfig, text: str, seed: int) -> RigConfig:
+    """``config`` with ``hal.sim.valve_deadband_v`` from ``text``: one value (V) for every
+    leg, or ``LO..HI`` drawn per leg (:data:`DEADBAND_SEED`)."""
+    lo, _, hi = text.partition("..")
+    try:
+        a, b = float(lo), float(hi or lo)
+    except ValueError:
+        raise ValueError(f"--deadband-v {text!r}: expected volts, e.g. 0.1 or 0.05..0.2") from None
+    if not 0.0 <= a <= b <= 1.0:
+        raise ValueError(f"--deadband-v {text!r}: expected 0 <= LO <= HI <= 1 V")
+    rng = random.Random(seed + DEADBAND_SEED)
+    band = [round(rng.uniform(a, b), 4) for _ in range(6)]
+    return derive(config, {"hal": {"sim": {"valve_deadband_v": band}}})
+
+
 def run(config_path: str, argv: Sequence[str]) -> int:
     p = argparse.ArgumentParser(prog="stewartd bench commission", description=__doc__)
     p.add_argument("--rigs", type=int, default=10)
@@ -329,12 +356,24 @@ def run(config_path: str, argv: Sequence[str]) -> int:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--no-sine", dest="sine", action="store_false",
                    help="skip the six-leg sine, shipped file against patched")  # fmt: skip
+    p.add_argument("--deadband-v", default=None, metavar="V|LO..HI",
+                   help="give every valve this deadband (V), or one drawn per leg from LO..HI "
+                   "(the issue's rigs have none)")  # fmt: skip
     args = p.parse_args(argv)
     legs, tests = parse_legs(args.legs), parse_tests(args.tests)
     base = load(config_path)
+    if args.deadband_v is not None:
+        try:
+            with_deadband(base, args.deadband_v, 0)
+        except ValueError as exc:
+            p.error(str(exc))
     met = total = 0
     for seed in range(args.first, args.first + args.rigs):
         config = perturbed(base, seed)
+        if args.deadband_v is not None:
+            config = with_deadband(config, args.deadband_v, seed)
+            print(f"rig {seed}: valve deadbands " + ", ".join(
+                f"{x:.3f}" for x in config.hal.params.valve_deadband_v) + " V")  # fmt: skip
         cpu = time.process_time()
         try:
             with LockstepSession(config) as session:

@@ -21,6 +21,8 @@ no loop, no rig: the same code judges a lockstep run and a real one. Every resul
 - :func:`bandwidth_hz`: where |T| falls below 1/√2 for good (log-log interpolation);
   :func:`bandwidth` with its σ.
 - :func:`breakaway`: when a leg at rest starts to move on a slow ramp of its command.
+- :func:`ramp_band`: the valve's deadband and null from slow ramps through null: the leg's
+  speed against the command, a flat band between two lines.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ import numpy as np
 __all__ = [
     "Estimate",
     "PlantFit",
+    "RampBand",
     "VelocityLine",
     "at_home",
     "bandwidth",
@@ -44,6 +47,7 @@ __all__ = [
     "hold_command",
     "phase_margin_deg",
     "plant_fit",
+    "ramp_band",
     "response",
     "speeds",
     "stability_margins",
@@ -642,3 +646,155 @@ def _onset(t: np.ndarray, x: np.ndarray) -> tuple[float, np.ndarray]:
     fine = np.arange(max(coarse[k] - 0.03, 0.0), coarse[k] + 0.03, 0.001)
     j = int(np.argmin([fit(tb)[0] for tb in fine]))
     return float(fine[j]), fit(float(fine[j]))[1]
+
+
+RAMP_SPEED_HALF = 50
+""":func:`ramp_band`'s speeds: least-squares slopes over ±this many samples (±50 ms at 1 kHz:
+~50 µm/s of the docking rig's 14 µm sensor noise; on a 0.2 V/s ramp the command moves
+±10 mV over it, and a symmetric window's slope is exact on a parabola)."""
+RAMP_DECIMATE = 10
+RAMP_LAGS_TICKS = tuple(range(0, 61, 4))
+"""The lag of the leg's speed behind its command fitted from this grid (ticks): the ramps
+run out and back, so a lag moves the two halves apart; fitted, they fall on one curve."""
+RAMP_DRAWS = 8
+""":func:`ramp_band`'s σ: the spread of this many refits of the fitted curve plus the
+sensor's noise (its σ from the stroke's second differences) through the same speed filter,
+scaled up until its residual is the fit's."""
+
+
+@dataclass(frozen=True)
+class RampBand:
+    """A leg's speed against its valve command on slow ramps through null: flat at
+    ``band_m_s`` between ``edges_v`` (k⁻, k⁺; V relative to the ramps' centre command), a
+    line of slope ``slopes_m_v_s`` (extending above k⁺, retracting below k⁻) beyond.
+    ``deadband_v`` is (k⁺ − k⁻)/2; ``null_v`` (relative to the centre) is the command that
+    would hold the leg with the band taken out: the band's centre plus the share of the
+    nearer line that stops the leg's own speed in the band (its null leakage against the
+    load it carries). ``lag_s`` is the speed's fitted lag; ``rms_m_s`` the residual."""
+
+    deadband_v: Estimate
+    null_v: Estimate
+    edges_v: tuple[float, float]
+    band_m_s: float
+    slopes_m_v_s: tuple[float, float]
+    lag_s: float
+    rms_m_s: float
+
+
+def _band_samples(sweeps, lag: int, speed=None):
+    es, vs = [], []
+    for k, (t, x, e, turn) in enumerate(sweeps):
+        v = speeds(t, x, RAMP_SPEED_HALF) if speed is None else speed[k]
+        el = np.concatenate([np.full(lag, e[0]), e[: len(e) - lag]]) if lag else e
+        keep = np.isfinite(v) & (np.abs(np.arange(len(e)) - turn) > RAMP_SPEED_HALF + 10)
+        es.append(el[keep][::RAMP_DECIMATE])
+        vs.append(v[keep][::RAMP_DECIMATE])
+    return np.concatenate(es), np.concatenate(vs)
+
+
+def _band_grid(e: np.ndarray, v: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+    """The least-squares v = c + a⁺·(e − k⁺)₊ + a⁻·(e − k⁻)₋ for every k⁻ in ``lo`` and
+    k⁺ in ``hi`` (k⁻ ≤ k⁺; the two hinges never overlap, so the normal equations are 3×3
+    with one zero pair): (rss, c, a⁺, a⁻) arrays of shape (len(lo), len(hi))."""
+    p = np.maximum(e[None, :] - hi[:, None], 0.0)
+    m = np.minimum(e[None, :] - lo[:, None], 0.0)
+    n, sv, svv = float(len(e)), float(v.sum()), float(v @ v)
+    sp, spp, spv = p.sum(1), (p * p).sum(1), p @ v
+    sm, smm, smv = m.sum(1), (m * m).sum(1), m @ v
+    a = np.zeros((len(lo), len(hi), 3, 3))
+    a[..., 0, 0] = n
+    a[..., 0, 1] = a[..., 1, 0] = sp[None, :]
+    a[..., 0, 2] = a[..., 2, 0] = sm[:, None]
+    a[..., 1, 1] = spp[None, :] + 1e-18
+    a[..., 2, 2] = smm[:, None] + 1e-18
+    b = np.stack(np.broadcast_arrays(sv, spv[None, :], smv[:, None]), axis=-1)
+    coef = np.linalg.solve(a, b[..., None])[..., 0]
+    rss = svv - np.sum(coef * b, axis=-1)
+    rss = np.where(lo[:, None] <= hi[None, :], rss, np.inf)
+    return rss, coef
+
+
+def _band_fit(e: np.ndarray, v: np.ndarray):
+    """(rss, k⁻, k⁺, c, a⁺, a⁻) of the best flat band between two lines: a 10 mV grid over
+    the commands swept, then 1 mV about the best."""
+    lo, hi = float(e.min()) + 0.005, float(e.max()) - 0.005
+    grid = np.arange(lo, hi, 0.01)
+    rss, coef = _band_grid(e, v, grid, grid)
+    i, j = np.unravel_index(int(np.argmin(rss)), rss.shape)
+    fl = np.arange(grid[i] - 0.012, grid[i] + 0.0125, 0.001)
+    fh = np.arange(grid[j] - 0.012, grid[j] + 0.0125, 0.001)
+    rss, coef = _band_grid(e, v, fl, fh)
+    i, j = np.unravel_index(int(np.argmin(rss)), rss.shape)
+    c, ap, am = (float(x) for x in coef[i, j])
+    return float(rss[i, j]), float(fl[i]), float(fh[j]), c, ap, am
+
+
+def _band_figures(kl: float, kh: float, c: float, ap: float, am: float) -> tuple[float, float]:
+    """(deadband, null) of a fitted band: the null the band's centre plus the command on the
+    line the band's own speed points away from that brings it to rest."""
+    slope = ap if c < 0.0 else am
+    shift = -c / slope if slope > 0.0 else 0.0
+    return (kh - kl) / 2.0, (kh + kl) / 2.0 + shift
+
+
+def ramp_band(
+    sweeps: Sequence[tuple[np.ndarray, np.ndarray, np.ndarray, int]], period_s: float
+) -> RampBand:
+    """The valve's deadband and null from slow ramps of the command through null: each sweep
+    (t s, the leg's stroke x m, its command e V relative to the ramps' centre, the index of
+    its turn), out one way from the centre until the leg moves and back, one each way.
+
+    The leg's speed (:data:`RAMP_SPEED_HALF`) against the command is fitted with a flat band
+    between two lines (:class:`RampBand`), the command delayed by the lag of
+    :data:`RAMP_LAGS_TICKS` that fits best (so the ramps out and back agree), the samples
+    about each turn left out. Why a band between lines and not only the lines' zero-speed
+    intercepts: a leg that carries load sinks through its valve's null leakage while its
+    spool is closed (in the band), so its speed there is not zero; extended to zero speed,
+    lines of different slopes each way (the areas differ) would read a band where there is
+    none (27 mV on the docking rig). σ from :data:`RAMP_DRAWS` refits with the sensor's noise
+    drawn again (scaled to the fit's residual), with half the command the ramp moves over the
+    fitted lag (its edges are rounded over that much: the docking rig reads the band
+    0.1-2.3 mV narrow)."""
+    best = None
+    for lag in RAMP_LAGS_TICKS:
+        e, v = _band_samples(sweeps, lag)
+        if len(e) < 30 or np.ptp(e) < 0.05:
+            break
+        fit = _band_fit(e, v)
+        if best is None or fit[0] < best[1][0]:
+            best = (lag, fit)
+    nan = Estimate(math.nan, math.nan)
+    if best is None:
+        return RampBand(nan, nan, (math.nan,) * 2, math.nan, (math.nan,) * 2, math.nan, math.nan)
+    lag, (rss, kl, kh, c, ap, am) = best
+    db, null = _band_figures(kl, kh, c, ap, am)
+    rng = np.random.default_rng(0)
+    clean, noisy = [], []
+    for _t, x, e, _ in sweeps:
+        el = np.concatenate([np.full(lag, e[0]), e[: len(e) - lag]]) if lag else e
+        model = c + ap * np.maximum(el - kh, 0.0) + am * np.minimum(el - kl, 0.0)
+        clean.append(model)
+        noise = float(np.std(np.diff(x, 2))) / math.sqrt(6.0)
+        noisy.append(noise)
+    n = len(_band_samples(sweeps, lag)[0])
+    rms = math.sqrt(max(rss, 0.0) / n)
+    # the noise as the speeds see it, scaled so its residual is the fit's: the leg's own
+    # motion (the held legs, the platform) adds to the sensor's (26 % more on the docking rig)
+    zero = [0.0 * m for m in clean]
+    probe = [speeds(t, rng.normal(0.0, s, len(t)), RAMP_SPEED_HALF)
+             for s, (t, *_) in zip(noisy, sweeps, strict=True)]  # fmt: skip
+    _, pv = _band_samples(sweeps, lag, [z + p for z, p in zip(zero, probe, strict=True)])
+    scale = max(1.0, rms / float(np.sqrt(np.mean(pv**2)))) if len(pv) and np.any(pv) else 1.0
+    draws = []
+    for _ in range(RAMP_DRAWS):
+        speed = [m + scale * speeds(t, rng.normal(0.0, s, len(t)), RAMP_SPEED_HALF)
+                 for m, s, (t, *_) in zip(clean, noisy, sweeps, strict=True)]  # fmt: skip
+        e, v = _band_samples(sweeps, lag, speed)
+        draws.append(_band_figures(*_band_fit(e, v)[1:]))
+    sd, sn = (max(float(np.std(col, ddof=1)), 0.0005) for col in zip(*draws, strict=True))
+    # a lag, fitted as a delay, rounds the band's edges over rate × lag: half of it with them
+    rate = float(np.median([abs(e[k] - e[0]) / (t[k] - t[0]) for t, _, e, k in sweeps if k]))
+    edge = 0.5 * rate * lag * period_s
+    sd, sn = math.hypot(sd, edge), math.hypot(sn, edge)
+    return RampBand(Estimate(db, sd), Estimate(null, sn), (kl, kh), c, (ap, am),
+                    lag * period_s, rms)  # fmt: skip

@@ -14,6 +14,7 @@ import datetime as dt
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import yaml
 
@@ -21,9 +22,27 @@ from controller.config.load import config_data, derive, load
 from controller.config.records import ConfigError, RigConfig
 from controller.config.safe_yaml import UnsafeFileError, parse_yaml, read_text
 
-__all__ = ["apply", "is_patch", "load_patched", "patch_text"]
+if TYPE_CHECKING:  # a daemon start imports this module, and neither of these
+    from controller.commission.identify import Estimate
+    from controller.commission.procedure import LegResult
+
+__all__ = ["apply", "is_patch", "load_patched", "patch_text", "proposed_null"]
 
 PATCH_KEY = "patch_of"
+DEADBAND_SIGNIFICANT_V = 0.02
+"""A deadband larger than this and than 3σ makes the ramps' null the one proposed (the
+hold's command is then anywhere in the band, at its edge on a loaded leg)."""
+
+
+def proposed_null(res: LegResult) -> Estimate | None:
+    """The null the patch proposes: the ramps' where the deadband is significant (larger
+    than :data:`DEADBAND_SIGNIFICANT_V` and 3σ: the hold's command is then anywhere in the
+    band), else the null hold's (None if neither ran)."""
+    db = res.deadband_v
+    if (db is not None and res.ramp_null_v is not None and math.isfinite(db.value)
+            and db.value > max(DEADBAND_SIGNIFICANT_V, 3.0 * db.sigma)):  # fmt: skip
+        return res.ramp_null_v
+    return res.null_v
 
 
 def patch_text(config: RigConfig, result, when: str) -> str:
@@ -50,15 +69,21 @@ def patch_text(config: RigConfig, result, when: str) -> str:
                 else:
                     lines.append(f"    - {est.value:.7g}   # leg {n + 1}: ± {est.sigma:.2g} "
                                  f"(1σ); the file had {old[n]:.7g}")  # fmt: skip
-    nulls = [r.null_v for r in result.legs if r.null_v]
+    nulls = [proposed_null(r) for r in result.legs if proposed_null(r)]
     if nulls:
-        lines.append("valves:   # the null test: every leg held still at home, the law adapting")
+        lines.append("valves:   # the null test: every leg held still at home, the law adapting;")
+        lines.append("  # where a deadband shows, the ramps through null (the band's centre)")
         lines.append("  null_offset_v:   # per leg 1-6, V")
         old = config.valves.null_offset_v
         for n in range(6):
-            est = legs[n].null_v if n in legs else None
+            est = proposed_null(legs[n]) if n in legs else None
             if est is None:
                 lines.append(f"    - {old[n]:.4f}   # leg {n + 1}: not tested, the file's")
+            elif est is not legs[n].null_v:
+                db = legs[n].deadband_v
+                lines.append(f"    - {est.value:.4f}   # leg {n + 1}: ramps through null ± "
+                             f"{est.sigma:.2g} V (1σ), deadband {db.value:.3f} ± "
+                             f"{db.sigma:.2g} V; the file had {old[n]:.4f}")  # fmt: skip
             else:
                 lines.append(f"    - {est.value:.4f}   # leg {n + 1}: mean hold command ± "
                              f"{est.sigma:.2g} V (1σ); the file had {old[n]:.4f}")  # fmt: skip
@@ -109,14 +134,25 @@ def _law_lines(config: RigConfig, result) -> list[str]:
             accel = SPEED_LIMITED_ACCEL_M_S2
             out.append(f"        prefilter_accel_max_m_s2: {accel:g}   # {slow}; the file had "
                        f"{old.prefilter_accel_max_m_s2:g}")  # fmt: skip
-        for key, line in (("friction_extend_v", ext), ("friction_retract_v", ret)):
-            f = line.friction_v.value
-            if hasattr(old, key) and math.isfinite(f) and f > 0.0:
+        null, held = proposed_null(r), r.hold_v
+        moved = band = 0.0
+        if null is not None and held is not None and null is not r.null_v:
+            # the lines' intercepts are from the hold, at the band's edge: from the band's
+            # edges instead, the Coulomb friction alone (the law's friction term compensating
+            # the band too spread the legs' step settling 4 % on rigs with deadbands)
+            moved = null.value - held.value - config.valves.null_offset_v[r.leg]
+            band = r.deadband_v.value
+        for key, line, sign in (("friction_extend_v", ext, 1.0), ("friction_retract_v", ret, -1.0)):
+            f = line.friction_v.value - sign * moved - band
+            if band and math.isfinite(f):
+                f = max(f, 0.0)
+            if hasattr(old, key) and math.isfinite(f) and (f > 0.0 or band):
                 top = float(getattr(old, "friction_limit_v", math.inf))
                 seed = min(FRICTION_SEED_RATIO * f, top)
                 capped = ", at the law's friction_limit_v" if seed < FRICTION_SEED_RATIO * f else ""
+                where = " past the deadband" if band else ""
                 out.append(f"        {key}: {seed:.4g}   # "
-                           f"{FRICTION_SEED_RATIO:g} × the Coulomb friction's command "
+                           f"{FRICTION_SEED_RATIO:g} × the Coulomb friction's command{where} "
                            f"{f:.3g} ± {line.friction_v.sigma:.2g} V{capped}; the file had "
                            f"{getattr(old, key):.4g}")  # fmt: skip
     if not out:

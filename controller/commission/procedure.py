@@ -39,6 +39,7 @@ import numpy as np
 from controller.commission import identify as idf
 from controller.commission.args import TESTS
 from controller.commission.excite import CLOSED, OPEN, Test, multisine
+from controller.commission.patch import proposed_null
 from controller.config.records import RigConfig
 from controller.ipc.protocol import COL_T, COL_TRUE_STROKE, COL_U, COL_Y
 from controller.rig.dynamics import LoadModel, leg_forces
@@ -112,7 +113,14 @@ class LegResult:
     breakaway_v: tuple[idf.Estimate, idf.Estimate] | None = None
     """(extending, retracting): the command past the null hold's (V, each ≥ 0 when the leg
     needs a push that way) at which the leg at rest at home starts to move on a slow ramp
-    (``gain`` test, :func:`_breakaway`)."""
+    (``gain`` test, :func:`_ramps`)."""
+    deadband_v: idf.Estimate | None = None
+    """The valve's deadband (V, half the band's width) from the ramps through null
+    (``gain`` test, :func:`_ramps`)."""
+    ramp_null_v: idf.Estimate | None = None
+    """The valve's null (V, in the rig file's terms) from the same ramps: the band's centre
+    where the leg would hold (:func:`~identify.ramp_band`)."""
+    ramp: idf.RampBand | None = None
     bandwidth_hz: idf.Estimate | None = None
     bandwidth_true_hz: float | None = None
     home_m: float = 0.0
@@ -190,7 +198,7 @@ def commission(
     for res in results:
         n, centre, home = res.leg, res.hold_v.value, res.home_m
         if "gain" in tests:
-            res.breakaway_v = _breakaway(session, res, centre)
+            _ramps(session, res, config, centre)
             res.extend, res.retract = _gain(session, res, config, centre)
         if "delay" in tests and res.extend is not None and math.isfinite(res.extend.gain.value):
             _delay(session, res, config, plan, centre, v_top, home)
@@ -299,22 +307,30 @@ def _gain(session, res: LegResult, config: RigConfig, centre: float):
     :data:`GAIN_SPEEDS_M_S`: a constant command each (the first from the rig file's seed,
     the retracting from the extending gain and the file's ratio of the seeds, each second
     corrected from its first), its speed and the valve's mean command (the pressure
-    feedback included) over the stretch about home. In closed loop at these speeds a leg
-    retracting rode a ~36 Hz oscillation of the pressure feedback (its mean command 2-8 %
-    off), and a leg extending drove a held leg into an OSCILLATION fault (rig seed 1)."""
+    feedback included) over the stretch about home; past the valve's deadband where the
+    ramps found one (:func:`~controller.commission.patch.proposed_null`). In closed loop at
+    these speeds a leg retracting rode a ~36 Hz oscillation of the pressure feedback (its
+    mean command 2-8 % off), and a leg extending drove a held leg into an OSCILLATION fault
+    (rig seed 1)."""
     n, home = res.leg, res.home_m
     lo, hi = home - GAIN_LEAD_M, home + GAIN_LEAD_M
     limit = config.commission.valve_limit_v - abs(centre) - 0.3
     points: dict[float, list] = {1.0: [], -1.0: []}
     ratio = _velocity_seed(config, n, -1.0) / _velocity_seed(config, n, 1.0)
     g = {1.0: _velocity_seed(config, n, 1.0), -1.0: _velocity_seed(config, n, -1.0)}
+    band = {1.0: 0.0, -1.0: 0.0}
+    if proposed_null(res) is res.ramp_null_v and res.ramp is not None:
+        # past the band's edges: the hold's command is at one of them
+        db, null = res.ramp.deadband_v.value, res.ramp.null_v.value
+        band = {1.0: max(null + db, 0.0), -1.0: min(null - db, 0.0)}
+        limit -= 2.0 * db
     session.move(n, lo, settle_s=0.1)
     for v in GAIN_SPEEDS_M_S:
         for sign, start, end in ((1.0, lo, hi), (-1.0, hi, lo)):
             if abs(float(session.loop.y[n]) - start) > BRAKE_MARGIN_M:
                 session.move(n, start, settle_s=0.1)
             u_rel = min(v / g[sign], limit)
-            rows, _ = session.run(_open_pass(n, sign * u_rel, end, centre,
+            rows, _ = session.run(_open_pass(n, sign * u_rel + band[sign], end, centre,
                                              4.0 * GAIN_LEAD_M / v))  # fmt: skip
             point = _pass(rows, n, res, home, centre)
             points[sign].append(point)
@@ -334,41 +350,90 @@ def _gain(session, res: LegResult, config: RigConfig, centre: float):
     return lines[0], lines[1]
 
 
-BREAK_RAMP_V_S, BREAK_STOP_M, BREAK_MAX_V = 0.1, 0.0003, 0.8
-"""The breakaway ramps: the command rises this fast (V/s) from the hold command until the
-leg has moved this far (m), or this much command (V) did not move it."""
+RAMP_V_S, RAMP_TURN_M_S, RAMP_MAX_V, RAMP_MAX_M = 0.2, 0.002, 1.2, 0.008
+"""The ramps through null: the command rises this fast (V/s) from the hold command, one way
+and then the other, until the leg's speed over :data:`RAMP_SPEED_S` reaches this (m/s), or
+this much command (V) did not, or the leg has moved this far (m); then it runs back to the
+hold command. 0.2 V/s: the leg's lag behind it (10-20 ms) is fitted, and at 0.1 V/s the
+ramps would add ~30 s to a six-leg commissioning (the floor is 10 min)."""
+RAMP_SPEED_S = 0.1
+BREAK_STOP_M = 0.0003
+"""The breakaway is read on each ramp's way out until the leg has moved this far (m)."""
 BREAK_SETTLE_S = 0.3
 
 
-def _breakaway(session, res: LegResult, centre: float) -> tuple[idf.Estimate, idf.Estimate]:
+def _ramp_turn(sign: float, y0: float, period_s: float):
+    """The ramp's turn: the leg's speed that way over :data:`RAMP_SPEED_S` (the measured
+    stroke) at :data:`RAMP_TURN_M_S`, or :data:`RAMP_MAX_M` moved. Preallocated: it runs
+    a tick at a time."""
+    size = round(RAMP_SPEED_S / period_s)
+    ring, count = [y0] * size, [0]
+
+    def turn(t_s: float, y_m: float, speed_m_s: float) -> bool:
+        k = count[0]
+        old = ring[k % size]
+        ring[k % size] = y_m
+        count[0] = k + 1
+        fast = k >= size and sign * (y_m - old) > RAMP_TURN_M_S * RAMP_SPEED_S
+        return fast or sign * (y_m - y0) > RAMP_MAX_M
+
+    return turn
+
+
+def _ramps(session, res: LegResult, config: RigConfig, centre: float) -> None:
     """Open loop from rest at home, each way: the command ramps from the null hold's
-    (``centre``) at :data:`BREAK_RAMP_V_S` until the leg has moved :data:`BREAK_STOP_M`;
-    when it started to move (:func:`~identify.breakaway`, the stroke through the
-    identified calibration) times the ramp is the breakaway command that way, σ with the
-    hold command's. The lag of the leg's speed behind its command (tens of ms on the
-    docking rig) reads as ~1-5 mV more."""
+    (``centre``) at :data:`RAMP_V_S` until the leg moves (:func:`_ramp_turn`), then back to
+    ``centre``; the two ramps pass through the valve's null. From them:
+
+    - the breakaway each way: when the leg started to move on the way out
+      (:func:`~identify.breakaway` on the stroke until it has moved :data:`BREAK_STOP_M`,
+      through the identified calibration) times the ramp, less the lag the band's fit
+      found; σ with the hold command's;
+    - the valve's deadband and null (:func:`~identify.ramp_band`): the leg's speed against
+      the command, a flat band between two lines."""
     n, home = res.leg, res.home_m
-    out = []
+    h = config.loop.period_s
+    sweeps, onsets = [], []
     for sign in (1.0, -1.0):
         rows = session.move(n, home, settle_s=BREAK_SETTLE_S)
         y0 = float(np.mean(rows[-100:, COL_Y + n])) if len(rows) else float(session.loop.y[n])
-        test = Test("breakaway", n, OPEN, BREAK_MAX_V / BREAK_RAMP_V_S,
-                    lambda t, s=sign: s * BREAK_RAMP_V_S * t,
-                    stop=lambda t, y, v, s=sign, y0=y0: s * (y - y0) > BREAK_STOP_M,
+        test = Test("ramp", n, OPEN, RAMP_MAX_V / RAMP_V_S,
+                    lambda t, s=sign: s * RAMP_V_S * t, turn=_ramp_turn(sign, y0, h),
                     centre_v=centre)  # fmt: skip
         rows, why = session.run(test)
-        if why != "stop" or len(rows) < 50:
-            res.notes.append(f"breakaway ({'extend' if sign > 0 else 'retract'}): the leg "
-                             f"did not move {BREAK_STOP_M * 1e3:g} mm ({why})")  # fmt: skip
+        if why != "turned":
+            word = "extend" if sign > 0 else "retract"
+            res.notes.append(f"ramp ({word}): the leg did not reach {RAMP_TURN_M_S * 1e3:g} "
+                             f"mm/s within {RAMP_MAX_V:g} V ({why})")  # fmt: skip
+        if len(rows) < 200:
+            onsets.append(None)
+            continue
+        t, y, u = _leg_rows(rows, n)
+        x = sign * (y - y0) * res.scale
+        e = u - centre
+        turn = int(np.argmax(sign * e))
+        if why == "turned":
+            sweeps.append((t, y * res.scale, e, turn))
+        moved = np.nonzero(x[: turn + 1] > BREAK_STOP_M)[0]
+        onsets.append(idf.breakaway(t[: moved[0] + 1], x[: moved[0] + 1]) if len(moved) else None)
+    session.move(n, home, settle_s=0.1)
+    lag = 0.0
+    if len(sweeps) == 2:
+        res.ramp = idf.ramp_band(sweeps, h)
+        lag = res.ramp.lag_s
+        file_null = centre + config.valves.null_offset_v[n]
+        res.deadband_v = res.ramp.deadband_v
+        sigma = math.hypot(res.ramp.null_v.sigma, res.hold_v.sigma if res.hold_v else 0.0)
+        res.ramp_null_v = idf.Estimate(file_null + res.ramp.null_v.value, sigma)
+    sigma_hold = res.hold_v.sigma if res.hold_v is not None else 0.0
+    out = []
+    for onset in onsets:
+        if onset is None or not math.isfinite(onset.value):
             out.append(idf.Estimate(math.nan, math.nan))
             continue
-        t, y, _ = _leg_rows(rows, n)
-        onset = idf.breakaway(t, sign * (y - y0) * res.scale)
-        sigma_hold = res.hold_v.sigma if res.hold_v is not None else 0.0
-        out.append(idf.Estimate(BREAK_RAMP_V_S * onset.value,
-                                math.hypot(BREAK_RAMP_V_S * onset.sigma, sigma_hold)))  # fmt: skip
-    session.move(n, home, settle_s=0.1)
-    return out[0], out[1]
+        out.append(idf.Estimate(RAMP_V_S * (onset.value - lag),
+                                math.hypot(RAMP_V_S * onset.sigma, sigma_hold)))  # fmt: skip
+    res.breakaway_v = (out[0], out[1])
 
 
 def _slope_guess(point) -> float:

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from controller.commission.patch import patch_text
+from controller.commission.patch import patch_text, proposed_null
 from controller.commission.plots import write_plots
 from controller.commission.procedure import LegResult, Result
 from controller.commission.truth import LegTruth
@@ -20,6 +20,7 @@ __all__ = ["FLOORS", "Row", "figure_lines", "judge", "write"]
 
 FLOORS = {
     "null_v": 0.02,
+    "deadband_v": 0.02,
     "gain_extend": 0.03,
     "gain_retract": 0.03,
     "sensor_gain": 0.003,
@@ -27,7 +28,9 @@ FLOORS = {
     "delay_ticks": 1.0,
     "bandwidth": 0.10,
 }
-"""Issue 31's floors: absolute (V, m, ticks) or relative (gains, bandwidth)."""
+"""Issue 31's floors: absolute (V, m, ticks) or relative (gains, bandwidth). The deadband's
+is ours (the issue gives none): the null's 0.02 V, since the band's edges move the null
+the loop needs by as much."""
 
 
 @dataclass(frozen=True)
@@ -65,8 +68,9 @@ def judge(result: Result, truths: list[LegTruth]) -> list[Row]:
             rows.append(Row(r.leg, name, value, sigma, truth, err, FLOORS[name]))
 
         if "null" in result.tests:
-            add("null_v", r.null_v, t.null_v, False)
+            add("null_v", proposed_null(r), t.null_v, False)
         if "gain" in result.tests:
+            add("deadband_v", r.deadband_v, t.deadband_v, False)
             add("gain_extend", r.extend.gain if r.extend else None, t.gain_extend_m_v_s, True)
             add("gain_retract", r.retract.gain if r.retract else None, t.gain_retract_m_v_s, True)
         if "sensor" in result.tests:
@@ -103,6 +107,13 @@ def leg_json(r: LegResult) -> dict[str, Any]:
         "leg": r.leg + 1,
         "hold_command_v": _est(r.hold_v),
         "null_offset_v": _est(r.null_v),
+        "deadband_v": _est(r.deadband_v),
+        "ramp_null_offset_v": _est(r.ramp_null_v),
+        "proposed_null_offset_v": _est(proposed_null(r)),
+        "ramps": None if r.ramp is None else {
+            "edges_v": list(r.ramp.edges_v), "band_speed_m_s": r.ramp.band_m_s,
+            "slopes_m_v_s": list(r.ramp.slopes_m_v_s), "lag_s": r.ramp.lag_s,
+            "rms_m_s": r.ramp.rms_m_s},
         "extend": line(r.extend),
         "retract": line(r.retract),
         "breakaway_v": None if r.breakaway_v is None else {
@@ -150,8 +161,21 @@ def figure_lines(result: Result, truths: list[LegTruth] | None = None) -> list[s
         if r.extend is not None and r.retract is not None:
             known = (f" (truth {t.friction_extend_v:.3g} / {t.friction_retract_v:.3g})"
                      if t else "")  # fmt: skip
-            parts.append(f"Coulomb friction ext/ret {_pm(r.extend.friction_v)} / "
-                         f"{_pm(r.retract.friction_v)} V{known}")  # fmt: skip
+            ext, ret = r.extend.friction_v, r.retract.friction_v
+            past = ""
+            null = proposed_null(r)
+            if null is not None and null is r.ramp_null_v and r.hold_v is not None:
+                # the lines' intercepts are from the hold, at the band's edge: from the band
+                moved = null.value - r.hold_v.value - result.config.valves.null_offset_v[r.leg]
+                db = r.deadband_v.value
+                past = (f" from the hold; past the deadband {ext.value - moved - db:.3g} / "
+                        f"{ret.value + moved - db:.3g} V")  # fmt: skip
+            parts.append(f"Coulomb friction ext/ret {_pm(ext)} / {_pm(ret)} V{past}{known}")
+        if r.ramp_null_v is not None:
+            known = f" (truth {t.null_v:.4g})" if t else ""
+            which = "the ramps'" if proposed_null(r) is r.ramp_null_v else "the hold's"
+            parts.append(f"null from the ramps {_pm(r.ramp_null_v)} V{known}, from the hold "
+                         f"{_pm(r.null_v)} V (proposed: {which})")  # fmt: skip
         if r.breakaway_v is not None:
             known = f" (truth {t.breakaway_v:.3g}: no static friction)" if t else ""
             parts.append(f"breakaway ext/ret {_pm(r.breakaway_v[0])} / "
@@ -202,15 +226,17 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
         f"Rig file `{config.source}`, {when}, {data['form']} form, tests "
         f"{', '.join(result.tests)}; {data['loop_time_s']:.1f} s of loop time.",
         "",
-        "| leg | null V | ext. gain mm/(V·s) | ret. gain mm/(V·s) | friction ext/ret V | "
+        "| leg | null V | deadband V | ramp null V | ext. gain mm/(V·s) | ret. gain mm/(V·s) | "
+        "friction ext/ret V | "
         "breakaway ext/ret V | "
         "sensor gain mm/V | sensor offset mm | delay ticks | bandwidth Hz | phase margin ° | "
         "resonance Hz | load sensitivity µV/N |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in result.legs:
         md.append(
-            f"| {r.leg + 1} | {_pm(r.null_v)} | {_pm(r.extend.gain if r.extend else None, 1e3)} | "
+            f"| {r.leg + 1} | {_pm(r.null_v)} | {_pm(r.deadband_v)} | {_pm(r.ramp_null_v)} | "
+            f"{_pm(r.extend.gain if r.extend else None, 1e3)} | "
             f"{_pm(r.retract.gain if r.retract else None, 1e3)} | "
             f"{_pm(r.extend.friction_v if r.extend else None)} / "
             f"{_pm(r.retract.friction_v if r.retract else None)} | "

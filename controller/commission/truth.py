@@ -80,6 +80,11 @@ class LegTruth:
     valve is zero-lapped with a laminar null leakage, so any command past the one that holds
     the leg moves it (creeping off at first: below v_c the friction is a steep damper).
     Its friction is the Coulomb one, ``friction_extend_v``/``friction_retract_v``."""
+    deadband_v: float = 0.0
+    """The valve's deadband (``hal.sim.valve_deadband_v``, V): its spool's overlap about its
+    true null. The null above is the command that holds the leg with the band taken out
+    (the band's centre plus the leakage balance against the load); the hold's command on a
+    loaded leg is at the band's edge."""
     resonance_hz: float = math.nan
     """The closed-chamber mode's ω_h = √(β·(A1²/V1 + A2²/V2)/Mt) at the delay test's stroke
     (:data:`RESONANCE_STROKE_M`), over 2π: the one leg's formula, not the coupled platform's
@@ -147,13 +152,25 @@ def truth(config: RigConfig) -> list[LegTruth]:
     sg = p.sensor_gain_m_per_v or config.sensors.gain_m_per_v
     so = p.sensor_offset_m or config.sensors.offset_m
     fc = p.friction_n or (cyl.coulomb_friction_n,) * N_CHANNELS
+    db = p.valve_deadband_v
     if p.fidelity == "nonlinear":
         wh = hydraulic_frequency_rad_s(cyl, p.hydraulics, rig_io(config).hard_limit_m,
                                        RESONANCE_STROKE_M)  # fmt: skip
         fh = wh / (2.0 * math.pi)
         return [
             LegTruth(
-                null[n] + h, ge, gr, fc[n], fe, fr, sg[n], so[n], p.delay_ticks, ls, resonance_hz=fh
+                null[n] + h,
+                ge,
+                gr,
+                fc[n],
+                fe,
+                fr,
+                sg[n],
+                so[n],
+                p.delay_ticks,
+                ls,
+                deadband_v=db[n],
+                resonance_hz=fh,
             )
             for n, (h, ge, gr, fe, fr, ls) in enumerate(_nonlinear(config, tuple(fc)))
         ]
@@ -166,5 +183,5 @@ def truth(config: RigConfig) -> list[LegTruth]:
             gains.append(ku / (ap + cyl.kc_m5_per_n_s * cyl.damping_n_s_per_m / ap))
             fric.append(cyl.kc_m5_per_n_s * fc[n] / (ap * ku))
         out.append(LegTruth(null[n], gains[0], gains[1], fc[n], fric[0], fric[1], sg[n], so[n],
-                            p.delay_ticks))  # fmt: skip
+                            p.delay_ticks, deadband_v=db[n]))  # fmt: skip
     return out

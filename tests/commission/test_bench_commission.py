@@ -148,3 +148,21 @@ def test_a_leg_whose_valve_dips_below_its_limit_stays_behind_the_full_valve_at_e
     dipped = bench.forced_quarter(patched, {bound.leg: lambda k, _v: 0.0 if 5 <= k < 10 else limit})
     behind = bound.stroke_m - dipped.stroke_m[:, bound.leg]
     assert behind.min() >= 0.0 and behind.max() > 0.2e-3, (behind.min(), behind.max())
+
+
+def test_deadband_rigs_draw_a_band_per_leg_and_leave_the_issues_draws_as_they_are():
+    base = perturbed(load(SIM_YAML), 4)
+    rig = bench.with_deadband(base, "0.05..0.2", 4)
+    band = rig.hal.params.valve_deadband_v
+    assert all(0.05 <= b <= 0.2 for b in band) and len(set(band)) == 6
+    assert truth(rig)[2].deadband_v == band[2]
+    same = ("valve_gain", "valve_null_offset_v", "friction_n", "sensor_gain_m_per_v", "seed")
+    assert all(getattr(rig.hal.params, k) == getattr(base.hal.params, k) for k in same)
+    assert bench.with_deadband(base, "0.1", 4).hal.params.valve_deadband_v == (0.1,) * 6
+
+
+def test_a_deadband_option_out_of_range_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as stop:
+        bench.run(SIM_YAML, ["--deadband-v", "0.2..0.1"])
+    assert stop.value.code == 2
+    assert "--deadband-v '0.2..0.1': expected 0 <= LO <= HI <= 1 V" in capsys.readouterr().err

@@ -1,5 +1,6 @@
 """The commissioning fits on synthetic samples: the gain test's steady speeds and line, the
-delay, the closed loop's response and bandwidth, the breakaway."""
+delay, the closed loop's response and bandwidth, the breakaway, the deadband and null from
+ramps through null."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from controller.commission.identify import (
     bandwidth,
     breakaway,
     delay_from_force,
+    ramp_band,
     response,
     steady_speed,
     velocity_levels,
@@ -106,3 +108,46 @@ def test_a_leg_that_creeps_off_breaks_away_where_its_speed_leaves_zero():
 def test_a_leg_that_never_moved_has_no_breakaway():
     t, x = _ramp_response(lambda d: 0.0 * d)
     assert np.isnan(breakaway(t, x).value)
+
+
+def _leg_speed(e, db, sinking, up=0.007, down=0.018):
+    """A loaded leg's speed (m/s) at command ``e`` (V about the true null): ``sinking`` in
+    the band (its null leakage), a line of slope ``up``/``down`` past each edge."""
+    return -sinking + up * np.maximum(e - db, 0.0) + down * np.minimum(e + db, 0.0)
+
+
+def _sweeps(db, sinking, centre, seed, lag_s=0.015, rate=0.2, top=0.002):
+    """The ramps of procedure._ramps on that leg: from ``centre`` out each way at ``rate``
+    until the speed reaches ``top`` (m/s) past the band's, then back; 14 µm sensor noise."""
+    rng = np.random.default_rng(seed)
+    h, out = 0.001, []
+    for sign in (1.0, -1.0):
+        t = np.arange(0.0, 20.0, h)
+        out_e = centre + sign * rate * t
+        v_out = _leg_speed(out_e - rate * sign * lag_s, db, sinking)
+        k = int(np.argmax(np.abs(v_out + sinking) > top))
+        e = np.concatenate([out_e[: k + 1], out_e[k::-1]])
+        v = _leg_speed(np.concatenate([np.full(15, e[0]), e[:-15]]), db, sinking)
+        x = np.cumsum(v) * h + rng.normal(0.0, 14e-6, len(e))
+        out.append((np.arange(len(e)) * h, x, e - centre, k))
+    return out
+
+
+@pytest.mark.parametrize("db", [0.0, 0.1])
+def test_a_loaded_legs_deadband_and_null_are_read_between_the_lines_not_at_zero_speed(db):
+    # the leg sinks 0.6 mm/s in the band: it holds 0.086 V above the band's top edge
+    hold = db + 0.0006 / 0.007
+    fit = ramp_band(_sweeps(db, 0.0006, hold, seed=1), 0.001)
+    assert fit.deadband_v.value == pytest.approx(db, abs=0.005)  # its floor: 0.02 V
+    assert hold + fit.null_v.value == pytest.approx(0.0006 / 0.007, abs=0.005)
+    assert fit.lag_s == pytest.approx(0.015, abs=0.005)
+    # where the lines reach zero speed: a band of 27 mV more, which the flat part takes out
+    x_up, x_down = db + 0.0006 / 0.007, -db + 0.0006 / 0.018
+    assert (x_up - x_down) / 2.0 - db > 0.025
+
+
+def test_the_deadbands_sigma_covers_its_spread_over_noise_draws():
+    fits = [ramp_band(_sweeps(0.1, 0.0006, 0.186, seed=k), 0.001) for k in range(6)]
+    spread = np.std([f.deadband_v.value for f in fits], ddof=1)
+    sigma = np.mean([f.deadband_v.sigma for f in fits])
+    assert spread < sigma < 0.005, (sigma, spread)  # with the lag's rounding of the edges

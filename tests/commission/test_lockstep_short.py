@@ -51,12 +51,16 @@ def test_the_load_sensitivity_is_the_hold_commands_slope_against_the_legs_static
         assert abs(est.value - t.load_sensitivity_v_per_n) < 3.0 * est.sigma, (leg.leg, est, t)
 
 
+DEADBAND_V = 0.1
+
+
 @pytest.fixture(scope="module")
 def gain_run():
     """The gain test on the docking rig's leg 4 (valve gain ×1.02, friction 92 N, null
-    -0.16 V): its passes are relative to the null hold's command, so the null test runs
-    first (exact sensors)."""
-    config = perturbed(load(_DEFAULT), SEED, sensors=False)
+    -0.16 V, and a deadband of :data:`DEADBAND_V`): its passes are relative to the null
+    hold's command, so the null test runs first (exact sensors)."""
+    band = {"hal": {"sim": {"valve_deadband_v": [0.0, 0.0, 0.0, DEADBAND_V, 0.0, 0.0]}}}
+    config = derive(perturbed(load(_DEFAULT), SEED, sensors=False), band)
     with LockstepSession(config) as session:
         result = commission(session, config, (3,), ("null", "gain", "delay"), quick=True)
     return config, result
@@ -78,6 +82,17 @@ def test_the_breakaway_each_way_is_read_from_slow_ramps_off_rest_against_the_tru
     assert t.breakaway_v == 0.0  # the simulated seal friction has no static part
     for est in result.legs[0].breakaway_v:  # the lag of the leg behind its ramp: a few mV
         assert 0.0 < est.sigma < 0.01 and abs(est.value - t.breakaway_v) < 0.015, est
+
+
+def test_the_valves_deadband_and_null_are_read_from_slow_ramps_through_null(gain_run):
+    config, result = gain_run
+    t = truth(config)[3]
+    rows = {r.name: r for r in judge(result, truth(config))}
+    assert t.deadband_v == DEADBAND_V
+    assert abs(rows["deadband_v"].error) < 0.005 and rows["deadband_v"].sigma < 0.005
+    assert abs(rows["null_v"].error) < 0.005  # the ramps' null, the one the patch proposes
+    leg = result.legs[0]
+    assert leg.null_v.value - t.null_v > 0.08  # the hold's: the band's edge on a loaded leg
 
 
 def test_the_io_delay_is_within_a_fifth_of_a_tick_from_the_chamber_force(gain_run):

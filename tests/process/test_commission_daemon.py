@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from controller.commission.procedure import TESTS
 from tests.process.test_operator import ROOT, Rig
@@ -147,3 +148,25 @@ def test_the_sensor_test_takes_the_operators_confirmed_strokes(rig):
     end = wait_commission(rig, finished)
     last = end["commission"]["last"]
     assert last["outcome"] == "done" and last["floors"]["met"] == last["floors"]["of"], last
+
+
+@pytest.mark.slow
+@SLOW
+def test_the_live_daemon_reads_a_valves_deadband_from_the_ramps_and_proposes_their_null(
+    tmp_path,
+):
+    data = yaml.safe_load((ROOT / "config" / "sim.yaml").read_text())
+    data["hal"]["sim"]["valve_deadband_v"] = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]
+    rig_file = tmp_path / "rig.yaml"
+    rig_file.write_text(yaml.safe_dump(data))
+    daemon = Rig(tmp_path, "--lockstep", config=str(rig_file))
+    try:
+        daemon.ok("commission", action="start", legs=[1], tests="null,gain", quick=True,
+                  out="deadband")  # fmt: skip
+        wait_commission(daemon, finished, 600.0)
+        leg = json.loads((recordings(daemon) / "deadband" / "result.json").read_text())["legs"][0]
+    finally:
+        daemon.kill()
+    assert abs(leg["deadband_v"]["value"] - 0.1) < 0.005  # 0.0995 ± 0.0005 at 11:46 UTC
+    assert leg["proposed_null_offset_v"] == leg["ramp_null_offset_v"]
+    assert leg["null_offset_v"]["value"] - leg["ramp_null_offset_v"]["value"] > 0.08  # the edge
