@@ -45,18 +45,27 @@ pulled back onto the legs' strokes (Baumgarte, a fraction of the drift per tick)
 platform pose and the sensors never disagree by more than micrometres.
 
 Everything per tick is plain floats in preallocated lists (for 6×6 work numpy's per-call
-overhead costs more than the maths, see ``stewartd bench plant``): real-time safe.
+overhead costs more than the maths, see ``stewartd bench plant``): real-time safe. The step
+after ``legs.prepare`` (geometry, assembly, solve, leg loads, pose) runs platform.c when gcc
+can build it (:mod:`hal.native`), the same statements in C with bit-identical results
+(tests/unit/test_sim_platform_kernel.py); the Python form stays the reference and the
+fallback. It was ~35 % of a lockstep tick on config/sim.yaml.
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import struct
 from collections.abc import MutableSequence, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
 from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from hal import native
 from hal.kinematics import Kinematics, rotation
 from hal.schema import N_CHANNELS, Vec3, num
 from hal.sim.linalg import spd_solve, sub_jtdj, symv
@@ -65,10 +74,17 @@ if TYPE_CHECKING:
     from hal.kinematics import Geometry
     from hal.sim.cylinder import Cylinders
 
+SOURCE = Path(__file__).with_name("platform.c")
 _DRIFT_GAIN = 0.2
 _RIGID = 1e4
 _ZERO = (0.0, 0.0, 0.0)
 _ZEROS = (0.0,) * N_CHANNELS
+
+
+@functools.cache
+def load_kernel(cc: str = "gcc") -> ModuleType | None:
+    """platform.c built on first use (:func:`hal.native.build_module`); None without gcc."""
+    return native.build_module(SOURCE, "platform_kernel", cc)
 
 
 @dataclass(frozen=True)
@@ -98,7 +114,13 @@ class Platform:
     """
 
     def __init__(
-        self, geometry: Geometry, period_s: float, params: Any, carries_weight: bool = False
+        self,
+        geometry: Geometry,
+        period_s: float,
+        params: Any,
+        carries_weight: bool = False,
+        *,
+        compiled: bool = True,
     ) -> None:
         plat: PlatformParams = params.platform
         cyl = params.cylinder
@@ -130,6 +152,21 @@ class Platform:
         self.home_force_n = self.static_force_n
         if carries_weight:
             self.static_force_n = _ZEROS
+        kernel = load_kernel() if compiled else None
+        self.compiled = kernel is not None
+        """step runs platform.c after ``legs.prepare`` (False: the Python statements below)."""
+        if kernel is not None:
+            at_pose = self.static_at_pose
+            values = (
+                self.h, _DRIFT_GAIN / self.h, self.mass, *self.com_local, *self.inertia_local,
+                *(_ZERO if at_pose else self.gravity), self.share_kg, self.rigid_b,
+                *(_ZEROS if at_pose else self.static_force_n),
+                *(v for a in self.kin.platform for v in a), *(v for b in self.kin.base for v in b),
+                *self.kin.mid_length,
+            )  # fmt: skip
+            self._constants = struct.pack(f"{len(values)}d", *values)
+            self._kernel_step = kernel.step
+            self.step = self._compiled_step  # type: ignore[method-assign]
 
     # ---- set-up (not real-time) ----------------------------------------------------------
 
@@ -223,6 +260,19 @@ class Platform:
             total[n] = load + external_n[n]
         legs.finish(total)
         self._advance_pose(nu)
+
+    def _compiled_step(
+        self, legs: Cylinders, u_v: Sequence[float], external_n: Sequence[float]
+    ) -> None:
+        """:meth:`step` by platform.c (bit-identical). Real-time safe."""
+        legs.prepare(u_v)
+        total = self._total
+        self._kernel_step(
+            self._constants, self.position_m, self.rotation, self.twist, legs.y_m, legs.v_m_s,
+            legs.v_free_m_s, legs.dv_dF, external_n, self.load_force_n, self.dynamic_force_n,
+            total, self.drift_m,
+        )  # fmt: skip
+        legs.finish(total)
 
     def _geometry(self, legs: Cylinders) -> None:
         """Jacobian rows, velocity-product terms κ and drift, at the start of the tick."""
