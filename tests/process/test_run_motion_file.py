@@ -11,7 +11,7 @@ from pathlib import Path
 
 from test_daemon import fast_ramp_rig
 
-from controller.ipc.protocol import BufferEnd, EventCode
+from controller.ipc.protocol import BufferEnd
 
 ROOT = Path(__file__).resolve().parents[2]
 SIM = str(ROOT / "config" / "sim.yaml")
@@ -39,8 +39,8 @@ def test_a_motion_file_plays_through_the_ring_to_its_end_and_the_run_parks(tmp_p
     assert done.returncode == 0, done.stderr
     records = [json.loads(line) for line in done.stdout.splitlines() if line.startswith("{")]
     assert len([r for r in records if r["event"] == "motion_done"]) == 1
-    halts = [r for r in records if r["event"] == "event" and r["code"] == EventCode.BUFFER_HALT]
-    assert [h["a"] for h in halts] == [BufferEnd.END]  # played to its end, never starved
+    halts = [r for r in records if r["event"] == "buffer_halt"]
+    assert [h["reason"] for h in halts] == [BufferEnd.END.name.lower()]  # to its end, never starved
     assert "result: parked; valves null, exit 0" in done.stdout
 
 
