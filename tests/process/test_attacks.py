@@ -86,40 +86,6 @@ def test_play_of_a_fifo_is_refused_at_once_and_the_companion_keeps_serving(rig: 
     assert _estop_within(rig, 5.0)["ok"]
 
 
-@pytest.mark.parametrize("name", ["/dev/zero", "../../etc/passwd", "/etc/passwd"])
-def test_play_outside_the_motion_directory_is_refused(engaged_rig: Rig, name: str):
-    rig = engaged_rig
-    reply = rig.ask("play", motion=name)
-    assert reply["error"]["code"] == "bad_request"
-    assert "outside" in reply["error"]["message"] or "'..'" in reply["error"]["message"]
-
-
-def test_play_of_a_symlink_to_a_secret_is_refused_and_never_quotes_it(
-    engaged_rig: Rig, tmp_path: Path
-):
-    rig = engaged_rig
-    secret = tmp_path / "secret.txt"
-    secret.write_text("root:TOPSECRET:0:0\n")
-    secret.chmod(0o600)
-    (rig.state_dir / "motions" / "s.csv").symlink_to(secret)
-    reply = rig.ask("play", motion="s.csv")
-    assert reply["error"]["code"] == "bad_request"
-    assert "symbolic link" in reply["error"]["message"]
-    assert "TOPSECRET" not in reply["error"]["message"]
-
-
-def test_record_start_never_follows_a_dangling_symlink_nor_leaves_its_directory(
-    engaged_rig: Rig, tmp_path: Path
-):
-    rig = engaged_rig
-    target = tmp_path / "planted.csv"
-    (rig.state_dir / "recordings" / "r.csv").symlink_to(target)
-    for name in ("r.csv", str(tmp_path / "x.csv"), "../x.csv"):
-        reply = rig.ask("record", action="start", file=name)
-        assert reply["error"]["code"] == "bad_request", reply
-    assert not target.exists() and not (tmp_path / "x.csv").exists()
-
-
 def test_an_estop_during_a_set_gains_restart_latches_and_does_not_wedge_it(rig: Rig):
     other = Client(rig.socket, timeout_s=60)
     other.sock.sendall(b'{"v":1,"id":1,"cmd":"set_gains","gains":{"kc_v":3.0}}\n')
@@ -154,3 +120,42 @@ def test_a_motion_file_is_checked_off_the_poll_while_status_and_estop_answer(rig
     reply = player.sock.recv(65536)
     player.close()
     assert b'"id":7' in reply  # refused (the rig is e-stopped) or started: never hung
+
+
+# The tests of the shared ENGAGED daemon come last: it lives until the worker leaves this module,
+# and a lockstep daemon ENGAGED runs as fast as the CPU allows (before the two tests above it
+# ran through them: ~9 CPU-s of its loop process in a parallel run, for five refusals).
+
+
+@pytest.mark.parametrize("name", ["/dev/zero", "../../etc/passwd", "/etc/passwd"])
+def test_play_outside_the_motion_directory_is_refused(engaged_rig: Rig, name: str):
+    rig = engaged_rig
+    reply = rig.ask("play", motion=name)
+    assert reply["error"]["code"] == "bad_request"
+    assert "outside" in reply["error"]["message"] or "'..'" in reply["error"]["message"]
+
+
+def test_play_of_a_symlink_to_a_secret_is_refused_and_never_quotes_it(
+    engaged_rig: Rig, tmp_path: Path
+):
+    rig = engaged_rig
+    secret = tmp_path / "secret.txt"
+    secret.write_text("root:TOPSECRET:0:0\n")
+    secret.chmod(0o600)
+    (rig.state_dir / "motions" / "s.csv").symlink_to(secret)
+    reply = rig.ask("play", motion="s.csv")
+    assert reply["error"]["code"] == "bad_request"
+    assert "symbolic link" in reply["error"]["message"]
+    assert "TOPSECRET" not in reply["error"]["message"]
+
+
+def test_record_start_never_follows_a_dangling_symlink_nor_leaves_its_directory(
+    engaged_rig: Rig, tmp_path: Path
+):
+    rig = engaged_rig
+    target = tmp_path / "planted.csv"
+    (rig.state_dir / "recordings" / "r.csv").symlink_to(target)
+    for name in ("r.csv", str(tmp_path / "x.csv"), "../x.csv"):
+        reply = rig.ask("record", action="start", file=name)
+        assert reply["error"]["code"] == "bad_request", reply
+    assert not target.exists() and not (tmp_path / "x.csv").exists()
