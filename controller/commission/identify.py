@@ -667,13 +667,16 @@ class RampBand:
     """A leg's speed against its valve command on slow ramps through null: flat at
     ``band_m_s`` between ``edges_v`` (k⁻, k⁺; V relative to the ramps' centre command), a
     line of slope ``slopes_m_v_s`` (extending above k⁺, retracting below k⁻) beyond.
-    ``deadband_v`` is (k⁺ − k⁻)/2; ``null_v`` (relative to the centre) is the command that
-    would hold the leg with the band taken out: the band's centre plus the share of the
-    nearer line that stops the leg's own speed in the band (its null leakage against the
-    load it carries). ``lag_s`` is the speed's fitted lag; ``rms_m_s`` the residual."""
+    ``deadband_v`` is (k⁺ − k⁻)/2; ``null_v`` (relative to the centre) the band's centre,
+    the valve's own null (its spool's centre: what a valve test stand reads); ``unbanded_v``
+    the command that would hold the leg with the band taken out: the band's centre plus the
+    share of the nearer line that stops the leg's own speed in the band (its null leakage
+    against the load it carries). ``lag_s`` is the speed's fitted lag; ``rms_m_s`` the
+    residual."""
 
     deadband_v: Estimate
     null_v: Estimate
+    unbanded_v: Estimate
     edges_v: tuple[float, float]
     band_m_s: float
     slopes_m_v_s: tuple[float, float]
@@ -729,12 +732,14 @@ def _band_fit(e: np.ndarray, v: np.ndarray):
     return float(rss[i, j]), float(fl[i]), float(fh[j]), c, ap, am
 
 
-def _band_figures(kl: float, kh: float, c: float, ap: float, am: float) -> tuple[float, float]:
-    """(deadband, null) of a fitted band: the null the band's centre plus the command on the
-    line the band's own speed points away from that brings it to rest."""
+def _band_figures(
+    kl: float, kh: float, c: float, ap: float, am: float
+) -> tuple[float, float, float]:
+    """(deadband, centre, unbanded hold) of a fitted band: the hold the band's centre plus
+    the command on the line the band's own speed points away from that brings it to rest."""
     slope = ap if c < 0.0 else am
     shift = -c / slope if slope > 0.0 else 0.0
-    return (kh - kl) / 2.0, (kh + kl) / 2.0 + shift
+    return (kh - kl) / 2.0, (kh + kl) / 2.0, (kh + kl) / 2.0 + shift
 
 
 def ramp_band(
@@ -765,9 +770,10 @@ def ramp_band(
             best = (lag, fit)
     nan = Estimate(math.nan, math.nan)
     if best is None:
-        return RampBand(nan, nan, (math.nan,) * 2, math.nan, (math.nan,) * 2, math.nan, math.nan)
+        return RampBand(nan, nan, nan, (math.nan,) * 2, math.nan, (math.nan,) * 2, math.nan,
+                        math.nan)  # fmt: skip
     lag, (rss, kl, kh, c, ap, am) = best
-    db, null = _band_figures(kl, kh, c, ap, am)
+    db, null, unbanded = _band_figures(kl, kh, c, ap, am)
     rng = np.random.default_rng(0)
     clean, noisy = [], []
     for _t, x, e, _ in sweeps:
@@ -791,10 +797,10 @@ def ramp_band(
                  for m, s, (t, *_) in zip(clean, noisy, sweeps, strict=True)]  # fmt: skip
         e, v = _band_samples(sweeps, lag, speed)
         draws.append(_band_figures(*_band_fit(e, v)[1:]))
-    sd, sn = (max(float(np.std(col, ddof=1)), 0.0005) for col in zip(*draws, strict=True))
+    sd, sn, su = (max(float(np.std(col, ddof=1)), 0.0005) for col in zip(*draws, strict=True))
     # a lag, fitted as a delay, rounds the band's edges over rate × lag: half of it with them
     rate = float(np.median([abs(e[k] - e[0]) / (t[k] - t[0]) for t, _, e, k in sweeps if k]))
     edge = 0.5 * rate * lag * period_s
-    sd, sn = math.hypot(sd, edge), math.hypot(sn, edge)
-    return RampBand(Estimate(db, sd), Estimate(null, sn), (kl, kh), c, (ap, am),
-                    lag * period_s, rms)  # fmt: skip
+    sd, sn, su = math.hypot(sd, edge), math.hypot(sn, edge), math.hypot(su, edge)
+    return RampBand(Estimate(db, sd), Estimate(null, sn), Estimate(unbanded, su), (kl, kh), c,
+                    (ap, am), lag * period_s, rms)  # fmt: skip

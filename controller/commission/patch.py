@@ -26,22 +26,32 @@ if TYPE_CHECKING:  # a daemon start imports this module, and neither of these
     from controller.commission.identify import Estimate
     from controller.commission.procedure import LegResult
 
-__all__ = ["apply", "is_patch", "load_patched", "patch_text", "proposed_null"]
+__all__ = ["apply", "is_patch", "load_patched", "patch_text", "proposed_null", "significant_band"]
 
 PATCH_KEY = "patch_of"
 DEADBAND_SIGNIFICANT_V = 0.02
-"""A deadband larger than this and than 3σ makes the ramps' null the one proposed (the
-hold's command is then anywhere in the band, at its edge on a loaded leg)."""
+"""A deadband larger than this and than 3σ is significant (:func:`significant_band`)."""
+
+
+def significant_band(res: LegResult) -> bool:
+    """Whether the ramps found a deadband larger than :data:`DEADBAND_SIGNIFICANT_V` and 3σ."""
+    db = res.deadband_v
+    return (db is not None and res.ramp is not None and math.isfinite(db.value)
+            and db.value > max(DEADBAND_SIGNIFICANT_V, 3.0 * db.sigma))  # fmt: skip
 
 
 def proposed_null(res: LegResult) -> Estimate | None:
-    """The null the patch proposes: the ramps' where the deadband is significant (larger
-    than :data:`DEADBAND_SIGNIFICANT_V` and 3σ: the hold's command is then anywhere in the
-    band), else the null hold's (None if neither ran)."""
-    db = res.deadband_v
-    if (db is not None and res.ramp_null_v is not None and math.isfinite(db.value)
-            and db.value > max(DEADBAND_SIGNIFICANT_V, 3.0 * db.sigma)):  # fmt: skip
-        return res.ramp_null_v
+    """The null the patch proposes: the null hold's (None if it did not run), unless the
+    leg held still inside a significant deadband (an unloaded leg: its hold's command is then
+    anywhere in the band), where it is the band's centre, the valve's own null from the
+    ramps. A loaded leg sinks through the valve's null leakage in the band and holds at its
+    edge: that edge is the loop's null, and on rigs with deadbands it tracked better than
+    the band's centre (docs/commissioning.md, "Floors")."""
+    if significant_band(res) and res.valve_null_v is not None:
+        low, high = res.ramp.edges_v
+        margin = res.deadband_v.sigma
+        if low < -margin and high > margin:
+            return res.valve_null_v
     return res.null_v
 
 
@@ -71,8 +81,7 @@ def patch_text(config: RigConfig, result, when: str) -> str:
                                  f"(1σ); the file had {old[n]:.7g}")  # fmt: skip
     nulls = [proposed_null(r) for r in result.legs if proposed_null(r)]
     if nulls:
-        lines.append("valves:   # the null test: every leg held still at home, the law adapting;")
-        lines.append("  # where a deadband shows, the ramps through null (the band's centre)")
+        lines.append("valves:   # the null test: every leg held still at home, the law adapting")
         lines.append("  null_offset_v:   # per leg 1-6, V")
         old = config.valves.null_offset_v
         for n in range(6):
@@ -81,9 +90,10 @@ def patch_text(config: RigConfig, result, when: str) -> str:
                 lines.append(f"    - {old[n]:.4f}   # leg {n + 1}: not tested, the file's")
             elif est is not legs[n].null_v:
                 db = legs[n].deadband_v
-                lines.append(f"    - {est.value:.4f}   # leg {n + 1}: ramps through null ± "
-                             f"{est.sigma:.2g} V (1σ), deadband {db.value:.3f} ± "
-                             f"{db.sigma:.2g} V; the file had {old[n]:.4f}")  # fmt: skip
+                lines.append(f"    - {est.value:.4f}   # leg {n + 1}: the band's centre from the "
+                             f"ramps through null ± {est.sigma:.2g} V (1σ; the leg held inside "
+                             f"its deadband {db.value:.3f} ± {db.sigma:.2g} V); the file had "
+                             f"{old[n]:.4f}")  # fmt: skip
             else:
                 lines.append(f"    - {est.value:.4f}   # leg {n + 1}: mean hold command ± "
                              f"{est.sigma:.2g} V (1σ); the file had {old[n]:.4f}")  # fmt: skip
@@ -137,9 +147,10 @@ def _law_lines(config: RigConfig, result) -> list[str]:
         null, held = proposed_null(r), r.hold_v
         moved = band = 0.0
         if null is not None and held is not None and null is not r.null_v:
-            # the lines' intercepts are from the hold, at the band's edge: from the band's
-            # edges instead, the Coulomb friction alone (the law's friction term compensating
-            # the band too spread the legs' step settling 4 % on rigs with deadbands)
+            # a leg that held inside the band: the lines' intercepts are from its hold,
+            # anywhere in the band; from the band's edges instead, the Coulomb friction alone
+            # (seeds that carry the band spread the legs' step settling 4 % on rigs with
+            # deadbands, docs/commissioning.md)
             moved = null.value - held.value - config.valves.null_offset_v[r.leg]
             band = r.deadband_v.value
         for key, line, sign in (("friction_extend_v", ext, 1.0), ("friction_retract_v", ret, -1.0)):

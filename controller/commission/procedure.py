@@ -39,7 +39,7 @@ import numpy as np
 from controller.commission import identify as idf
 from controller.commission.args import TESTS
 from controller.commission.excite import CLOSED, OPEN, Test, multisine
-from controller.commission.patch import proposed_null
+from controller.commission.patch import significant_band
 from controller.config.records import RigConfig
 from controller.ipc.protocol import COL_T, COL_TRUE_STROKE, COL_U, COL_Y
 from controller.rig.dynamics import LoadModel, leg_forces
@@ -117,9 +117,10 @@ class LegResult:
     deadband_v: idf.Estimate | None = None
     """The valve's deadband (V, half the band's width) from the ramps through null
     (``gain`` test, :func:`_ramps`)."""
-    ramp_null_v: idf.Estimate | None = None
-    """The valve's null (V, in the rig file's terms) from the same ramps: the band's centre
-    where the leg would hold (:func:`~identify.ramp_band`)."""
+    valve_null_v: idf.Estimate | None = None
+    """The valve's own null (V, in the rig file's terms) from the same ramps: the band's
+    centre (:func:`~identify.ramp_band`). The loop's null, the command that holds the leg
+    (``null_v``), is at the band's edge where the leg carries load."""
     ramp: idf.RampBand | None = None
     bandwidth_hz: idf.Estimate | None = None
     bandwidth_true_hz: float | None = None
@@ -308,7 +309,7 @@ def _gain(session, res: LegResult, config: RigConfig, centre: float):
     the retracting from the extending gain and the file's ratio of the seeds, each second
     corrected from its first), its speed and the valve's mean command (the pressure
     feedback included) over the stretch about home; past the valve's deadband where the
-    ramps found one (:func:`~controller.commission.patch.proposed_null`). In closed loop at
+    ramps found one (:func:`~controller.commission.patch.significant_band`). In closed loop at
     these speeds a leg retracting rode a ~36 Hz oscillation of the pressure feedback (its
     mean command 2-8 % off), and a leg extending drove a held leg into an OSCILLATION fault
     (rig seed 1)."""
@@ -319,9 +320,9 @@ def _gain(session, res: LegResult, config: RigConfig, centre: float):
     ratio = _velocity_seed(config, n, -1.0) / _velocity_seed(config, n, 1.0)
     g = {1.0: _velocity_seed(config, n, 1.0), -1.0: _velocity_seed(config, n, -1.0)}
     band = {1.0: 0.0, -1.0: 0.0}
-    if proposed_null(res) is res.ramp_null_v and res.ramp is not None:
-        # past the band's edges: the hold's command is at one of them
-        db, null = res.ramp.deadband_v.value, res.ramp.null_v.value
+    if significant_band(res):
+        # past the band's edges: the hold's command is at one of them on a loaded leg
+        db, null = res.ramp.deadband_v.value, res.ramp.unbanded_v.value
         band = {1.0: max(null + db, 0.0), -1.0: min(null - db, 0.0)}
         limit -= 2.0 * db
     session.move(n, lo, settle_s=0.1)
@@ -424,7 +425,7 @@ def _ramps(session, res: LegResult, config: RigConfig, centre: float) -> None:
         file_null = centre + config.valves.null_offset_v[n]
         res.deadband_v = res.ramp.deadband_v
         sigma = math.hypot(res.ramp.null_v.sigma, res.hold_v.sigma if res.hold_v else 0.0)
-        res.ramp_null_v = idf.Estimate(file_null + res.ramp.null_v.value, sigma)
+        res.valve_null_v = idf.Estimate(file_null + res.ramp.null_v.value, sigma)
     sigma_hold = res.hold_v.sigma if res.hold_v is not None else 0.0
     out = []
     for onset in onsets:

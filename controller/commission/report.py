@@ -21,6 +21,7 @@ __all__ = ["FLOORS", "Row", "figure_lines", "judge", "write"]
 FLOORS = {
     "null_v": 0.02,
     "deadband_v": 0.02,
+    "valve_null_v": 0.02,
     "gain_extend": 0.03,
     "gain_retract": 0.03,
     "sensor_gain": 0.003,
@@ -71,6 +72,8 @@ def judge(result: Result, truths: list[LegTruth]) -> list[Row]:
             add("null_v", proposed_null(r), t.null_v, False)
         if "gain" in result.tests:
             add("deadband_v", r.deadband_v, t.deadband_v, False)
+            if t.deadband_v > 0.0:  # without a band it is only the slopes' kink: reported
+                add("valve_null_v", r.valve_null_v, t.valve_null_v, False)
             add("gain_extend", r.extend.gain if r.extend else None, t.gain_extend_m_v_s, True)
             add("gain_retract", r.retract.gain if r.retract else None, t.gain_retract_m_v_s, True)
         if "sensor" in result.tests:
@@ -108,11 +111,12 @@ def leg_json(r: LegResult) -> dict[str, Any]:
         "hold_command_v": _est(r.hold_v),
         "null_offset_v": _est(r.null_v),
         "deadband_v": _est(r.deadband_v),
-        "ramp_null_offset_v": _est(r.ramp_null_v),
+        "valve_null_offset_v": _est(r.valve_null_v),
         "proposed_null_offset_v": _est(proposed_null(r)),
         "ramps": None if r.ramp is None else {
             "edges_v": list(r.ramp.edges_v), "band_speed_m_s": r.ramp.band_m_s,
             "slopes_m_v_s": list(r.ramp.slopes_m_v_s), "lag_s": r.ramp.lag_s,
+            "unbanded_hold_v": r.ramp.unbanded_v.as_dict(),
             "rms_m_s": r.ramp.rms_m_s},
         "extend": line(r.extend),
         "retract": line(r.retract),
@@ -164,18 +168,18 @@ def figure_lines(result: Result, truths: list[LegTruth] | None = None) -> list[s
             ext, ret = r.extend.friction_v, r.retract.friction_v
             past = ""
             null = proposed_null(r)
-            if null is not None and null is r.ramp_null_v and r.hold_v is not None:
-                # the lines' intercepts are from the hold, at the band's edge: from the band
+            if null is not None and null is r.valve_null_v and r.hold_v is not None:
+                # the lines' intercepts are from the hold, inside the band: from the band
                 moved = null.value - r.hold_v.value - result.config.valves.null_offset_v[r.leg]
                 db = r.deadband_v.value
                 past = (f" from the hold; past the deadband {ext.value - moved - db:.3g} / "
                         f"{ret.value + moved - db:.3g} V")  # fmt: skip
             parts.append(f"Coulomb friction ext/ret {_pm(ext)} / {_pm(ret)} V{past}{known}")
-        if r.ramp_null_v is not None:
-            known = f" (truth {t.null_v:.4g})" if t else ""
-            which = "the ramps'" if proposed_null(r) is r.ramp_null_v else "the hold's"
-            parts.append(f"null from the ramps {_pm(r.ramp_null_v)} V{known}, from the hold "
-                         f"{_pm(r.null_v)} V (proposed: {which})")  # fmt: skip
+        if r.valve_null_v is not None:
+            which = "the band's centre" if proposed_null(r) is r.valve_null_v else "the hold's"
+            known = f" (truth {t.valve_null_v:.4g})" if t else ""
+            parts.append(f"valve null (the band's centre) {_pm(r.valve_null_v)} V{known}; the "
+                         f"null proposed: {which}")  # fmt: skip
         if r.breakaway_v is not None:
             known = f" (truth {t.breakaway_v:.3g}: no static friction)" if t else ""
             parts.append(f"breakaway ext/ret {_pm(r.breakaway_v[0])} / "
@@ -226,7 +230,7 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
         f"Rig file `{config.source}`, {when}, {data['form']} form, tests "
         f"{', '.join(result.tests)}; {data['loop_time_s']:.1f} s of loop time.",
         "",
-        "| leg | null V | deadband V | ramp null V | ext. gain mm/(V·s) | ret. gain mm/(V·s) | "
+        "| leg | null V | deadband V | valve null V | ext. gain mm/(V·s) | ret. gain mm/(V·s) | "
         "friction ext/ret V | "
         "breakaway ext/ret V | "
         "sensor gain mm/V | sensor offset mm | delay ticks | bandwidth Hz | phase margin ° | "
@@ -235,7 +239,7 @@ def write(out: Path, result: Result, rows: list[Row] | None, when: str) -> None:
     ]
     for r in result.legs:
         md.append(
-            f"| {r.leg + 1} | {_pm(r.null_v)} | {_pm(r.deadband_v)} | {_pm(r.ramp_null_v)} | "
+            f"| {r.leg + 1} | {_pm(r.null_v)} | {_pm(r.deadband_v)} | {_pm(r.valve_null_v)} | "
             f"{_pm(r.extend.gain if r.extend else None, 1e3)} | "
             f"{_pm(r.retract.gain if r.retract else None, 1e3)} | "
             f"{_pm(r.extend.friction_v if r.extend else None)} / "

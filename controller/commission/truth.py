@@ -82,9 +82,12 @@ class LegTruth:
     Its friction is the Coulomb one, ``friction_extend_v``/``friction_retract_v``."""
     deadband_v: float = 0.0
     """The valve's deadband (``hal.sim.valve_deadband_v``, V): its spool's overlap about its
-    true null. The null above is the command that holds the leg with the band taken out
-    (the band's centre plus the leakage balance against the load); the hold's command on a
-    loaded leg is at the band's edge."""
+    true null. The null above is then the command that holds the loaded leg at the band's
+    edge: the leakage balance's command past it (on the linear rig, which has no null
+    leakage against a load, the hold is anywhere in the band and the null is its centre)."""
+    valve_null_v: float = math.nan
+    """The valve's own null (``hal.sim.valve_null_offset_v``, V in the rig file's terms): the
+    band's centre, where the spool is centred."""
     resonance_hz: float = math.nan
     """The closed-chamber mode's ω_h = √(β·(A1²/V1 + A2²/V2)/Mt) at the delay test's stroke
     (:data:`RESONANCE_STROKE_M`), over 2π: the one leg's formula, not the coupled platform's
@@ -159,7 +162,7 @@ def truth(config: RigConfig) -> list[LegTruth]:
         fh = wh / (2.0 * math.pi)
         return [
             LegTruth(
-                null[n] + h,
+                null[n] + h + math.copysign(db[n], h),
                 ge,
                 gr,
                 fc[n],
@@ -170,6 +173,7 @@ def truth(config: RigConfig) -> list[LegTruth]:
                 p.delay_ticks,
                 ls,
                 deadband_v=db[n],
+                valve_null_v=null[n],
                 resonance_hz=fh,
             )
             for n, (h, ge, gr, fe, fr, ls) in enumerate(_nonlinear(config, tuple(fc)))
@@ -183,5 +187,5 @@ def truth(config: RigConfig) -> list[LegTruth]:
             gains.append(ku / (ap + cyl.kc_m5_per_n_s * cyl.damping_n_s_per_m / ap))
             fric.append(cyl.kc_m5_per_n_s * fc[n] / (ap * ku))
         out.append(LegTruth(null[n], gains[0], gains[1], fc[n], fric[0], fric[1], sg[n], so[n],
-                            p.delay_ticks, deadband_v=db[n]))  # fmt: skip
+                            p.delay_ticks, deadband_v=db[n], valve_null_v=null[n]))  # fmt: skip
     return out

@@ -139,7 +139,9 @@ def test_a_loaded_legs_deadband_and_null_are_read_between_the_lines_not_at_zero_
     hold = db + 0.0006 / 0.007
     fit = ramp_band(_sweeps(db, 0.0006, hold, seed=1), 0.001)
     assert fit.deadband_v.value == pytest.approx(db, abs=0.005)  # its floor: 0.02 V
-    assert hold + fit.null_v.value == pytest.approx(0.0006 / 0.007, abs=0.005)
+    # the spool's centre; without a band only the slopes' kink shows it (6.5 mV off here)
+    assert hold + fit.null_v.value == pytest.approx(0.0, abs=0.005 if db else 0.01)
+    assert hold + fit.unbanded_v.value == pytest.approx(0.0006 / 0.007, abs=0.005)
     assert fit.lag_s == pytest.approx(0.015, abs=0.005)
     # where the lines reach zero speed: a band of 27 mV more, which the flat part takes out
     x_up, x_down = db + 0.0006 / 0.007, -db + 0.0006 / 0.018

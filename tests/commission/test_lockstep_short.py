@@ -90,9 +90,9 @@ def test_the_valves_deadband_and_null_are_read_from_slow_ramps_through_null(gain
     rows = {r.name: r for r in judge(result, truth(config))}
     assert t.deadband_v == DEADBAND_V
     assert abs(rows["deadband_v"].error) < 0.005 and rows["deadband_v"].sigma < 0.005
-    assert abs(rows["null_v"].error) < 0.005  # the ramps' null, the one the patch proposes
-    leg = result.legs[0]
-    assert leg.null_v.value - t.null_v > 0.08  # the hold's: the band's edge on a loaded leg
+    assert abs(rows["valve_null_v"].error) < 0.005  # the band's centre: the spool's
+    # the loaded leg holds at the band's edge: the null the patch proposes, judged there
+    assert abs(rows["null_v"].error) < 0.005 and t.null_v - t.valve_null_v > DEADBAND_V
 
 
 def test_the_io_delay_is_within_a_fifth_of_a_tick_from_the_chamber_force(gain_run):

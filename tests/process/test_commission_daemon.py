@@ -168,5 +168,7 @@ def test_the_live_daemon_reads_a_valves_deadband_from_the_ramps_and_proposes_the
     finally:
         daemon.kill()
     assert abs(leg["deadband_v"]["value"] - 0.1) < 0.005  # 0.0995 ± 0.0005 at 11:46 UTC
-    assert leg["proposed_null_offset_v"] == leg["ramp_null_offset_v"]
-    assert leg["null_offset_v"]["value"] - leg["ramp_null_offset_v"]["value"] > 0.08  # the edge
+    assert abs(leg["valve_null_offset_v"]["value"]) < 0.02  # the file's, and the sim's: 0 V
+    # the loaded leg holds at the band's edge, and that is the null proposed
+    assert leg["proposed_null_offset_v"] == leg["null_offset_v"]
+    assert leg["null_offset_v"]["value"] - leg["valve_null_offset_v"]["value"] > 0.15
