@@ -40,10 +40,14 @@ def _emulator(tmp_path: Path, *options: str) -> Iterator[tuple[Path, subprocess.
     half the valves' no-load speed, so the law still tracks them): the daemon test checks the
     CAN path and how the run ends, not the ramp's speed. The emulator runs at SCHED_FIFO
     where allowed, so its answers to SYNC do not wait behind the other test workers (the
-    backend, in this process, ages the TPDOs in SYNCs it sent, so its own waits never count)."""
+    backend, in this process, ages the TPDOs in SYNCs it sent, so its own waits never count).
+    A daemon's loop runs without its spin before each deadline (``loop.spin_s: 0``): these
+    judge what crosses the bus, not when, and the spin held ~30 % of a core for nothing."""
     port = _free_port()
     rig = tmp_path / "can-emulated.yaml"
     text = EMULATED.read_text().replace("port: 29536", f"port: {port}")
+    text = text.replace("\nloop:\n", "\nloop:\n  spin_s: 0.0\n", 1)
+    assert "spin_s: 0.0" in text
     rig.write_text(text.replace("ramp_speed_m_s: 0.020", f"ramp_speed_m_s: {FAST_RAMP_M_S}"))
     cmd = [*CLI, "emulate", "can", "--config", str(rig), "--rt-priority", "40", *options]
     proc = subprocess.Popen(

@@ -69,7 +69,13 @@ def make_rig(tmp_path: Path) -> Iterator[Callable[..., Path]]:
 
 @pytest.fixture
 def rig(make_rig: Callable[..., Path]) -> Path:
-    return make_rig()
+    """For the tests of what the bus carries: the loop without its spin before each deadline
+    (``loop.spin_s: 0``; it held ~30 % of a core for nothing)."""
+    path = make_rig()
+    text = path.read_text().replace("\nloop:\n", "\nloop:\n  spin_s: 0.0\n", 1)
+    assert "spin_s: 0.0" in text
+    path.write_text(text)
+    return path
 
 
 @pytest.fixture(scope="module")

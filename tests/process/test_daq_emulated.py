@@ -322,8 +322,14 @@ def _run_beside_the_emulator(
     tmp_path, emulate: tuple[str, ...], duration_s: float, motion: str = "demo"
 ) -> tuple[subprocess.CompletedProcess, int, str]:
     """``stewartd run --motion --duration`` against ``stewartd emulate daq`` (with
-    ``emulate``'s options) in real time: the run, the emulator's exit code and its output."""
+    ``emulate``'s options) in real time: the run, the emulator's exit code and its output.
+    The loop without its spin before each deadline (``loop.spin_s: 0``): these judge what the
+    run does on the cards, not its timing, and the spin held ~30 % of a core for nothing."""
     rig_file = _rig_file(tmp_path)
+    text, count = re.subn(r"^loop:\n", "loop:\n  spin_s: 0.0\n", Path(rig_file).read_text(),
+                          count=1, flags=re.M)  # fmt: skip
+    assert count == 1
+    Path(rig_file).write_text(text)
     stewartd = [sys.executable, "-m", "controller.cli"]
     emulator = subprocess.Popen(
         [*stewartd, "emulate", "daq", "--config", rig_file, *emulate],
