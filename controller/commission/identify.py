@@ -682,6 +682,8 @@ class RampBand:
     slopes_m_v_s: tuple[float, float]
     lag_s: float
     rms_m_s: float
+    samples: tuple[np.ndarray, np.ndarray] | None = None
+    """(command V from the centre, the lag taken off; speed m/s): the samples fitted."""
 
 
 def _band_samples(sweeps, lag: int, speed=None):
@@ -782,7 +784,8 @@ def ramp_band(
         clean.append(model)
         noise = float(np.std(np.diff(x, 2))) / math.sqrt(6.0)
         noisy.append(noise)
-    n = len(_band_samples(sweeps, lag)[0])
+    fitted = _band_samples(sweeps, lag)
+    n = len(fitted[0])
     rms = math.sqrt(max(rss, 0.0) / n)
     # the noise as the speeds see it, scaled so its residual is the fit's: the leg's own
     # motion (the held legs, the platform) adds to the sensor's (26 % more on the docking rig)
@@ -803,4 +806,4 @@ def ramp_band(
     edge = 0.5 * rate * lag * period_s
     sd, sn, su = math.hypot(sd, edge), math.hypot(sn, edge), math.hypot(su, edge)
     return RampBand(Estimate(db, sd), Estimate(null, sn), Estimate(unbanded, su), (kl, kh), c,
-                    (ap, am), lag * period_s, rms)  # fmt: skip
+                    (ap, am), lag * period_s, rms, fitted)  # fmt: skip

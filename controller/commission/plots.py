@@ -1,7 +1,8 @@
 """Commissioning's PNGs (the optional ``plot`` extra, matplotlib): per leg the closed loop's
 Bode plot (identified and, in lockstep, the true stroke's), the open loop's (the margin
 test's L and the delay test's plant) and the gain test's speed against the command with its
-fitted lines. Without matplotlib nothing is drawn and the caller says so."""
+fitted lines, and the ramps through null with their fitted band. Without matplotlib nothing
+is drawn and the caller says so."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ __all__ = ["write_plots"]
 
 
 def write_plots(out: Path, result: Result) -> list[str]:
-    """Write ``bode_legN.png`` and ``gain_legN.png`` where the tests ran; the names written
+    """Write ``bode_legN.png``, ``gain_legN.png`` and ``ramps_legN.png`` where the tests
+    ran; the names written
     (empty without matplotlib: ``pip install 'stewartd[plot]'``)."""
     try:
         import matplotlib  # optional extra: only here
@@ -71,7 +73,35 @@ def write_plots(out: Path, result: Result) -> list[str]:
             fig.savefig(out / name, dpi=100)
             plt.close(fig)
             written.append(name)
+        if r.ramp is not None and r.ramp.samples is not None and len(r.ramp.samples[0]):
+            written.append(_ramps(plt, out, r))
     return written
+
+
+def _ramps(plt, out: Path, r) -> str:
+    """``ramps_legN.png``: the leg's speed against the command on the ramps through null
+    (the lag taken off) and the fitted band between two lines, its edges marked."""
+    band = r.ramp
+    e, v = band.samples
+    (kl, kh), c, (ap, am) = band.edges_v, band.band_m_s, band.slopes_m_v_s
+    u = np.linspace(float(e.min()), float(e.max()), 400)
+    fit = c + ap * np.maximum(u - kh, 0.0) + am * np.minimum(u - kl, 0.0)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(e, v * 1e3, ".", ms=2, label=f"ramps (lag {band.lag_s * 1e3:.0f} ms taken off)")
+    ax.plot(u, fit * 1e3, "-", lw=1, label="band between two lines")
+    for k in (kl, kh):
+        ax.axvline(k, color="grey", lw=0.8, ls=":")
+    db = band.deadband_v
+    ax.set_title(f"leg {r.leg + 1}: ramps through null, deadband {db.value * 1e3:.1f} ± "
+                 f"{db.sigma * 1e3:.1g} mV")  # fmt: skip
+    ax.set_xlabel("valve command (V from the hold command)")
+    ax.set_ylabel("speed (mm/s)")
+    ax.legend()
+    name = f"ramps_leg{r.leg + 1}.png"
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=100)
+    plt.close(fig)
+    return name
 
 
 def _open_loop(plt, out: Path, r) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.commission.identify import Estimate, VelocityLine
+from controller.commission.identify import Estimate, RampBand, VelocityLine
 from controller.commission.procedure import LegResult, Result
 from controller.commission.report import write
 from controller.config.load import load
@@ -28,6 +28,19 @@ def test_the_bode_and_gain_plots_are_written_with_the_plot_extra(tmp_path):
     assert (tmp_path / "bode_leg3.png").stat().st_size > 1000
     assert (tmp_path / "gain_leg3.png").stat().st_size > 1000
     assert "Plots: `bode_leg3.png`, `gain_leg3.png`" in (tmp_path / "report.md").read_text()
+
+
+def test_the_ramps_plot_shows_the_speed_against_the_command_with_the_fitted_band(tmp_path):
+    pytest.importorskip("matplotlib")
+    result = _result()
+    e = np.linspace(-0.4, 0.3, 200)
+    v = -0.0006 + 0.007 * np.maximum(e + 0.09, 0.0) + 0.018 * np.minimum(e + 0.29, 0.0)
+    result.legs[0].ramp = RampBand(Estimate(0.1, 0.001), Estimate(-0.19, 0.001),
+                                   Estimate(-0.1, 0.001), (-0.29, -0.09), -0.0006,
+                                   (0.007, 0.018), 0.012, 6e-5, (e, v))  # fmt: skip
+    write(tmp_path, result, None, "a test")
+    assert (tmp_path / "ramps_leg3.png").stat().st_size > 1000
+    assert "`ramps_leg3.png`" in (tmp_path / "report.md").read_text()
 
 
 def test_without_matplotlib_the_report_says_how_to_get_the_plots(tmp_path, no_matplotlib):
