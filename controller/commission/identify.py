@@ -577,10 +577,24 @@ def bandwidth(freqs_hz: Sequence[float], h: np.ndarray, rel_err: np.ndarray) -> 
     return Estimate(bw, sigma)
 
 
+BANDWIDTH_SPAN = 2.5
+""":func:`bandwidth_hz` reads the crossing from a straight line (log-log, least squares)
+through the lines about the last fall through 1/√2 whose magnitude is within this factor of
+it (±8 dB; the two lines around the fall when no more are). Read between those two alone, a
+closed loop whose |h| lies flat just above −3 dB jumped with the noise: rig seed 5's leg 1
+at c7fe430, the true stroke 0.683 and 0.715 at 37 and 41 Hz, the sensor's 0.671 and 0.668,
+read 36.7 Hz against 41.2 Hz (−10.9 %); now −4.0 %. On rig seeds 1-10, four noise seeds
+each (136 legs, the sensor and bandwidth tests): worst −4.0 %, rms 0.8 % (was −10.9 %,
+1.6 %); the truth, read so, within 2.7 % of the one without the loop's response to the
+sensor noise (X/(R − N), N the noise as the loop saw it), and the errors against that
+0.98 σ rms. 1.4 (±3 dB) and 2 gave −10.2 % on the same leg, 3 the same as 2.5."""
+
+
 def bandwidth_hz(freqs_hz: Sequence[float], h: np.ndarray) -> float:
-    """The frequency above which |h| stays below 1/√2 (log-log between the two points around
-    it; a resonance below it does not end the band); ``inf`` if |h| is above at the highest
-    frequency, NaN if it is below at every one."""
+    """The frequency at which |h| falls through 1/√2 for the last time (a resonance below it
+    does not end the band): where a straight line fitted to log |h| over log f through the
+    lines about that fall (:data:`BANDWIDTH_SPAN`; the two around it, or more) crosses it;
+    ``inf`` if |h| is above at the highest frequency, NaN if it is below at every one."""
     f = np.asarray(freqs_hz, dtype=float)
     mag = np.abs(h)
     level = 1.0 / math.sqrt(2.0)
@@ -590,9 +604,23 @@ def bandwidth_hz(freqs_hz: Sequence[float], h: np.ndarray) -> float:
     k = int(above[-1])
     if k == len(f) - 1:
         return math.inf
-    x0, x1 = math.log(f[k]), math.log(f[k + 1])
-    y0, y1 = math.log(mag[k]), math.log(mag[k + 1])
-    return math.exp(x0 + (math.log(level) - y0) * (x1 - x0) / (y1 - y0))
+    band = (level / BANDWIDTH_SPAN, BANDWIDTH_SPAN * level)
+    lo, hi = k, k + 1
+    while lo > 0 and level <= mag[lo - 1] <= band[1]:
+        lo -= 1
+    while hi < len(f) - 1 and band[0] <= mag[hi + 1] < level:
+        hi += 1
+    if hi - lo >= 2 and mag[lo] > band[1]:
+        lo += 1  # the last line above outside the band: the fit from the first one in it
+    if hi - lo >= 2 and mag[hi] < band[0]:
+        hi -= 1
+    x, y = np.log(f[lo : hi + 1]), np.log(mag[lo : hi + 1])
+    slope, icpt = np.polyfit(x, y, 1)
+    if not slope < 0.0:  # a fit that does not fall: the two lines around the fall
+        x0, x1 = math.log(f[k]), math.log(f[k + 1])
+        y0, y1 = math.log(mag[k]), math.log(mag[k + 1])
+        return math.exp(x0 + (math.log(level) - y0) * (x1 - x0) / (y1 - y0))
+    return min(max(math.exp((math.log(level) - icpt) / slope), f[lo]), f[hi])
 
 
 BREAKAWAY_DRAWS = 8

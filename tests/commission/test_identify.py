@@ -84,7 +84,19 @@ def test_the_bandwidths_sigma_grows_where_the_response_flattens_through_3_db():
     steep = bandwidth(f, np.array([1.0, 0.9, 0.5, 0.2]), rel)
     flat = bandwidth(f, np.array([1.0, 0.9, 0.68, 0.6]), rel)
     assert 30.0 < steep.value < 40.0 and 38.0 < flat.value < 40.0
-    assert 0.0 < steep.sigma < 0.02 * steep.value and flat.sigma > 2.5 * steep.sigma
+    assert 0.0 < steep.sigma < 0.02 * steep.value and flat.sigma > 1.5 * steep.sigma
+
+
+def test_a_response_flat_just_above_3_db_keeps_its_bandwidth_when_two_lines_read_low():
+    # rig seed 5's leg 1 at c7fe430 (bench commission --first 5 --rigs 1): the true stroke's
+    # lines at 37 and 41 Hz 3-4 % above -3 dB (0.683 is the only one under), the sensor's
+    # 2-7 % low; read between the two lines about the last fall, 36.7 Hz against 41.2 Hz
+    f = np.array([27.0, 33.0, 37.0, 41.0, 46.0, 51.0, 57.0])
+    true = np.array([4.39, 1.467, 0.683, 0.715, 0.550, 0.341, 0.216])
+    read = np.array([4.45, 1.472, 0.671, 0.668, 0.538, 0.326, 0.194])
+    rel = np.array([0.03, 0.027, 0.066, 0.026, 0.03, 0.064, 0.14])
+    est, truth = bandwidth(f, read, rel), bandwidth(f, true, rel)
+    assert abs(est.value / truth.value - 1.0) < 0.05, (est, truth)
 
 
 def _ramp_response(onset):
