@@ -35,6 +35,11 @@ test: $(STAMP) comedilib daq-emulator udevadm
 	@# cards, the stream bench), and a third worker fills the cores meanwhile (idle, the same
 	@# sitting: 147.7 s on two, 123.7 s on three). Then the tests judged on timing (marked
 	@# serial) alone, so that the other workers' load is not in their counts.
+	@# Whole modules to each worker, long directories first (tests/conftest.py: LONG_FIRST), not
+	@# --dist load's chunks of up to a sixth of the tests left, which no other worker can take
+	@# over: a chunk of daemon tests handed out late ran 55.6 s after the others had finished.
+	@# The idle tail (first worker done to last), same sitting, load 9-16: load 7.4 and 55.6 s,
+	@# worksteal 15.9 s, load with LONG_FIRST 21.3 s, loadscope with LONG_FIRST 3.5 s.
 	@# The serial part runs and reports even when the parallel part fails; make fails if either did.
 	@# PYTHONDONTWRITEBYTECODE emptied: pytest then caches its assertion rewriting of the test
 	@# modules (without, every worker and the serial run rewrite all of them again: ~15 s of CPU
@@ -42,7 +47,8 @@ test: $(STAMP) comedilib daq-emulator udevadm
 	@# The browser tests' screenshots are kept in build/test-artifacts/ (git ignores build/).
 	rc=0; export PYTHONDONTWRITEBYTECODE=; \
 	export STEWARTD_TEST_ARTIFACTS=$${STEWARTD_TEST_ARTIFACTS:-$(CURDIR)/build/test-artifacts}; \
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) -m 'not serial' || rc=$$?; \
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadscope --no-loadscope-reorder \
+		-m 'not serial' || rc=$$?; \
 	$(BIN)/python -m pytest -m serial $(SERIAL_FILES) || rc=$$?; \
 	exit $$rc
 

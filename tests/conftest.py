@@ -23,6 +23,22 @@ settings.register_profile("stewartd", deadline=None, suppress_health_check=[Heal
 settings.load_profile("stewartd")
 
 
+# The directories of long tests first: make test hands whole modules to the xdist workers in
+# this order (--dist loadscope --no-loadscope-reorder, one module at a time as a worker runs
+# dry), so the last modules handed out are tests/unit's short ones and the workers end
+# together. A stable sort: each file's tests stay in their order.
+LONG_FIRST = ("process", "commission", "closed_loop")
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    def rank(item: pytest.Item) -> int:
+        parts = item.path.relative_to(ROOT / "tests").parts
+        return LONG_FIRST.index(parts[0]) if parts[0] in LONG_FIRST else len(LONG_FIRST)
+
+    items.sort(key=rank)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _private_runtime_dir(tmp_path_factory: pytest.TempPathFactory):
     """Rig locks and the default command socket in directories of this test session only: two
