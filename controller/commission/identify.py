@@ -714,11 +714,16 @@ class RampBand:
     """(command V from the centre, the lag taken off; speed m/s): the samples fitted."""
 
 
+def _delayed(e: np.ndarray, lag: int) -> np.ndarray:
+    """``e`` delayed by ``lag`` samples, its first value held before it."""
+    return np.concatenate([np.full(lag, e[0]), e[: len(e) - lag]]) if lag else e
+
+
 def _band_samples(sweeps, lag: int, speed=None):
     es, vs = [], []
     for k, (t, x, e, turn) in enumerate(sweeps):
         v = speeds(t, x, RAMP_SPEED_HALF) if speed is None else speed[k]
-        el = np.concatenate([np.full(lag, e[0]), e[: len(e) - lag]]) if lag else e
+        el = _delayed(e, lag)
         keep = np.isfinite(v) & (np.abs(np.arange(len(e)) - turn) > RAMP_SPEED_HALF + 10)
         es.append(el[keep][::RAMP_DECIMATE])
         vs.append(v[keep][::RAMP_DECIMATE])
@@ -807,7 +812,7 @@ def ramp_band(
     rng = np.random.default_rng(0)
     clean, noisy = [], []
     for _t, x, e, _ in sweeps:
-        el = np.concatenate([np.full(lag, e[0]), e[: len(e) - lag]]) if lag else e
+        el = _delayed(e, lag)
         model = c + ap * np.maximum(el - kh, 0.0) + am * np.minimum(el - kl, 0.0)
         clean.append(model)
         noise = float(np.std(np.diff(x, 2))) / math.sqrt(6.0)
