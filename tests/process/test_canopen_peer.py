@@ -67,14 +67,21 @@ def make_rig(tmp_path: Path) -> Iterator[Callable[..., Path]]:
         remove_stale(lock_key(load(path)))
 
 
+FASTEST_RAMP_M_S = 0.1  # motion.ramp_speed_m_s's bound
+
+
 @pytest.fixture
 def rig(make_rig: Callable[..., Path]) -> Path:
     """For the tests of what the bus carries: the loop without its spin before each deadline
-    (``loop.spin_s: 0``; it held ~30 % of a core for nothing)."""
+    (``loop.spin_s: 0``; it held ~30 % of a core for nothing), and the fastest ramps allowed
+    (0.1 m/s: the raised-cosine park from home is 1.9 s of the daemon and the peer at 1 kHz,
+    not 3.8 s; these judge the frames, not the ramp)."""
     path = make_rig()
     text = path.read_text().replace("\nloop:\n", "\nloop:\n  spin_s: 0.0\n", 1)
+    text = text.replace(f"ramp_speed_m_s: {FAST_RAMP_M_S}", f"ramp_speed_m_s: {FASTEST_RAMP_M_S}")
     assert "spin_s: 0.0" in text
     path.write_text(text)
+    assert load(path).motion.ramp_speed_m_s == FASTEST_RAMP_M_S
     return path
 
 
@@ -212,16 +219,22 @@ def test_a_device_whose_mapping_count_is_read_only_is_mapped_by_canopen_s_pdomap
     0x06010002). canopen's PdoMap.save fills the fixed count with empty entries and goes on;
     the backend's own SDO sequence stopped at that write and open failed."""
     peer = Peer(ns, rig, 100, "--fixed-map-count")
-    try:
-        _, out = Daemon(ns, rig, "--motion", "none", "--duration", "1").wait(120)
+    try:  # what open configured is judged: the daemon stays in READY (no engage, no park)
+        daemon = Daemon(ns, rig, "--service")
+        peer.wait_for(lambda line: line.startswith("stats "), 60.0, daemon.alive)
+        daemon.proc.send_signal(signal.SIGTERM)
+        _, out = daemon.wait(120)
         stats = [parse_stats(x) for x in peer.seen if x.startswith("stats ")]
-        peer.wait_for(lambda line: line.startswith("stats "), 10.0)
-        stats += [parse_stats(x) for x in peer.seen[-1:] if x.startswith("stats ")]
     finally:
         peer.close()
     assert "refused SDO write" not in out, out[-2000:]
     assert any("SDO configuration done" in n for n in _notes(out)), out[-2000:]
     assert stats and set(stats[-1]["TPDO"]) == {0x281, 0x381}, peer.seen[-5:]
+
+
+# How long the valves must stay where they were: 5 times the longest time the guard, had it
+# been configured, would null them in (the consumer time, 0.2 s; the RPDO deadline is 0.1 s).
+NO_GUARD_S = 1.0
 
 
 def test_without_the_guard_a_killed_loop_leaves_the_valves_where_they_were(ns, make_rig):
@@ -231,11 +244,11 @@ def test_without_the_guard_a_killed_loop_leaves_the_valves_where_they_were(ns, m
     assert load(rig).hal.params.guard_outputs is False
     for _ in range(3):
         try:
-            dt = one_kill(ns, rig, "daemon", null_timeout_s=5.0).null_s
+            dt = one_kill(ns, rig, "daemon", null_timeout_s=NO_GUARD_S).null_s
         except NotMovingError:
             continue  # faulted before motion on a loaded machine: start again
         except RuntimeError as exc:
-            assert str(exc) == "outputs not null 5 s after the kill of daemon"
+            assert str(exc) == f"outputs not null {NO_GUARD_S:g} s after the kill of daemon"
             return
         pytest.fail(f"the valves went to null {dt:.3f} s after the kill with no guard configured")
     pytest.fail("the daemon never moved the valves in 3 starts")
@@ -290,9 +303,9 @@ def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, make_rig):
         "tracking_error_max_m: 0.010",
         "tracking_error_max_m: 0.003\n  follow_separation_m: 0.002",  # under the tracking limit
     ).replace(  # the fastest park allowed (the stalls are over by then): 1.9 s, not 3.8
-        f"ramp_speed_m_s: {FAST_RAMP_M_S}", "ramp_speed_m_s: 0.1"
+        f"ramp_speed_m_s: {FAST_RAMP_M_S}", f"ramp_speed_m_s: {FASTEST_RAMP_M_S}"
     ))  # fmt: skip
-    assert load(rig).motion.ramp_speed_m_s == 0.1
+    assert load(rig).motion.ramp_speed_m_s == FASTEST_RAMP_M_S
     outs = []
     for _ in range(3):
         code, out, made = _starved_run(ns, rig)
