@@ -10,8 +10,7 @@ import importlib
 import os
 import sys
 from collections.abc import Mapping
-from importlib.metadata import entry_points
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from hal.base import HalInitializationError
 
@@ -32,6 +31,15 @@ class UnknownBackendError(HalInitializationError):
 
 
 _INSTALLED: dict[str, tuple[tuple[object, ...], tuple[tuple[str, str], ...]]] = {}
+
+
+def entry_points(**selection: str) -> Any:
+    """:func:`importlib.metadata.entry_points`, the module imported at the first scan: a
+    process that asks only for built-in names (a loop process on the sim, daq or can backend
+    with a built-in law) never imports it (~30 ms of CPU at each start)."""
+    from importlib import metadata  # the standard library's, not the package's
+
+    return metadata.entry_points(**selection)
 
 
 def _path_key() -> tuple[object, ...]:
@@ -93,7 +101,10 @@ def _allowed_text() -> str:
 
 
 def backend_class(name: str) -> type[Backend]:
-    """The class registered as ``name``; imported now, not before."""
+    """The class registered as ``name``; imported now, not before. A built-in name needs no
+    scan of the entry points (an installed one of its name does not replace it)."""
+    if name in BUILTIN_BACKENDS:
+        return _import(BUILTIN_BACKENDS[name])
     backends = available_backends()
     if name in backends:
         return _import(backends[name])
@@ -104,7 +115,7 @@ def params_type(name: str) -> type:
     """The dataclass schema of backend ``name``'s YAML section."""
     if not isinstance(name, str):
         raise UnknownBackendError(f"backend must be a name; {_allowed_text()}")
-    if name not in available_backends():
+    if name not in BUILTIN_BACKENDS and name not in available_backends():
         raise UnknownBackendError(f"unknown backend; {_allowed_text()}")
     return backend_class(name).Params
 

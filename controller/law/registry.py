@@ -49,7 +49,11 @@ def _import(name: str, target: str) -> Law:
 
 
 def law_spec(name: str) -> Law:
-    """The law registered as ``name``; imported now, not before."""
+    """The law registered as ``name``; imported now, not before. A built-in name needs no scan
+    of the entry points (an installed one of its name does not replace it): the loop process
+    asks only for its own law."""
+    if name in BUILTIN_LAWS:
+        return _import(name, BUILTIN_LAWS[name])
     laws = available_laws()
     if name not in laws:
         allowed = ", ".join(repr(n) for n in laws)
