@@ -31,6 +31,7 @@ from hal.daq.emulator import BOARD_PCI1710, BOARD_PCI1723, CardFile
 from daqrig import DAQ_EMULATED_YAML, ROOT, SteppedDaq, daq_config, emulator_library
 
 CLI = [sys.executable, "-m", "controller.cli"]
+SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 
 DEMO = MOTION_NAMES.index("demo")
 AO_LSB_V = 20.0 / 65535
@@ -324,10 +325,15 @@ def _run_beside_the_emulator(
     """``stewartd run --motion --duration`` against ``stewartd emulate daq`` (with
     ``emulate``'s options) in real time: the run, the emulator's exit code and its output.
     The loop without its spin before each deadline (``loop.spin_s: 0``): these judge what the
-    run does on the cards, not its timing, and the spin held ~30 % of a core for nothing."""
+    run does on the cards, not its timing, and the spin held ~30 % of a core for nothing.
+    The park position 20 mm below home (``stroke.park_m: -0.02``), not 120 mm: the plant
+    starts at home, and the park then takes 0.2 s of ramp, not 1.2 s (the same sequence:
+    ramp, settle, READY, valves at null)."""
     rig_file = _rig_file(tmp_path)
     text, count = re.subn(r"^loop:\n", "loop:\n  spin_s: 0.0\n", Path(rig_file).read_text(),
                           count=1, flags=re.M)  # fmt: skip
+    assert count == 1
+    text, count = re.subn(r"^(\s*park_m:)[^#\n]*", r"\g<1> -0.020 ", text, flags=re.M)
     assert count == 1
     Path(rig_file).write_text(text)
     stewartd = [sys.executable, "-m", "controller.cli"]
@@ -363,13 +369,19 @@ def _run_beside_the_emulator(
 
 
 def test_stewartd_run_drives_the_daemon_on_the_emulated_cards_in_real_time(tmp_path):
-    run, code, out = _run_beside_the_emulator(tmp_path, (), 1, "sine_50mm_0.25hz")
+    run, code, out = _run_beside_the_emulator(tmp_path, (), 0.5, "sine_50mm_0.25hz")
     assert run.returncode == 0, run.stdout + run.stderr
     assert "backend daq" in run.stdout and "result: parked; valves null, exit 0" in run.stdout
     assert code == 0 and "emulator stopped after" in out
     assert not (tmp_path / "card-pci1710").exists(), "the emulator removes its cards"
 
 
+@pytest.mark.slow
+@pytest.mark.skipif(
+    not SOAK,
+    reason="records issue 27 (an xfail, non-strict: it passes either way, so it guards "
+    "nothing in the default run, where it cost ~3 s of real time): STEWARTD_SOAK=1",
+)
 @pytest.mark.xfail(
     strict=False,
     reason="issue 27 left open: the demo of heave 20 mm + roll 2° + "
