@@ -310,9 +310,15 @@ def _start_emulator(rig_file: Path, params) -> subprocess.Popen | None:
     return emulator
 
 
-def realtime_daq(config_path: str, seconds: float, chunk_s: float) -> bool:
+def realtime_daq(
+    config_path: str,
+    seconds: float,
+    chunk_s: float,
+    idle_s: float = backend_realtime.IDLE_SAMPLE_S,
+) -> bool:
     """The loop on the emulated DAQ against the machine alone (:mod:`.backend_realtime`),
-    ``stewartd emulate daq`` running throughout; True when met."""
+    ``stewartd emulate daq`` running throughout; True when met. ``idle_s``: the emulator's
+    own share sampled that long first."""
     where = _scratch()
     rig_file = _emulated_rig_file(config_path, where)
     emulator = _start_emulator(rig_file, load(rig_file).hal.params)
@@ -321,7 +327,7 @@ def realtime_daq(config_path: str, seconds: float, chunk_s: float) -> bool:
             print("daq real time: the DAQ emulator did not start")
             return False
         try:
-            return backend_realtime.compare("daq", rig_file, seconds, chunk_s, emulator.pid)
+            return backend_realtime.compare("daq", rig_file, seconds, chunk_s, emulator.pid, idle_s)
         finally:
             emulator.terminate()
             emulator.wait(10)

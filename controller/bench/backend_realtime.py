@@ -173,11 +173,19 @@ def idle_rate(emulator_pid: int, seconds: float = IDLE_SAMPLE_S) -> float:
     return 0.0 if before is None or after is None else (after - before) / seconds
 
 
-def compare(name: str, rig_file: Path, seconds: float, chunk_s: float, emulator_pid: int) -> bool:
+def compare(
+    name: str,
+    rig_file: Path,
+    seconds: float,
+    chunk_s: float,
+    emulator_pid: int,
+    idle_s: float = IDLE_SAMPLE_S,
+) -> bool:
     """Loop on ``rig_file``'s backend against the machine alone, interleaved (module doc);
-    prints every pair, the loop's I/O stages and the floor; True when met."""
+    prints every pair, the loop's I/O stages and the floor; True when met. ``idle_s``: how
+    long the emulator's own share is sampled before the first piece (:func:`idle_rate`)."""
     count, piece = pieces(seconds, chunk_s)
-    matcher = Matcher(idle_rate(emulator_pid))
+    matcher = Matcher(idle_rate(emulator_pid, idle_s))
     print(f"{name} real time: {count} × ({piece:g} s loop on {name}, {piece:g} s machine "
           "alone), alternating which goes first, the emulator running throughout (on its "
           f"own: {100 * matcher.idle_share:.1f}% of a CPU); in the machine-alone pieces a "

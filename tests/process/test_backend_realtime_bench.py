@@ -1,8 +1,11 @@
 """The real-time comparisons of ``stewartd bench backends --realtime S`` run end to end.
 
-Short form (two 0.5 s pairs): the numbers mean little at that length, so only that each
-backend's comparison runs the shared interleaved pairs and reports them, the emulator's and
-the burner's CPU share beside each, is checked; the floors are the bench's.
+Short form (two pairs of short pieces): the numbers mean little at that length, so only that
+each backend's comparison runs the shared interleaved pairs and reports them, the emulator's
+and the burner's CPU share beside each, is checked; the floors are the bench's. The DAQ's
+pieces are 0.25 s and its emulator's own share is sampled for 0.25 s, not the bench's 1 s:
+two pairs still show the alternation (the second starts with the machine alone), and
+nothing here judges the shares' size.
 """
 
 from __future__ import annotations
@@ -12,8 +15,8 @@ import pytest
 from controller.bench import backend_can, backend_daq
 
 RUNS = {
-    "can": lambda: backend_can.realtime_can(backend_can.CAN_CONFIG, 1.0, 0.5),
-    "daq": lambda: backend_daq.realtime_daq(backend_daq.DAQ_CONFIG, 1.0, 0.5),
+    "can": (0.5, lambda: backend_can.realtime_can(backend_can.CAN_CONFIG, 1.0, 0.5)),
+    "daq": (0.25, lambda: backend_daq.realtime_daq(backend_daq.DAQ_CONFIG, 0.5, 0.25, 0.25)),
 }
 
 
@@ -21,9 +24,12 @@ RUNS = {
 def test_each_backend_runs_the_same_interleaved_comparison_with_its_emulator(
     name: str, capsys
 ) -> None:
-    RUNS[name]()
+    piece_s, run = RUNS[name]
+    run()
     out = capsys.readouterr().out
-    assert f"{name} real time: 2 × (0.5 s loop on {name}, 0.5 s machine alone)" in out
+    assert (
+        f"{name} real time: 2 × ({piece_s:g} s loop on {name}, {piece_s:g} s machine alone)" in out
+    )
     assert "  1: loop " in out and "  2: loop " in out
     assert out.count(" µs busy) ") == 2
     assert out.count("the emulator's CPU while the loop ticked ") == 2
