@@ -41,15 +41,17 @@ def test_within_both_floors_is_met():
 
 
 def test_the_bench_runs_against_a_live_daemon_and_exits_by_its_floors(tmp_path: Path):
-    """The short form: 1 s a row. Its verdict depends on the machine's load (exit 0 or 1);
-    2 would be a bench that could not run. The fastest park ramp allowed: the daemon parks
-    at the end in about 2 s, not 9 (the ramp is no part of the bench)."""
+    """The short form: 0.5 s a row (500 datagrams each: the bench's whole path, its p99 the
+    5th worst). Its verdict depends on the machine's load (exit 0 or 1), so the test judges
+    only that the verdict and the exit agree; 2 would be a bench that could not run. The
+    fastest park ramp allowed: the daemon parks at the end in about 2 s, not 9 (the ramp is
+    no part of the bench)."""
     data = yaml.safe_load((ROOT / "config" / "sim.yaml").read_text())
     data["motion"]["ramp_speed_m_s"] = 0.1
     rig = tmp_path / "sim.yaml"
     rig.write_text(yaml.safe_dump(data))
     run = subprocess.run([sys.executable, "-m", "controller.cli", "bench", "stream", "--config",
-                          str(rig), "--seconds", "1"],
+                          str(rig), "--seconds", "0.5"],
                          capture_output=True, text=True, timeout=600)  # fmt: skip
     assert run.returncode in (0, 1), run.stdout + run.stderr
     assert "machine alone" in run.stdout and "stewartd" in run.stdout

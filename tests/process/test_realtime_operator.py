@@ -1,6 +1,6 @@
 """With the real-time loop: a recording and socket abuse leave the loop and a calm client alone.
 
-Each test runs one real-time daemon on the simulated rig, engaged and holding. By default (a
+The tests share one real-time daemon on the simulated rig, engaged and holding. By default (a
 few seconds) they check what does not depend on the machine's load: a recording at 1 kHz is
 whole (no row lost, every tick), the abused daemon stays ENGAGED with no fault, the loop kept
 ticking and an operator already connected is answered. ``STEWARTD_SOAK=1`` runs the issue's
@@ -63,8 +63,11 @@ def stall_tolerant_rig(tmp_path: Path) -> str:
     return str(path)
 
 
-@pytest.fixture
-def realtime_rig(tmp_path: Path):
+@pytest.fixture(scope="module")
+def realtime_rig(tmp_path_factory: pytest.TempPathFactory):
+    """One engaged daemon for both tests (a daemon's start is two interpreters, ~1 CPU-s):
+    each leaves it ENGAGED without a fault, or fails saying why."""
+    tmp_path = tmp_path_factory.mktemp("realtime")
     r = Rig(tmp_path) if SOAK else Rig(tmp_path, config=stall_tolerant_rig(tmp_path))
     r.ok("engage")
     r.wait_state("ENGAGED")
