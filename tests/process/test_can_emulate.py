@@ -23,7 +23,7 @@ from hal.can import CanBackend
 
 ROOT = Path(__file__).resolve().parents[2]
 EMULATED = ROOT / "config" / "can-emulated.yaml"
-FAST_RAMP_M_S = 0.05
+FAST_RAMP_M_S = 0.1
 CLI = [sys.executable, "-c", "import sys; from controller.cli import main; sys.exit(main())"]
 
 
@@ -36,11 +36,12 @@ def _free_port() -> int:
 @contextlib.contextmanager
 def _emulator(tmp_path: Path, *options: str) -> Iterator[tuple[Path, subprocess.Popen]]:
     """A copy of config/can-emulated.yaml on a free port, its emulator running with
-    ``options``. The engage and park ramps at 0.05 m/s (2.4 s from park to home, not 6 s;
-    half the valves' no-load speed, so the law still tracks them): the daemon test checks the
-    CAN path and how the run ends, not the ramp's speed. The emulator runs at SCHED_FIFO
-    where allowed, so its answers to SYNC do not wait behind the other test workers (the
-    backend, in this process, ages the TPDOs in SYNCs it sent, so its own waits never count).
+    ``options``. The engage and park ramps at the fastest allowed, 0.1 m/s (a raised cosine:
+    the park from home is 1.9 s, not 3.8 at 0.05 or 9.4 at the file's 0.02; the emulated rig
+    parks at it, exit 0): the daemon test checks the CAN path and how the run ends, not the
+    ramp's speed. The emulator runs at SCHED_FIFO where allowed, so its answers to SYNC do
+    not wait behind the other test workers (the backend, in this process, ages the TPDOs in
+    SYNCs it sent, so its own waits never count).
     A daemon's loop runs without its spin before each deadline (``loop.spin_s: 0``): these
     judge what crosses the bus, not when, and the spin held ~30 % of a core for nothing."""
     port = _free_port()
