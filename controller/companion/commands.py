@@ -22,6 +22,8 @@ if TYPE_CHECKING:
 
 __all__ = ["LoopCommands"]
 
+_HOLDING = (LoopState.ENGAGED, LoopState.FAULT)  # paced like READY when nothing else happens
+
 
 class LoopCommands:
     """Commands to the loop: logged, held at a lockstep gate, never lost silently."""
@@ -58,12 +60,17 @@ class LoopCommands:
         if self.gate is not None:
             self.gate.stop_at(hb)
 
-    def open_gate(self) -> None:
-        """Lockstep: if the loop waits at its gate, hand it what is held and let it run on
-        (paced while it has nothing to do: READY, nothing held, no e-stop socket request)."""
+    def open_gate(self, at_rest: bool = False, estop_asked: bool = False) -> None:
+        """Lockstep: if the loop waits at its gate, hand it what is held and let it run on,
+        paced while it has nothing to do: nothing held, no e-stop asked (``estop_asked``: on
+        the command socket or by a signal since the last look; or on the e-stop socket), and
+        READY, or ENGAGED or FAULT ``at_rest`` (the companion's parts: no motion plays or is
+        fed, no stream, no commissioning run; the loop only holds where it is)."""
         if self.gate is not None:
             shared = self.shared
-            idle = not self._held and shared.state()[0] == LoopState.READY
+            state = shared.state()[0]
+            still = state == LoopState.READY or (at_rest and state in _HOLDING)
+            idle = still and not self._held and not estop_asked
             self.gate.open(self._flush, idle and not shared.estop_socket_pending())
 
     def _flush(self) -> None:

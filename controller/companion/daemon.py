@@ -274,6 +274,7 @@ class Companion:
         self.server: ControlServer | None = None
         self.estop_socket: EstopSocket | None = None
         self._served_at = -math.inf
+        self._gate_estops = 0  # e-stop requests seen at the last look at the lockstep gate
         self.operator = Operator(
             config,
             shared=shared,
@@ -421,7 +422,8 @@ class Companion:
         socket. First, a lockstep loop waiting at its gate gets what was decided and runs on
         (unless a commissioning process has not yet acted on all it published)."""
         if not self.commissioning.holds_gate():
-            self.commands.open_gate()
+            estops, self._gate_estops = self._gate_estops, self.estop.requests
+            self.commands.open_gate(self._at_rest(), estop_asked=estops != self._gate_estops)
         server, sup = self.server, self.supervisor
         readers: list[Any] = [self.signals, *sup.readers()]
         if self.estop_socket is not None:
@@ -447,6 +449,16 @@ class Companion:
         if serve:
             self._served_at = time.monotonic()
             server.service(readable, writable)
+
+    def _at_rest(self) -> bool:
+        """Lockstep's pacing (:mod:`.gate`): an ENGAGED or FAULT loop that only holds where it
+        is (no motion plays or is fed, no stream is on, no commissioning run) has nothing to
+        do, as a READY one: it runs at most ``IDLE_SPEED`` times the wall clock, not flat out
+        while a client (a test, the console) looks at it."""
+        receiver = self.streaming.receiver
+        return (self.view.motion is None and not self.feeder.feeding
+                and not (receiver is not None and receiver.enabled)
+                and not self.commissioning.active)  # fmt: skip
 
     def _drain(self) -> None:
         self.fanout.drain()

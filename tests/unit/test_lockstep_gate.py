@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import multiprocessing
+from collections.abc import Callable
 
+from controller.companion.commands import LoopCommands
 from controller.companion.gate import IDLE_SPEED, LockstepGate
+from controller.ipc.protocol import LoopState
 from controller.loop.gate import GatedClock, pack_ticks, unpack_ticks
 
 
@@ -92,3 +95,51 @@ def test_a_gated_clock_whose_companion_is_gone_runs_on() -> None:
         clock.wait_until((k + 1) * 1_000_000)
     assert clock.ran == 5 and clock.now_ns() == 5_000_000
     assert unpack_ticks(reached_r.recv_bytes()) == 0  # it stopped once, at its first limit
+
+
+class _Region:
+    """The two words LoopCommands.open_gate reads of the shared region."""
+
+    def __init__(self, state: LoopState) -> None:
+        self.state_now = state
+
+    def state(self) -> tuple[int, int]:
+        return self.state_now, 0
+
+    def estop_socket_pending(self) -> bool:
+        return False
+
+
+class _Gate:
+    """Records the ``idle`` of each open."""
+
+    def __init__(self) -> None:
+        self.idle: list[bool] = []
+
+    def open(self, flush: Callable[[], None], idle: bool = False) -> None:
+        self.idle.append(idle)
+
+
+def _paced(state: LoopState, **look: bool) -> bool:
+    commands = LoopCommands(_Region(state), log=None, on_full=lambda why: None)  # type: ignore[arg-type]
+    gate = _Gate()
+    commands.use_gate(gate)  # type: ignore[arg-type]
+    commands.open_gate(**look)
+    return gate.idle == [True]
+
+
+def test_an_engaged_or_faulted_loop_that_only_holds_is_paced_as_a_ready_one() -> None:
+    """Flat out, an ENGAGED lockstep loop held a core (and the companion draining its rows
+    much of the other) while a test or the console only looked at it."""
+    assert _paced(LoopState.READY)
+    assert _paced(LoopState.ENGAGED, at_rest=True)
+    assert _paced(LoopState.FAULT, at_rest=True)
+
+
+def test_a_loop_that_moves_or_has_an_estop_to_take_runs_flat_out() -> None:
+    assert not _paced(LoopState.ENGAGED)  # a motion plays or is fed, a stream, commissioning
+    assert not _paced(LoopState.FAULT)
+    assert not _paced(LoopState.ENGAGING, at_rest=True)
+    assert not _paced(LoopState.PARKING, at_rest=True)
+    assert not _paced(LoopState.ENGAGED, at_rest=True, estop_asked=True)
+    assert not _paced(LoopState.READY, estop_asked=True)
