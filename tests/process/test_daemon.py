@@ -141,6 +141,13 @@ def write_rig(tmp_path: Path, key: str, value: str) -> str:
     return str(path)
 
 
+def no_spin_rig(tmp_path: Path) -> str:
+    """config/sim.yaml without the loop's spin before each deadline (``loop.spin_s: 0``), for
+    the real-time daemons of tests that judge what happens and not when: the spin held ~30 %
+    of a core for as long as such a daemon lived."""
+    return write_rig(tmp_path, "spin_s", "0.0")
+
+
 def fast_ramp_rig(tmp_path: Path) -> str:
     """config/sim.yaml at the fastest engage/park ramp allowed (0.1 m/s: a lockstep park takes
     1.2 s of loop time, not 6), for runs judged on what they print and log, not on the ramp."""
@@ -287,9 +294,9 @@ def test_sigterm_parks_and_exits_0(daemons: Callable[..., Daemon], tmp_path: Pat
 
 
 def test_a_second_signal_while_parking_is_an_e_stop_and_exits_1(
-    daemons: Callable[..., Daemon],
+    daemons: Callable[..., Daemon], tmp_path: Path
 ) -> None:
-    d = daemons("--config", SIM, "--motion", "none")
+    d = daemons("--config", no_spin_rig(tmp_path), "--motion", "none")
     d.wait_state("ENGAGED")
     d.proc.send_signal(signal.SIGINT)
     d.wait_state("PARKING")
@@ -342,9 +349,9 @@ def test_ctrl_c_to_the_process_group_does_not_kill_the_loop(
 
 
 def test_loop_death_nulls_the_valves_and_reports_loop_died(
-    daemons: Callable[..., Daemon],
+    daemons: Callable[..., Daemon], tmp_path: Path
 ) -> None:
-    d = daemons("--config", SIM, "--service")
+    d = daemons("--config", no_spin_rig(tmp_path), "--service")
     d.wait_for(lambda r: r["event"] == "ready")
     os.kill(d.loop_pid(), signal.SIGKILL)
     assert d.finish() == daemon.EXIT_LOOP_DIED
@@ -355,8 +362,10 @@ def test_loop_death_nulls_the_valves_and_reports_loop_died(
     assert [r["reason"] for r in nulled] == ["loop died"]
 
 
-def test_hung_loop_is_killed_and_the_valves_nulled(daemons: Callable[..., Daemon]) -> None:
-    d = daemons("--config", SIM, "--service")
+def test_hung_loop_is_killed_and_the_valves_nulled(
+    daemons: Callable[..., Daemon], tmp_path: Path
+) -> None:
+    d = daemons("--config", no_spin_rig(tmp_path), "--service")
     d.wait_for(lambda r: r["event"] == "ready")
     loop_pid = d.loop_pid()
     os.kill(loop_pid, signal.SIGSTOP)
@@ -380,7 +389,7 @@ def test_watchdog_pings_stop_while_the_heartbeat_stops(
     path, sock = fake_systemd
     code = (
         "import sys; from controller.companion.daemon import run; "
-        f"sys.exit(run({SIM!r}, service=True, stall_timeout_s=None))"
+        f"sys.exit(run({no_spin_rig(tmp_path)!r}, service=True, stall_timeout_s=None))"
     )
     env = {**os.environ, "NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"}
     proc = subprocess.Popen(

@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-from test_daemon import SIM, Daemon, fast_ramp_rig
+from test_daemon import SIM, Daemon, fast_ramp_rig, no_spin_rig
 from test_daemon import daemons as daemons  # the fixture
 
 from controller.companion import daemon
@@ -173,9 +173,9 @@ def test_every_command_of_a_run_is_logged_with_its_source(
 
 
 def test_signals_are_logged_as_the_source_of_their_commands(
-    daemons: Callable[..., Daemon],
+    daemons: Callable[..., Daemon], tmp_path: Path
 ) -> None:
-    d = daemons("--config", SIM, "--motion", "none")
+    d = daemons("--config", no_spin_rig(tmp_path), "--motion", "none")
     d.wait_state("ENGAGED")
     d.proc.send_signal(signal.SIGINT)
     d.wait_state("PARKING")
