@@ -81,12 +81,16 @@ def _run(config: Any, shared_name: str, emcy: bool) -> int:
 
 @pytest.fixture
 def virtual_rig(tmp_path: Path) -> Path:
-    """config/can.yaml on a fresh python-can virtual channel."""
+    """config/can.yaml on a fresh python-can virtual channel, ramping at the fastest speed
+    allowed (0.1 m/s, not 0.02: the lockstep park from home is 1885 ticks of the loop and the
+    nodes, not 9400; these judge what reaches the log, not the ramp)."""
     text = CAN_YAML.read_text()
     text = text.replace("interface: socketcan", "interface: virtual", 1)
     text = text.replace("channel: can0", f"channel: op-{uuid.uuid4().hex}", 1)
+    text = text.replace("ramp_speed_m_s: 0.020", "ramp_speed_m_s: 0.1", 1)
     rig = tmp_path / "can-virtual.yaml"
     rig.write_text(text)
+    assert load(rig).motion.ramp_speed_m_s == 0.1
     return rig
 
 
