@@ -3,13 +3,15 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
+from controller.cli import main
 from controller.config.load import load
 from hal.can import CanParams, PdoChannel
 from hal.can import eds as can_eds
@@ -17,7 +19,6 @@ from hal.can import eds as can_eds
 ROOT = Path(__file__).resolve().parents[2]
 EDS = ROOT / "config" / "eds"
 AI, AO = EDS / "cia401-ai8.eds", EDS / "cia401-ao8-do8.eds"
-CLI = [sys.executable, "-c", "import sys; from controller.cli import main; sys.exit(main())"]
 
 
 def _cia401_ods() -> dict:
@@ -31,8 +32,16 @@ def _cia408_406_ods() -> dict:
 
 
 def _can_map(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*CLI, "can-map", *args], cwd=ROOT, capture_output=True, text=True,
-                          timeout=60)  # fmt: skip
+    """``stewartd can-map ARGS`` from the repository's root, through the console script's
+    entry in this process (it reads files and prints, nothing more: no Python of its own,
+    ~0.25 CPU-s each of imports)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.chdir(ROOT), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(["can-map", *args])
+        except SystemExit as exc:  # argparse's refusals
+            code = exc.code if isinstance(exc.code, int) else 2
+    return subprocess.CompletedProcess(["can-map", *args], code, out.getvalue(), err.getvalue())
 
 
 @pytest.mark.parametrize("rig", ["can.yaml", "can-emulated.yaml"])
