@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import resource
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -80,7 +79,8 @@ class Piece:
     wall_s: float
     ticking_s: float
     child_s: float
-    """The real-time child's (the loop's or the machine alone's), its start-up included."""
+    """The real-time child's (the loop's or the machine alone's), as it reports its own:
+    it is a fork server's child (:func:`.timing._context`), not ours to reap."""
     emulator_s: float | None
     burner_s: float
     busy_s: float | None
@@ -100,19 +100,14 @@ class Piece:
         return child + ("" if share is None else f", the rest of the machine {100 * share:.0f}%")
 
 
-def _children_s() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
-
-
 def _accounted(
     run: Callable[[], dict], seconds: float, emulator_pid: int, burner: Burner | None
 ) -> dict:
     """``run()``'s result with ``piece``: the CPU time each process used meanwhile."""
-    emu, kids, t0 = cpu_s(emulator_pid), _children_s(), time.monotonic()
+    emu, t0 = cpu_s(emulator_pid), time.monotonic()
     with burner or contextlib.nullcontext():
         out = run()
-        child = _children_s() - kids  # before the burner, also our child, is reaped
+    child = out["cpu_s"]  # the child's own: a fork server's child, not ours (timing._context)
     emu_after, wall = cpu_s(emulator_pid), time.monotonic() - t0
     used = None if emu is None or emu_after is None else emu_after - emu
     burned = 0.0 if burner is None else burner.cpu_s

@@ -41,6 +41,7 @@ import argparse
 import json
 import multiprocessing
 import os
+import resource
 import sys
 import time
 from dataclasses import replace
@@ -80,6 +81,8 @@ REST_S = 1.0
 """An ``at_rest`` run holds at home this long before it ends: a loop that exits mid-motion
 leaves an emulated platform coasting on its valves' leak, and the next run would engage from
 wherever it swayed to."""
+_MODULE = "controller.bench.timing"
+"""What the fork server imports before it forks a child (:func:`_context`)."""
 _HZ = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100  # /proc/stat tick
 
 
@@ -162,6 +165,7 @@ def _child(
         )  # fmt: skip
         loop.close()
         shared.close()
+        info["cpu_s"] = _cpu_self_s()
         conn.send(info)
 
 
@@ -205,12 +209,30 @@ def _bare_child(
             deadline += skipped * period
     rt.thaw_gc()
     conn.send({"ticks": ticks, "misses": misses, "overruns": overruns, "worst_us": worst / 1e3,
-               "hist": hist})  # fmt: skip
+               "hist": hist, "cpu_s": _cpu_self_s()})  # fmt: skip
+
+
+def _context() -> Any:
+    """The children's start method: a fork server that imported this module once, so each
+    child forks ready (a spawned child imported the loop, the law and this module again:
+    ~0.5 CPU-s and as much wall a child). The server is a fresh single-threaded interpreter,
+    so a child inherits no thread or state of the caller (a pytest worker, a bench); the
+    child's CPU time therefore reaches the server's, not the caller's, RUSAGE_CHILDREN:
+    every child sends its own (``cpu_s``)."""
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload([_MODULE])
+    return ctx
+
+
+def _cpu_self_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _spawn(target: Any, args: tuple, timeout_s: float) -> Any:
-    """Run ``target(*args, conn)`` in a spawned child; what it sent back."""
-    ctx = multiprocessing.get_context("spawn")
+    """Run ``target(*args, conn)`` in a child forked by the server of :func:`_context`; what
+    it sent back."""
+    ctx = _context()
     here, there = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=target, args=(*args, there))
     proc.start()

@@ -25,12 +25,15 @@ def test_a_burner_takes_the_cpu_set_of_the_process_it_stands_in_for_and_uses_cpu
     assert b._proc is None
 
 
-def test_a_pieces_child_cpu_time_leaves_out_the_burner_reaped_after_it() -> None:
+def test_a_pieces_child_cpu_time_is_what_the_child_reports_without_the_burner() -> None:
+    """The real-time child is a fork server's (timing._context), not ours: its CPU time is
+    the one it sends back, and the burner, our child, stays out of it."""
+
     def run() -> dict:
         time.sleep(0.5)
-        return {"busy_s": None}
+        return {"busy_s": None, "cpu_s": 0.25}
 
     out = backend_realtime._accounted(run, 0.5, os.getpid(), Burner(500.0, os.getpid()))
     piece = out["piece"]
     assert piece.burner_s > 0.0
-    assert piece.child_s == 0.0
+    assert piece.child_s == 0.25
