@@ -9,10 +9,11 @@ plan asked to act at an earlier tick, :meth:`stop_at`): so a command takes effec
 first tick after the gate at which it was decided, the same tick in every run.
 
 Until the loop's first message the gate is inactive and commands go straight to the ring (a
-test's stand-in loop that takes no gate). A loop with nothing to do (READY, no command held,
-no step of the run plan due) runs at most :data:`IDLE_SPEED` times the wall clock, not as
-fast as the CPU allows: left READY between a test's requests it held a core of the 2-core
-machine for nothing. Where the gate stops it stays the same: only the wall time between two
+test's stand-in loop that takes no gate). A loop with nothing to do (READY, or ENGAGED or FAULT
+only holding where it is: the companion's ``at_rest``, :meth:`~.commands.LoopCommands.
+open_gate`; no command held, no e-stop asked, no step of the run plan due) runs at most
+:data:`IDLE_SPEED` times the wall clock, not as fast as the CPU allows: left READY or
+ENGAGED between a test's requests it held a core of the 2-core machine for nothing. Where the gate stops it stays the same: only the wall time between two
 gates changes, never the tick at which anything takes effect. Not real-time.
 """
 
