@@ -13,8 +13,9 @@ test's stand-in loop that takes no gate). A loop with nothing to do (READY, or E
 only holding where it is: the companion's ``at_rest``, :meth:`~.commands.LoopCommands.
 open_gate`; no command held, no e-stop asked, no step of the run plan due) runs at most
 :data:`IDLE_SPEED` times the wall clock, not as fast as the CPU allows: left READY or
-ENGAGED between a test's requests it held a core of the 2-core machine for nothing. Where the gate stops it stays the same: only the wall time between two
-gates changes, never the tick at which anything takes effect. Not real-time.
+ENGAGED between a test's requests it held a core of the 2-core machine for nothing. Where
+the gate stops it stays the same: only the wall time between two gates changes, never the
+tick at which anything takes effect. Not real-time.
 """
 
 from __future__ import annotations

@@ -8,7 +8,6 @@ law (:mod:`controller.law.fuzzy`) compiles records and never reads a file.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from importlib import resources
 from itertools import pairwise
 from pathlib import Path
@@ -16,6 +15,7 @@ from typing import Any
 
 import yaml
 
+from controller.config.fuzzy_records import FuzzyTables, Membership
 from controller.config.safe_yaml import UnsafeFileError, parse_yaml, read_text
 from hal.schema import show
 
@@ -38,28 +38,6 @@ class FuzzyTableError(ValueError):
     def __init__(self, lines: list[str]) -> None:
         super().__init__("\n".join(lines))
         self.lines = lines
-
-
-@dataclass(frozen=True)
-class Membership:
-    """One membership function: kind 'tri' (a, b, c) or 'z'/'s' (a, b; c unused)."""
-
-    name: str
-    kind: str
-    a: float
-    b: float
-    c: float = math.nan
-
-
-@dataclass(frozen=True)
-class FuzzyTables:
-    """The validated tables: sets of each input, rule coefficients c[row = rate][col = error]."""
-
-    domain: tuple[float, float]
-    error_sets: tuple[Membership, ...]
-    rate_sets: tuple[Membership, ...]
-    rules: tuple[tuple[float, ...], ...]
-    source: str
 
 
 def load_tables(path: str | Path | None = None) -> FuzzyTables:

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from controller.config.fuzzy_tables import FuzzyTables
+from controller.config.fuzzy_records import FuzzyTables
 from hal.schema import (
     ABSENT,
     N_CHANNELS,

@@ -18,7 +18,7 @@ from __future__ import annotations
 from bisect import bisect_right
 from itertools import pairwise
 
-from controller.config.fuzzy_tables import FuzzyTables, Membership
+from controller.config.fuzzy_records import FuzzyTables, Membership
 
 __all__ = ["CompiledFis", "coverage_problems", "membership", "reference_eval"]
 

@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import os
-import pickle
-import subprocess
 import sys
 from importlib.metadata import entry_points
 
@@ -104,24 +102,6 @@ def test_the_installed_entry_points_are_read_once_while_nothing_is_installed(mon
     for _ in range(3):
         assert registry.available_backends()["sim"] == "hal.sim:SimBackend"
     assert scans == [{"group": registry.ENTRY_POINT_GROUP}]
-
-
-def test_a_loop_process_on_built_in_names_never_reads_the_installed_metadata(tmp_path):
-    """The loop process builds its backend and law from the pickled config: a built-in name
-    needs no scan, and importlib.metadata (~30 ms of CPU at each loop start) is not imported."""
-    config = tmp_path / "config.pickle"
-    config.write_bytes(pickle.dumps(CONFIG))
-    probe = (
-        "import pickle, sys, controller.loop.process; "
-        "from controller.config.backend import make_backend; "
-        "from controller.law.channels import make_channels; "
-        f"config = pickle.loads(open({str(config)!r}, 'rb').read()); "
-        "make_backend(config), make_channels(config); "
-        "print('importlib.metadata' in sys.modules)"
-    )
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "False"
 
 
 def test_a_backend_installed_on_the_path_is_found_at_the_next_lookup(monkeypatch, tmp_path):

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import ast
+import pickle
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from controller.config.load import load
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -18,6 +21,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("hal",),
     (
         "controller.config.records",
+        "controller.config.fuzzy_records",
         "controller.config.fuzzy_tables",
         "controller.config.safe_yaml",
     ),
@@ -200,6 +204,26 @@ def test_a_daemon_start_imports_neither_the_commissioning_procedure_nor_the_daq_
         "import sys, controller.cli; "
         "print(','.join(m for m in sys.modules if m in ('controller.commission.procedure', "
         "'controller.commission.identify', 'controller.companion.unit_check', 'hal.daq')))"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == ""
+
+
+def test_a_loop_process_imports_neither_yaml_nor_the_installed_metadata(tmp_path: Path) -> None:
+    """The loop process unpickles the companion's config and builds its backend and law: it
+    reads no file, and a built-in backend and law need no scan of the entry points. YAML,
+    importlib.resources and importlib.metadata cost each loop start ~55 ms of CPU."""
+    config = tmp_path / "config.pickle"
+    config.write_bytes(pickle.dumps(load(ROOT / "config" / "sim.yaml")))
+    probe = (
+        "import pickle, sys, controller.loop.process; "
+        "from controller.config.backend import make_backend; "
+        "from controller.law.channels import make_channels; "
+        f"config = pickle.loads(open({str(config)!r}, 'rb').read()); "
+        "make_backend(config), make_channels(config); "
+        "print(','.join(m for m in ('yaml', 'importlib.resources', 'importlib.metadata') "
+        "if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
