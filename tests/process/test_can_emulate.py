@@ -24,6 +24,7 @@ from hal.can import CanBackend
 ROOT = Path(__file__).resolve().parents[2]
 EMULATED = ROOT / "config" / "can-emulated.yaml"
 FAST_RAMP_M_S = 0.1
+SHORT_PARK_M = -0.03
 CLI = [sys.executable, "-c", "import sys; from controller.cli import main; sys.exit(main())"]
 
 
@@ -36,10 +37,10 @@ def _free_port() -> int:
 @contextlib.contextmanager
 def _emulator(tmp_path: Path, *options: str) -> Iterator[tuple[Path, subprocess.Popen]]:
     """A copy of config/can-emulated.yaml on a free port, its emulator running with
-    ``options``. The engage and park ramps at the fastest allowed, 0.1 m/s (a raised cosine:
-    the park from home is 1.9 s, not 3.8 at 0.05 or 9.4 at the file's 0.02; the emulated rig
-    parks at it, exit 0): the daemon test checks the CAN path and how the run ends, not the
-    ramp's speed. The emulator runs at SCHED_FIFO where allowed, so its answers to SYNC do
+    ``options``. The engage and park ramps at the fastest allowed, 0.1 m/s, and the park 30 mm
+    below home, not 120 (the park from home is 0.5 s, not 9.4 at the file's 0.02 m/s; the
+    emulated rig parks so, exit 0): the daemon test checks the CAN path and how the run ends,
+    not the ramp. The emulator runs at SCHED_FIFO where allowed, so its answers to SYNC do
     not wait behind the other test workers (the backend, in this process, ages the TPDOs in
     SYNCs it sent, so its own waits never count).
     A daemon's loop runs without its spin before each deadline (``loop.spin_s: 0``): these
@@ -49,7 +50,10 @@ def _emulator(tmp_path: Path, *options: str) -> Iterator[tuple[Path, subprocess.
     text = EMULATED.read_text().replace("port: 29536", f"port: {port}")
     text = text.replace("\nloop:\n", "\nloop:\n  spin_s: 0.0\n", 1)
     assert "spin_s: 0.0" in text
-    rig.write_text(text.replace("ramp_speed_m_s: 0.020", f"ramp_speed_m_s: {FAST_RAMP_M_S}"))
+    text = text.replace("ramp_speed_m_s: 0.020", f"ramp_speed_m_s: {FAST_RAMP_M_S}")
+    rig.write_text(text.replace("park_m: -0.120", f"park_m: {SHORT_PARK_M}", 1))
+    config = load(rig)
+    assert (config.motion.ramp_speed_m_s, config.stroke.park_m) == (FAST_RAMP_M_S, SHORT_PARK_M)
     cmd = [*CLI, "emulate", "can", "--config", str(rig), "--rt-priority", "40", *options]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True

@@ -82,15 +82,18 @@ def _run(config: Any, shared_name: str, emcy: bool) -> int:
 @pytest.fixture
 def virtual_rig(tmp_path: Path) -> Path:
     """config/can.yaml on a fresh python-can virtual channel, ramping at the fastest speed
-    allowed (0.1 m/s, not 0.02: the lockstep park from home is 1885 ticks of the loop and the
-    nodes, not 9400; these judge what reaches the log, not the ramp)."""
+    allowed (0.1 m/s, not 0.02) to a park 30 mm below home, not 120: the lockstep park from
+    home is ~500 ticks of the loop and the nodes, not 9400; these judge what reaches the log,
+    not the park."""
     text = CAN_YAML.read_text()
     text = text.replace("interface: socketcan", "interface: virtual", 1)
     text = text.replace("channel: can0", f"channel: op-{uuid.uuid4().hex}", 1)
     text = text.replace("ramp_speed_m_s: 0.020", "ramp_speed_m_s: 0.1", 1)
+    text = text.replace("park_m: -0.120", "park_m: -0.03", 1)
     rig = tmp_path / "can-virtual.yaml"
     rig.write_text(text)
-    assert load(rig).motion.ramp_speed_m_s == 0.1
+    config = load(rig)
+    assert (config.motion.ramp_speed_m_s, config.stroke.park_m) == (0.1, -0.03)
     return rig
 
 
