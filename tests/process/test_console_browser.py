@@ -338,7 +338,9 @@ FRAME_BUDGET_MS = 6.0
 """CPU of chromium's renderer and GPU process a frame drawn, over 30 frames a second at least:
 30 frames/s in 18 % of a core. The page that redrew every chart each frame took 6.7-7.4 ms
 idle and 8-16 ms at load 12."""
-FPS_WINDOW_S = 2.0  # 60 frames or more at the floor: a CPU tick (10 ms) is 0.17 ms a frame
+FPS_WINDOW_S = 1.5
+"""45 frames or more at the floor: a frame more or less is 0.7 frames/s of the 30, a CPU tick
+(10 ms) 0.22 ms a frame of the 6 ms budget (2 s, 60 frames, until 2026-12-24)."""
 SOAK = os.environ.get("STEWARTD_SOAK") == "1"
 """The budget a frame is judged in the soak form (and by `stewartd bench console`), printed in
 the default run: CPU seconds stretch with the VM's speed, which drifts 2-3x (last stop's tree,
@@ -349,8 +351,9 @@ unchanged, took 5.1 ms a frame at 07:40 and 8.9 ms at 10:42 on 2026-12-24, idle 
 def test_the_charts_draw_30_frames_a_second_while_playing_six_legs_and_the_pose(
     request, tmp_path
 ) -> None:
-    """Frames drawn per second over 2 s of the fake daemon's 8 s sine at the console's 60 Hz
-    telemetry (six legs, errors, valves and the pose on screen), in a browser of its own.
+    """Frames drawn per second over FPS_WINDOW_S of the fake daemon's 8 s sine at the
+    console's 60 Hz telemetry (six legs, errors, valves and the pose on screen), in a browser
+    of its own.
 
     Judged on what the page does, not on the machine: 30 frames/s or more in the animation
     frames the browser runs for it, each costing at most FRAME_BUDGET_MS of renderer and GPU

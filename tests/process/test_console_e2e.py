@@ -32,12 +32,20 @@ SIM_YAML = ROOT / "config" / "sim.yaml"
 SINE = "sine_50mm_0.25hz"
 
 # serial: a real-time daemon (nice -10) and a browser; beside another worker at load 10-12 the
-# page's renderer got 6-10 % of a core and the header missed the 8 s sine (make test runs it alone)
+# page's renderer got 6-10 % of a core and the header missed the 8 s sine (make test runs it alone).
+# Still, 2026-12-24: alone beside two CPU hogs (load 12-14) it passed 2 of 2; in the parallel
+# part beside them (-n 3, load 12-24) it failed 2 of 2: a park click that never sent, a
+# "disconnected: no data" at READY (the console server at nice 10 starved for over 1 s).
 pytestmark = [
     pytest.mark.serial,
     pytest.mark.skipif(missing_browser() is not None, reason=str(missing_browser())),
 ]
 
+
+DOCS_PICTURE = bool(os.environ.get("STEWARTD_CONSOLE_SCREENSHOT"))
+"""The whole page only for the docs' picture: the artifacts show the 1600 x 1100 viewport (a
+full page, 1600 x 1603, took 1.0-1.4 s a screenshot against 0.6-0.7 s at load 12, and
+4.5 s against the real daemon)."""
 
 # Generous: at load 14 on the 2-core machine, beside the daemon's loop at nice -10, the page's
 # renderer got 6-10 % of a core, a click took 50 s and the page drew ~1 frame a second.
@@ -53,14 +61,21 @@ def wait_state(page, state: str, timeout_s: float = PAGE_TIMEOUT_S) -> None:
 
 
 def wait_or_say(page, condition: str, arg: object = None) -> None:
-    """Wait for ``condition``; if it never holds, fail with the page's command log and events."""
+    """Wait for ``condition``; if it never holds, fail with the page's command log and events.
+    Polled every 0.1 s (0.25 s until 2026-12-24: ~0.6 s of the test's five waits)."""
     try:
-        page.wait_for_function(condition, arg=arg, timeout=PAGE_TIMEOUT_S * 1000, polling=250)
+        page.wait_for_function(condition, arg=arg, timeout=PAGE_TIMEOUT_S * 1000, polling=100)
     except Exception:
         said = page.evaluate("[document.querySelector('#log').innerText,"
                              " document.querySelector('#events').innerText]")  # fmt: skip
         pytest.fail(f"{condition} never held; commands:\n{said[0]}\nevents:\n{said[1]}")
 
+
+TEXT = "(s => document.querySelector(s).textContent)"
+STATE = f"(s => {TEXT}('#state') === s)"
+READY = f"{STATE}('READY')"
+CONNECTED = f"{TEXT}('#link') === 'connected'"
+DISABLED = "(b => document.querySelector('#btn-' + b).disabled)"
 
 SWINGING = """([rows, mm]) => {
     const spread = (chart, series) => {
@@ -101,9 +116,12 @@ def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(
         page = new_page(browser)
         page.set_default_timeout(PAGE_TIMEOUT_S * 1000)
         page.goto(url)
-        wait_state(page, "READY")
-        assert page.inner_text("#link") == "connected"
-        assert page.is_disabled("#btn-play") and page.is_disabled("#btn-ack")
+        # One predicate, not asserts after the wait: beside two CPU hogs the console server (at
+        # nice 10) sent nothing for over 1 s just after READY and the page said "disconnected:
+        # no data" (as it should); the page must still get to READY, connected, and these.
+        wait_or_say(
+            page, f"() => {READY} && {CONNECTED} && {DISABLED}('play') && {DISABLED}('ack')"
+        )
 
         page.click("#btn-engage")
         page.click("#confirm-yes")
@@ -119,21 +137,22 @@ def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(
         )
         rows_before = page.evaluate("window.stewartConsole.rows")
         wait_for_the_sine(page, rows_before)
-        if os.environ.get("STEWARTD_CONSOLE_SCREENSHOT"):
+        if DOCS_PICTURE:
             page.wait_for_timeout(3000)  # the docs' picture: a few seconds of the sine drawn
         shot = artifact("console-e2e-sine.png", tmp_path)
-        page.screenshot(path=shot, full_page=True)
-        if os.environ.get("STEWARTD_CONSOLE_SCREENSHOT"):
+        page.screenshot(path=shot, full_page=DOCS_PICTURE)
+        if DOCS_PICTURE:
             shutil.copy(shot, os.environ["STEWARTD_CONSOLE_SCREENSHOT"])
 
         page.click("#btn-estop")
-        wait_state(page, "FAULT")
-        assert "e-stop" in page.inner_text("#fault")
-        assert page.is_enabled("#btn-ack") and page.is_disabled("#btn-engage")
+        wait_or_say(
+            page,
+            f"() => {STATE}('FAULT') && {CONNECTED} && !{DISABLED}('ack')"
+            f" && {DISABLED}('engage') && {TEXT}('#fault').includes('e-stop')",
+        )
 
         page.click("#btn-ack")
-        wait_state(page, "READY")
-        assert page.is_hidden("#fault")
+        wait_or_say(page, f"() => {READY} && document.querySelector('#fault').hidden")
         page.click("#btn-park")
         page.wait_for_function(
             "() => document.querySelector('#log').textContent.includes('\"command\":\"park\"')",
@@ -144,4 +163,4 @@ def test_an_operator_engages_plays_estops_acknowledges_and_parks_in_the_browser(
         for sent in ("engage", "play", "estop", "ack", "park"):
             assert f'"cmd":"{sent}"' in log
         assert "refused" not in log
-        page.screenshot(path=artifact("console-e2e-parked.png", tmp_path), full_page=True)
+        page.screenshot(path=artifact("console-e2e-parked.png", tmp_path), full_page=DOCS_PICTURE)
