@@ -6,6 +6,7 @@ Lockstep, coupled platform, config/sim-upright.yaml as shipped (spool 40 Hz, one
 Deterministic, so these are correctness tests.
 """
 
+import functools
 import os
 from pathlib import Path
 
@@ -26,6 +27,14 @@ CONFIG = cl.with_gains(load(UPRIGHT), "fuzzy_mrac")
 
 def _by_name(checks: list[rb.Check]) -> dict[str, rb.Check]:
     return {c.name: c for c in checks}
+
+
+@functools.cache
+def _row_steps(row: str) -> dict[str, rb.Check]:
+    """A robustness row's step checks, run once for the tests that read them ("payload ×1.5"
+    is judged after a step by two)."""
+    config, setup, _ = rb.variants(CONFIG)[row]
+    return _by_name(rb.step_checks(config, setup, row, False))
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +72,7 @@ def test_with_a_0_2v_valve_null_offset_a_step_holds_within_0_05_percent() -> Non
 
 @pytest.mark.parametrize("row", ["valve gain ×0.6", "noise ×5", "payload ×1.5"])
 def test_robustness_rows_hold_within_0_1_percent_after_a_step(row: str) -> None:
-    config, setup, _ = rb.variants(CONFIG)[row]
-    checks = _by_name(rb.step_checks(config, setup, row, False))
+    checks = _row_steps(row)
     assert checks["step steady error (measured y)"].ok, checks[
         "step steady error (measured y)"
     ].line()
@@ -137,7 +145,7 @@ def test_a_2000n_step_while_holding_is_taken_within_0_05_percent_in_a_second(loa
 )
 def test_robustness_rows_settle_quietly_and_follow_the_sine(row: str) -> None:
     config, setup, amplitude = rb.variants(CONFIG)[row]
-    checks = _by_name(rb.step_checks(config, setup, row, False))
+    checks = _row_steps(row)
     assert checks["step settling (2 %)"].ok, checks["step settling (2 %)"].line()
     assert checks["valve ripple holding (u RMS)"].ok
     sine = rb.sine_checks(config, setup, row, amplitude, 2.0)[0]

@@ -106,7 +106,8 @@ def test_every_motion_scenario_runs_in_short_form_on_the_realistic_rig(name, law
 
 def test_the_report_writes_exactly_the_issue_fields_and_a_table_with_pass_fail(tmp_path) -> None:
     rigs = {"paper": str(PRESET), "realistic": str(REALISTIC)}
-    results, meta = paper.run_all(rigs, 2, 1.0, ["step_up_10mm", "step_down_10mm"])
+    # one child: the report is judged here, not the pool (a second interpreter: ~1 CPU-s)
+    results, meta = paper.run_all(rigs, 1, 1.0, ["step_up_10mm", "step_down_10mm"])
     paper.write(results, meta, tmp_path)
     doc = json.loads((tmp_path / "paper.json").read_text())
     assert len(doc["results"]) == 2 * 2 * len(LAWS)
