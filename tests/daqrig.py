@@ -38,10 +38,18 @@ def emulator_library() -> Path:
     return build_library(ROOT / DEFAULT_LIBRARY).resolve()
 
 
+@functools.cache
+def _daq_emulated() -> RigConfig:
+    """config/daq-emulated.yaml, loaded (and checked) once a process: ~20 ms of YAML and
+    workspace checks that ~130 tests otherwise repeat. A frozen record every test derives
+    from with ``replace`` (nothing in it is changed in place)."""
+    return load(DAQ_EMULATED_YAML)
+
+
 def daq_config(tmp_path: Path, **params: object) -> RigConfig:
     """config/daq-emulated.yaml with its card files in ``tmp_path``, the library built, and
     some ``hal.daq`` parameters replaced."""
-    config = load(DAQ_EMULATED_YAML)
+    config = _daq_emulated()
     base = {
         "library": str(emulator_library()),
         "device": str(tmp_path / "pci1710"),
