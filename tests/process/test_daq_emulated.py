@@ -532,19 +532,10 @@ def test_bench_backends_device_times_the_rig_files_own_cards_with_the_valves_at_
     assert done.returncode in (0, 1)  # the budget's verdict depends on this machine's load
 
 
-def test_bench_backends_device_refuses_the_emulated_library_by_path(tmp_path):
-    cmd = [
-        *CLI,
-        "bench",
-        "backends",
-        "--only",
-        "daq",
-        "--device",
-        "--daq-config",
-        _rig_file(tmp_path),
-    ]
-    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 1 and "must name real cards" in done.stdout
+def test_bench_backends_device_refuses_the_emulated_library_by_path(tmp_path, capsys):
+    args = ["bench", "backends", "--only", "daq", "--device", "--daq-config", _rig_file(tmp_path)]
+    assert main(args) == 1
+    assert "must name real cards" in capsys.readouterr().out
 
 
 def _null_v_of(config) -> np.ndarray:
