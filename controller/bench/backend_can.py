@@ -393,14 +393,20 @@ def measure_can(args: argparse.Namespace) -> bool:
     return ok
 
 
-def realtime_can(config_path: str, seconds: float, chunk_s: float) -> bool:
+def realtime_can(
+    config_path: str,
+    seconds: float,
+    chunk_s: float,
+    idle_s: float = backend_realtime.IDLE_SAMPLE_S,
+) -> bool:
     """The loop on CAN against the machine alone (:mod:`.backend_realtime`), ``stewartd
-    emulate can --poll`` (the other CPU) running throughout; True when met."""
+    emulate can --poll`` (the other CPU) running throughout; True when met. ``idle_s``: the
+    emulator's own share sampled that long first."""
     rig_file = _rig_file_on_port(config_path, _free_port())
     try:
         emulator = start_emulator(rig_file, extra=REALTIME_EMULATOR_OPTIONS)
         try:
-            ok = backend_realtime.compare("can", rig_file, seconds, chunk_s, emulator.pid)
+            ok = backend_realtime.compare("can", rig_file, seconds, chunk_s, emulator.pid, idle_s)
         finally:
             emulator.terminate()
             out = emulator.communicate(timeout=60)[0]

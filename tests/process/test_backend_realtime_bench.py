@@ -2,10 +2,10 @@
 
 Short form (two pairs of short pieces): the numbers mean little at that length, so only that
 each backend's comparison runs the shared interleaved pairs and reports them, the emulator's
-and the burner's CPU share beside each, is checked; the floors are the bench's. The DAQ's
-pieces are 0.25 s and its emulator's own share is sampled for 0.25 s, not the bench's 1 s:
-two pairs still show the alternation (the second starts with the machine alone), and
-nothing here judges the shares' size.
+and the burner's CPU share beside each, is checked; the floors are the bench's. Each
+backend's pieces are 0.25 s and its emulator's own share is sampled for 0.25 s, not the
+bench's 1 s: two pairs still show the alternation (the second starts with the machine
+alone), and nothing here judges the shares' size.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import pytest
 from controller.bench import backend_can, backend_daq
 
 RUNS = {
-    "can": (0.5, lambda: backend_can.realtime_can(backend_can.CAN_CONFIG, 1.0, 0.5)),
+    "can": (0.25, lambda: backend_can.realtime_can(backend_can.CAN_CONFIG, 0.5, 0.25, 0.25)),
     "daq": (0.25, lambda: backend_daq.realtime_daq(backend_daq.DAQ_CONFIG, 0.5, 0.25, 0.25)),
 }
 
