@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import ast
+import functools
 import pickle
 import subprocess
 import sys
 from pathlib import Path
-
-import pytest
 
 from controller.config.load import load
 
@@ -55,8 +54,11 @@ def _is_type_checking(node: ast.If) -> bool:
     return isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"
 
 
+@functools.cache
 def _imports(path: Path, module: str) -> tuple[set[str], list[str]]:
-    """(our modules imported at module level, our modules imported inside a function)."""
+    """(our modules imported at module level, our modules imported inside a function). Each
+    module parsed once for the tests that read it (three parses of every module cost
+    ~2.5 CPU-s); the callers only read what it returns."""
     tree = ast.parse(path.read_text(), str(path))
     top, inner = set(), []
 
@@ -108,6 +110,7 @@ def _package(module: str) -> str:
     return ".".join(parts[:2]) if parts[0] == "controller" else parts[0]
 
 
+@functools.cache
 def _graph() -> dict[str, set[str]]:
     graph = {}
     for module, path in MODULES.items():
@@ -186,11 +189,18 @@ HAL_MODULES = ["hal", "hal.base", "hal.registry", "hal.schema", "hal.kinematics"
 HAL_MODULES += ["hal.daq", "hal.can"]
 
 
-@pytest.mark.parametrize("module", HAL_MODULES)
-def test_importing_the_hal_pulls_in_nothing_of_the_controller(module: str) -> None:
+def test_importing_the_hal_pulls_in_nothing_of_the_controller() -> None:
+    """Each module imported in turn in one child (not a child each: ~0.2 CPU-s a start), the
+    controller's modules in sys.modules read after each: an import that pulls one in is
+    named, those before it having pulled in none."""
     probe = (
-        f"import sys, {module}; "
-        "print(','.join(m for m in sys.modules if m.split('.')[0] == 'controller'))"
+        "import importlib, sys\n"
+        f"for module in {HAL_MODULES!r}:\n"
+        "    importlib.import_module(module)\n"
+        "    ours = [m for m in sys.modules if m.split('.')[0] == 'controller']\n"
+        "    if ours:\n"
+        "        print(module, 'pulls in', ','.join(ours))\n"
+        "        break\n"
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
     assert out.returncode == 0, out.stderr
