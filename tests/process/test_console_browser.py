@@ -54,11 +54,21 @@ def browser():
         yield context
 
 
-@pytest.fixture
-def page(browser):
+@pytest.fixture(scope="module")
+def _page(browser):
     page = new_page(browser)
     yield page
     page.close()
+
+
+@pytest.fixture
+def page(_page):
+    """The module's one page, left blank after each test (about:blank: the test's document,
+    its websocket and timers gone before the next test's fake daemon is reset). A new page
+    per test cost ~0.3 CPU-s and ~1 s more than a navigation at load 14 (2.0-2.9 s and
+    0.73-0.85 CPU-s of chromium against 1.1-1.8 s and 0.44-0.53)."""
+    yield _page
+    _page.goto("about:blank")
 
 
 @pytest.fixture(scope="module")
