@@ -18,9 +18,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from controller.companion import server as server_module
 from controller.companion.requests import COMMANDS, ProtocolError, Request
 from controller.companion.server import (
-    RESERVED_S,
     ControlServer,
     Deferred,
     Peer,
@@ -74,11 +74,20 @@ def pump(server: ControlServer, seconds: float = 0.05) -> None:
         server.service(r, w)
 
 
+def _taken(server: ControlServer) -> int:
+    return sum(server.counters[k] for k in ("connections", "reserved", "refused"))
+
+
 def connect(server: ControlServer) -> socket.socket:
+    """A client, the server pumped until it has taken the connection (served, held in a
+    reserved slot or refused), not for a fixed while."""
+    taken = _taken(server)
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     sock.connect(str(server.path))
     sock.setblocking(False)
-    pump(server, 0.01)
+    end = time.monotonic() + 10.0
+    while _taken(server) == taken and time.monotonic() < end:
+        pump(server, 0.001)
     return sock
 
 
@@ -86,12 +95,13 @@ def replies(server: ControlServer, sock: socket.socket, count: int, timeout_s: f
     buf, out = b"", []
     end = time.monotonic() + timeout_s
     while len(out) < count and time.monotonic() < end:
-        pump(server, 0.005)
         with contextlib.suppress(BlockingIOError):
             buf += sock.recv(1 << 20)
         while b"\n" in buf:
             raw, _, buf = buf.partition(b"\n")
             out.append(json.loads(raw))
+        if len(out) < count:  # what the server has already sent is read without a pump
+            pump(server, 0.005)
     return out
 
 
@@ -168,10 +178,14 @@ def test_a_client_vanishing_with_a_reply_pending_is_dropped_quietly():
         assert server.clients == {}
 
 
-def test_beyond_max_clients_connections_get_busy_and_the_others_are_served():
+def test_beyond_max_clients_connections_get_busy_and_the_others_are_served(monkeypatch):
+    reserved_s = 0.4  # the reserved slot's wait for an estop: 2 s as shipped
+    monkeypatch.setattr(server_module, "RESERVED_S", reserved_s)
     with serving(max_clients=32, max_clients_per_uid=100) as (server, _):
         socks = [connect(server) for _ in range(100)]
-        pump(server, RESERVED_S + 0.3)  # a held connection that sends no estop: busy
+        end = time.monotonic() + reserved_s + 10.0  # a held connection that sends no estop: busy
+        while server.counters["busy"] < 68 and time.monotonic() < end:
+            pump(server, 0.01)
         busy = 0
         for s in socks[32:]:
             got = replies(server, s, 1, timeout_s=0.5)
