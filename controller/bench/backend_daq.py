@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.bench import backend_realtime
+from controller.bench import backend_realtime, timing
 from controller.bench.measure import time_calls, timing_line
 from controller.config.backend import rig_io
 from controller.config.load import load
@@ -321,6 +321,7 @@ def realtime_daq(
     own share sampled that long first."""
     where = _scratch()
     rig_file = _emulated_rig_file(config_path, where)
+    timing.start_children()  # the fork server imports while the emulator starts
     emulator = _start_emulator(rig_file, load(rig_file).hal.params)
     try:
         if emulator is None:

@@ -180,6 +180,7 @@ def compare(
     prints every pair, the loop's I/O stages and the floor; True when met. ``idle_s``: how
     long the emulator's own share is sampled before the first piece (:func:`idle_rate`)."""
     count, piece = pieces(seconds, chunk_s)
+    timing.start_children()  # its import overlaps the idle sample, not the first piece
     matcher = Matcher(idle_rate(emulator_pid, idle_s))
     print(f"{name} real time: {count} × ({piece:g} s loop on {name}, {piece:g} s machine "
           "alone), alternating which goes first, the emulator running throughout (on its "

@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
+import multiprocessing.forkserver
 import os
 import resource
 import sys
@@ -222,6 +223,14 @@ def _context() -> Any:
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload([_MODULE])
     return ctx
+
+
+def start_children() -> None:
+    """Start the fork server of :func:`_context` now (idempotent): its one import of this
+    module then overlaps the caller's own set-up (an emulator starting, an idle sample)
+    instead of delaying the first child."""
+    _context()
+    multiprocessing.forkserver.ensure_running()
 
 
 def _cpu_self_s() -> float:
