@@ -20,7 +20,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pytest
@@ -307,15 +307,38 @@ def test_a_second_signal_while_parking_is_an_e_stop_and_exits_1(
     assert "result: interrupted by SIGINT; FAULT ESTOP" in "".join(d.text)
 
 
+class Notified(NamedTuple):
+    daemon: Daemon
+    code: int  # its exit code
+    while_ready: list[str]  # the datagrams while it was READY
+    sent: list[str]  # every datagram
+
+
+@pytest.fixture(scope="module")
+def notified(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Notified]:
+    """One ``--service --lockstep`` daemon under a stand-in systemd without WATCHDOG_USEC, run
+    to its end once for the two tests that read it (each started a daemon of its own): READY,
+    0.5 s of what it notifies there, SIGTERM, its exit, and 0.5 s more of datagrams."""
+    path = str(tmp_path_factory.mktemp("notify") / "notify")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    d = Daemon("--config", SIM, "--service", "--lockstep", env={"NOTIFY_SOCKET": path})
+    try:
+        d.wait_for(lambda r: r["event"] == "ready")
+        while_ready = datagrams(sock, 0.5)
+        d.proc.send_signal(signal.SIGTERM)
+        code = d.finish()
+        yield Notified(d, code, while_ready, while_ready + datagrams(sock, 0.5))
+    finally:
+        d.kill()
+        sock.close()
+
+
 def test_sigterm_in_service_mode_sends_stopping_and_exits_0(
-    daemons: Callable[..., Daemon], fake_systemd: tuple[str, socket.socket]
+    notified: Notified,
 ) -> None:
-    path, sock = fake_systemd
-    d = daemons("--config", SIM, "--service", "--lockstep", env={"NOTIFY_SOCKET": path})
-    d.wait_for(lambda r: r["event"] == "ready")
-    d.proc.send_signal(signal.SIGTERM)
-    assert d.finish() == 0
-    sent = datagrams(sock, 0.5)
+    d, code, _, sent = notified
+    assert code == 0
     assert any(m.startswith("READY=1") for m in sent)
     assert any(m.startswith("STOPPING=1") for m in sent)
     assert not d.events("command") or all(r["command"] == "SHUTDOWN" for r in d.events("command"))
@@ -428,15 +451,11 @@ def test_watchdog_pings_stop_while_the_heartbeat_stops(
 
 
 def test_watchdog_is_not_pinged_without_watchdog_usec(
-    daemons: Callable[..., Daemon], fake_systemd: tuple[str, socket.socket]
+    notified: Notified,
 ) -> None:
-    path, sock = fake_systemd
-    d = daemons("--config", SIM, "--service", "--lockstep", env={"NOTIFY_SOCKET": path})
-    d.wait_for(lambda r: r["event"] == "ready")
-    sent = datagrams(sock, 0.5)
-    d.proc.send_signal(signal.SIGTERM)
-    assert d.finish() == 0
-    assert "WATCHDOG=1" not in sent
+    _, code, while_ready, sent = notified
+    assert code == 0
+    assert "WATCHDOG=1" not in while_ready and "WATCHDOG=1" not in sent
 
 
 def failing_loop(config: object, shared_name: str, lockstep: bool) -> int:

@@ -204,12 +204,12 @@ def test_a_duration_longer_than_the_motion_repeats_it(
     daemons: Callable[..., Daemon], tmp_path: Path
 ) -> None:
     rig = fast_ramp_rig(tmp_path)
-    d = daemons("--config", rig, "--motion", "step_10mm", "--duration", "9", "--lockstep")
+    d = daemons("--config", rig, "--motion", "step_10mm", "--duration", "5", "--lockstep")
     assert d.finish() == 0, "".join(d.text)
     started = d.events("motion_started")
     length_s = started[0]["duration_s"]
-    assert len(started) == int(9 // length_s) + (9 % length_s > 1e-6)
-    assert "'step_10mm' (9 s)" in "".join(d.text)
+    assert len(started) == int(5 // length_s) + (5 % length_s > 1e-6) == 2  # 4 s, then 1 s
+    assert "'step_10mm' (5 s)" in "".join(d.text)
 
 
 def test_when_the_companion_dies_the_loop_e_stops_logs_its_exit_on_stderr_and_exits_with_it(
