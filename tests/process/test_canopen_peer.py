@@ -195,14 +195,40 @@ def test_the_canopen_peer_s_chamber_pressures_latch_leg_force_over_the_rating(ns
     assert outputs and all(o.safe and not o.enable for o in outputs), peer.seen
 
 
-def test_open_refuses_the_peer_when_its_product_is_not_the_rig_file_s(ns, make_rig):
-    rig = make_rig()
-    rig.write_text(rig.read_text().replace("product_code: 0x00040102", "product_code: 0x00040199"))
-    peer = Peer(ns, rig)
-    try:
-        code, out = Daemon(ns, rig, "--motion", "none", "--duration", "1").wait(120)
-    finally:
-        peer.close()
+@pytest.fixture(scope="module")
+def negative_null_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
+    """A rig copy whose first valve null is negative; the segment its daemons left removed."""
+    path = rig_copy(tmp_path_factory.mktemp("negative-null"))
+    path.write_text(path.read_text().replace("null_offset_v: [0.03,", "null_offset_v: [-0.27,"))
+    assert load(path).valves.null_offset_v[0] == -0.27
+    yield path
+    remove_stale(lock_key(load(path)))
+
+
+@pytest.fixture(scope="module")
+def negative_null_peer(negative_null_rig: Path) -> Iterator[tuple[str, Peer]]:
+    """(its namespace, the peer) on :func:`negative_null_rig`: one start for the test that it
+    starts and the product check's daemon, which fails at its first SDO reads whatever the
+    nulls (a namespace of its own: a peer hears every multicast group on its ``lo``)."""
+    with netns() as name:
+        peer = Peer(name, negative_null_rig)
+        try:
+            yield name, peer
+        finally:
+            peer.close()
+
+
+def test_open_refuses_the_peer_when_its_product_is_not_the_rig_file_s(
+    negative_null_rig, negative_null_peer, tmp_path
+):
+    ns, _ = negative_null_peer
+    rig = tmp_path / "product.yaml"  # the peer's multicast group, another product code
+    rig.write_text(
+        negative_null_rig.read_text().replace(
+            "product_code: 0x00040102", "product_code: 0x00040199"
+        )
+    )
+    code, out = Daemon(ns, rig, "--motion", "none", "--duration", "1").wait(120)
     assert code != 0
     assert (
         "node 2 (analog output module (CiA 401)) reports product_code 0x00040102 "
@@ -210,16 +236,10 @@ def test_open_refuses_the_peer_when_its_product_is_not_the_rig_file_s(ns, make_r
     ) in out
 
 
-def test_the_peer_starts_on_a_rig_whose_first_valve_null_is_negative(ns, make_rig):
+def test_the_peer_starts_on_a_rig_whose_first_valve_null_is_negative(negative_null_peer):
     """``--null-v -0.27,...`` was taken for an option: the peer exited, and Peer waited 30 s
     for a "ready" that never came, then the daemon's SDO read of node 1 timed out."""
-    rig = make_rig()
-    rig.write_text(rig.read_text().replace("null_offset_v: [0.03,", "null_offset_v: [-0.27,"))
-    peer = Peer(ns, rig)
-    try:
-        assert peer.alive()
-    finally:
-        peer.close()
+    assert negative_null_peer[1].alive()
 
 
 def test_a_device_whose_mapping_count_is_read_only_is_mapped_by_canopen_s_pdomap(ns, rig):
