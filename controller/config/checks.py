@@ -160,10 +160,29 @@ def _filters(config: RigConfig) -> list[Problem]:
     return out
 
 
+_CONDITIONS: dict[tuple[Any, float], tuple[float, Any]] = {}
+"""workspace_condition's results by (geometry, soft limit), what they depend on alone: a rig
+derived with other gains (``derive``: every bench variant, ``set-gains``) is not searched
+again (7 ms a load, ~40 % of it; 530 loads in the in-process tests)."""
+_CONDITIONS_KEPT = 64
+
+
 def workspace_condition(config: RigConfig, kin: Kinematics | None = None) -> tuple[float, Any]:
     """(worst scaled cond(J), its pose) over home and the sampled soft-stroke workspace
     (:func:`controller.rig.workspace.workspace_poses`: 64 rays from home, each sampled half
-    way and where the first leg reaches ``stroke.soft_limit_m``)."""
+    way and where the first leg reaches ``stroke.soft_limit_m``). A pure function of the
+    geometry and the soft limit: kept for the last :data:`_CONDITIONS_KEPT` of them."""
+    key = (config.geometry, config.stroke.soft_limit_m)
+    found = _CONDITIONS.get(key)
+    if found is None:
+        found = _workspace_condition(config, kin)
+        if len(_CONDITIONS) >= _CONDITIONS_KEPT:
+            _CONDITIONS.clear()
+        _CONDITIONS[key] = found
+    return found
+
+
+def _workspace_condition(config: RigConfig, kin: Kinematics | None) -> tuple[float, Any]:
     kin = kin or Kinematics(config.geometry)
     worst, where = -1.0, tuple(config.geometry.home.as_tuple())
     for pose in workspace_poses(config, kin):
