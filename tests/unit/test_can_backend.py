@@ -107,11 +107,15 @@ def test_open_reports_an_sdo_the_device_refuses_with_the_abort_reason():
 
 
 def test_open_without_sdo_configuration_still_needs_a_tpdo_from_every_input():
-    params = can_params(configure_pdos=False, sdo_writes=())
+    """The wait for the first TPDOs 0.3 s, not the default 1 s, of which all was waited out:
+    one dropped TPDO is missing either way. The nodes answer from a thread of this process,
+    which a loaded machine can starve past that: TPDO1 may be named missing beside TPDO3."""
+    params = can_params(configure_pdos=False, sdo_writes=(), open_timeout_s=0.3)
     peer = VirtualPeer(params, plant_for(CONFIG))
     peer.emulator.drop(0x381, 1000)
     backend = CanBackend(params, RIG)
-    with peer.serving(), pytest.raises(HalInitializationError, match="no TPDO3 0x381 of node 1"):
+    missing = r"no (TPDO1 0x281 of node 1 \([^)]*\)\), )?TPDO3 0x381 of node 1 \(.* within 0\.3 s"
+    with peer.serving(), pytest.raises(HalInitializationError, match=missing):
         backend.open()
     peer.close()
 
