@@ -121,7 +121,7 @@ def check_motion(config: RigConfig, motion: Motion) -> Feasibility:
     model = RefModel(rm.wn_rad_s, rm.zeta, period)
     model.reset(legs[0])
     demanded = np.empty_like(legs)
-    for k, row in enumerate(legs.tolist()):  # Python floats: the same sums, not numpy scalars'
+    for k, row in enumerate(legs.tolist()):  # Python floats: the same sums as on numpy scalars
         demanded[k] = model.y_m
         model.step(row)
     return check_trajectory(config, times, demanded, "legs", smooth=False)
