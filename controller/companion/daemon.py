@@ -93,7 +93,7 @@ __all__ = [
 EXIT_OK, EXIT_FAULT, EXIT_CONFIG, EXIT_LOOP_DIED = 0, 1, 2, 3
 POLL_S = 0.02
 SERVE_MIN_S = 0.005  # the socket is serviced at most this often (flooding cannot spin us)
-SHUTDOWN_MARGIN_S = 5.0
+SHUTDOWN_MARGIN_S = 5.0  # loop time past park_timeout_s a loop told SHUTDOWN may still tick
 SWITCH_INTERVAL_S = 0.001
 COMPANION_NICE = -10
 
@@ -358,15 +358,29 @@ class Companion:
         return runner.run(plan)
 
     def _shutdown(self) -> int:
-        """SHUTDOWN (the loop parks, nulls, exits); wait for the process within the timeout."""
+        """SHUTDOWN (the loop parks, nulls, exits); wait for the process while it gets there.
+
+        Judged as the run is, on loop time: a loop that still ticks ``park_timeout_s +
+        SHUTDOWN_MARGIN_S`` of loop time after SHUTDOWN (its own park timeout ends it before)
+        is given up, and one whose heartbeat stopped without its process ending
+        (:meth:`~.supervisor.LoopSupervisor.shutdown_stuck`). A wall-clock limit killed a
+        lockstep loop parking normally on a loaded machine (20-40 times slower than real time).
+        """
         sup, state = self.supervisor, enum_name(LoopState, self.view.state)
         self.notifier.stopping(f"{state}: parking and shutting down")
         self.log.info("shutdown", state=state, signal=self._signal_name())
-        sup.send_shutdown("run" if self.stop_signal is None else "signal")
-        timeout_s = self.config.safety.park_timeout_s + SHUTDOWN_MARGIN_S
-        exited = self._wait(lambda: not sup.alive(), timeout_s, until_stop=False, until_fault=False)
-        if not exited:
-            self.log.error("loop_exit_timeout", timeout_s=timeout_s)
+        sent = sup.send_shutdown("run" if self.stop_signal is None else "signal")
+        loop_s = self.config.safety.park_timeout_s + SHUTDOWN_MARGIN_S
+        stuck: str | None = None
+
+        def ended() -> bool:
+            nonlocal stuck
+            stuck = sup.shutdown_stuck(sent, loop_s * self.config.loop.rate_hz)
+            return not sup.alive() or stuck is not None
+
+        self._wait(ended, None, until_stop=False, until_fault=False)
+        if sup.alive():
+            self.log.error("loop_exit_timeout", detail=stuck or "gave up", loop_s=loop_s)
             sup.kill_and_null("loop did not exit after SHUTDOWN")
             return EXIT_FAULT
         self._drain()

@@ -46,7 +46,8 @@ __all__ = ["LOOP_MAIN", "LoopGoneError", "LoopSupervisor", "StartFailedError"]
 
 LOOP_MAIN = "controller.loop.process:loop_process_main"
 EXITING_GRACE_S = 5.0  # a loop that stored its exit code gets this long to end before a kill
-NO_TICK_S = 30.0  # no heartbeat for this long (wall) fails a run-plan step when the watch is off
+NO_TICK_S = 30.0  # no heartbeat for this long (wall): a run-plan step fails when the watch
+# is off, and a loop told SHUTDOWN is given up
 
 
 class LoopGoneError(Exception):
@@ -142,9 +143,29 @@ class LoopSupervisor:
         """No heartbeat for :data:`NO_TICK_S` of wall time (the guard when the watch is off)."""
         return time.monotonic() - self._hb_at > NO_TICK_S
 
-    def send_shutdown(self, source: str) -> None:
-        self.commands.send(Command.SHUTDOWN, source=source)
+    def send_shutdown(self, source: str) -> int:
+        """SHUTDOWN to the loop; the heartbeat it was decided at."""
+        sent = self.commands.send(Command.SHUTDOWN, source=source)
         self.shutdown_sent = True
+        return sent
+
+    def shutdown_stuck(self, sent_hb: int, beats: float) -> str | None:
+        """Why a loop told SHUTDOWN at ``sent_hb`` is given up, or None while it gets there.
+
+        It parks in loop time, then closes the backend and stores its exit code without a
+        beat: it is stuck once it ticked ``beats`` past ``sent_hb``, or once its heartbeat
+        stood still (the companion not holding it at the gate) for :data:`NO_TICK_S` of wall
+        time, :data:`EXITING_GRACE_S` more when it stored its exit code.
+        """
+        self._watch_heartbeat()
+        if self._hb - sent_hb > beats:
+            return f"still ticking {self._hb - sent_hb} ticks after SHUTDOWN"
+        if self.gate is not None and self.gate.waiting:
+            self._hb_at = time.monotonic()  # the companion holds it there: not a hang
+            return None
+        limit = NO_TICK_S + (EXITING_GRACE_S if self.shared.exit_code() is not None else 0.0)
+        stalled_s = time.monotonic() - self._hb_at
+        return f"heartbeat stopped for {stalled_s:.3f} s" if stalled_s > limit else None
 
     def exit_code(self) -> int | None:
         return self.proc.exitcode

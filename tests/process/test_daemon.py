@@ -25,7 +25,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import pytest
 
-from controller.companion import daemon, logs, safe_outputs
+from controller.companion import daemon, logs, safe_outputs, supervisor
 from hal.base import Backend, Status
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -234,13 +234,18 @@ def test_no_motion_with_a_duration_holds_home_that_long_then_parks(
     assert "result: parked; valves null, exit 0" in "".join(d.text)
 
 
-def steady_loop(config: object, shared_name: str, lockstep: bool) -> int:
-    """A loop process that engages, plays, stops and parks at once and beats every millisecond."""
+def steady_loop(
+    config: object, shared_name: str, lockstep: bool, park_ticks: int = 0, hang: bool = False
+) -> int:
+    """A loop process that engages, plays, stops and parks at once and beats every millisecond;
+    at SHUTDOWN it beats ``park_ticks`` more (parking), then exits, or stops beating and
+    never exits (``hang``)."""
     from controller.ipc.protocol import BufferEnd, Command, EventCode, LoopState
     from controller.ipc.region import Shared
 
     shared, state, tick, motion = Shared.attach(shared_name), LoopState.READY, 0, 0
     shared.mark_started(False, lockstep)
+    shutdown_at = None
     while True:
         tick += 1
         shared.set_state(state, 0)
@@ -255,10 +260,38 @@ def steady_loop(config: object, shared_name: str, lockstep: bool) -> int:
         elif cmd == Command.PARK:
             state = LoopState.READY
         elif cmd == Command.SHUTDOWN:
+            shutdown_at, state = tick, LoopState.PARKING
+        while hang and shutdown_at is not None:
+            time.sleep(1.0)
+        if shutdown_at is not None and tick - shutdown_at >= park_ticks:
+            shared.set_state(LoopState.READY, 0)
             shared.mark_exited(0)
             shared.close()
             return 0
         time.sleep(0.001)
+
+
+def slow_park_loop(config: object, shared_name: str, lockstep: bool) -> int:
+    """:func:`steady_loop` parking for 500 ticks (0.5-2 s of wall time)."""
+    return steady_loop(config, shared_name, lockstep, park_ticks=500)
+
+
+def hung_loop(config: object, shared_name: str, lockstep: bool) -> int:
+    """:func:`steady_loop` hanging at SHUTDOWN: no beat, no exit."""
+    return steady_loop(config, shared_name, lockstep, hang=True)
+
+
+def fast_clock(monkeypatch: pytest.MonkeyPatch, speed: float, *, real_guards: bool) -> None:
+    """The companion's wall clock ``speed`` times fast: loop time then runs that much slower
+    than its wall time, as a lockstep run's at load. ``real_guards``: the wall-clock guards
+    against a hung process (a beat missing, a process that does not end) stay real seconds,
+    since a process's teardown on a loaded machine is real time, not loop time."""
+    real = time.monotonic
+    start = real()
+    monkeypatch.setattr(daemon.time, "monotonic", lambda: start + speed * (real() - start))
+    if real_guards:
+        monkeypatch.setattr(supervisor, "NO_TICK_S", speed * supervisor.NO_TICK_S)
+        monkeypatch.setattr(supervisor, "EXITING_GRACE_S", speed * supervisor.EXITING_GRACE_S)
 
 
 def test_a_run_is_judged_on_loop_time_not_on_a_slow_wall_clock(
@@ -266,9 +299,7 @@ def test_a_run_is_judged_on_loop_time_not_on_a_slow_wall_clock(
 ) -> None:
     """One second of loop time that takes 20-40 s of wall time (a clock 20 times fast, as a
     lockstep run at load sees it) still plays and parks: the old 13 s wall limit failed it."""
-    real = time.monotonic
-    start = real()
-    monkeypatch.setattr(daemon.time, "monotonic", lambda: start + 20 * (real() - start))
+    fast_clock(monkeypatch, 20, real_guards=True)
     code = daemon.run(
         SIM, motion="sine_50mm_0.25hz", duration_s=1.0, loop_main=f"{__name__}:steady_loop",
         stall_timeout_s=None, start_timeout_s=3000.0,
@@ -276,6 +307,36 @@ def test_a_run_is_judged_on_loop_time_not_on_a_slow_wall_clock(
     out = capsys.readouterr().out
     assert code == daemon.EXIT_OK, out
     assert "did not finish" not in out
+
+
+def test_a_shutdown_is_judged_on_loop_time_a_park_slower_than_its_wall_limit_exits_0(
+    capsys: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A park of 500 ticks that takes more wall time than park_timeout_s + 5 s (a clock 100
+    times fast: 35 s of it is 0.35 s) ends in exit 0: the old wall limit killed the loop."""
+    fast_clock(monkeypatch, 100, real_guards=True)
+    code = daemon.run(
+        SIM, motion=None, duration_s=0.01, loop_main=f"{__name__}:slow_park_loop",
+        stall_timeout_s=None, start_timeout_s=30000.0,
+    )  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == daemon.EXIT_OK, out
+    assert "did not exit" not in out
+
+
+def test_a_loop_hung_at_shutdown_is_killed_once_its_heartbeat_stood_still(
+    capsys: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A loop that stops beating at SHUTDOWN and never ends is killed after NO_TICK_S (30 s of a
+    clock 100 times fast: 0.3 s), valves nulled, exit 1: the wait is not for ever."""
+    fast_clock(monkeypatch, 100, real_guards=False)
+    code = daemon.run(
+        SIM, motion=None, duration_s=0.01, loop_main=f"{__name__}:hung_loop",
+        stall_timeout_s=None, start_timeout_s=30000.0,
+    )  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == daemon.EXIT_FAULT, out
+    assert "loop_exit_timeout" in out and "heartbeat stopped" in out
 
 
 # ---- SIGTERM ------------------------------------------------------------------------------
