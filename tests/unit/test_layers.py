@@ -189,6 +189,13 @@ HAL_MODULES = ["hal", "hal.base", "hal.registry", "hal.schema", "hal.kinematics"
 HAL_MODULES += ["hal.daq", "hal.can"]
 
 
+def printed_by_child(probe: str) -> str:
+    """What ``probe`` prints in a fresh interpreter started in the checkout (it must exit 0)."""
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.strip()
+
+
 def test_importing_the_hal_pulls_in_nothing_of_the_controller() -> None:
     """Each module imported in turn in one child (not a child each: ~0.2 CPU-s a start), the
     controller's modules in sys.modules read after each: an import that pulls one in is
@@ -202,9 +209,7 @@ def test_importing_the_hal_pulls_in_nothing_of_the_controller() -> None:
         "        print(module, 'pulls in', ','.join(ours))\n"
         "        break\n"
     )
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == ""
+    assert printed_by_child(probe) == ""
 
 
 def test_a_daemon_start_imports_neither_the_commissioning_procedure_nor_the_daq_backend() -> None:
@@ -215,9 +220,7 @@ def test_a_daemon_start_imports_neither_the_commissioning_procedure_nor_the_daq_
         "print(','.join(m for m in sys.modules if m in ('controller.commission.procedure', "
         "'controller.commission.identify', 'controller.companion.unit_check', 'hal.daq')))"
     )
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == ""
+    assert printed_by_child(probe) == ""
 
 
 def test_a_loop_process_imports_neither_yaml_nor_the_installed_metadata(tmp_path: Path) -> None:
@@ -235,6 +238,4 @@ def test_a_loop_process_imports_neither_yaml_nor_the_installed_metadata(tmp_path
         "print(','.join(m for m in ('yaml', 'importlib.resources', 'importlib.metadata') "
         "if m in sys.modules))"
     )
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, cwd=ROOT)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == ""
+    assert printed_by_child(probe) == ""
