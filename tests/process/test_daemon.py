@@ -294,17 +294,25 @@ def fast_clock(monkeypatch: pytest.MonkeyPatch, speed: float, *, real_guards: bo
         monkeypatch.setattr(supervisor, "EXITING_GRACE_S", speed * supervisor.EXITING_GRACE_S)
 
 
+def run_with_loop(
+    capsys: Any, loop: str, motion: str | None, duration_s: float, start_timeout_s: float
+) -> tuple[int, str]:
+    """``stewartd run`` on config/sim.yaml in this process with the stand-in loop ``loop`` (a
+    function of this module), the heartbeat watch off: its exit code and what it printed."""
+    code = daemon.run(
+        SIM, motion=motion, duration_s=duration_s, loop_main=f"{__name__}:{loop}",
+        stall_timeout_s=None, start_timeout_s=start_timeout_s,
+    )  # fmt: skip
+    return code, capsys.readouterr().out
+
+
 def test_a_run_is_judged_on_loop_time_not_on_a_slow_wall_clock(
     capsys: Any, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """One second of loop time that takes 20-40 s of wall time (a clock 20 times fast, as a
     lockstep run at load sees it) still plays and parks: the old 13 s wall limit failed it."""
     fast_clock(monkeypatch, 20, real_guards=True)
-    code = daemon.run(
-        SIM, motion="sine_50mm_0.25hz", duration_s=1.0, loop_main=f"{__name__}:steady_loop",
-        stall_timeout_s=None, start_timeout_s=3000.0,
-    )  # fmt: skip
-    out = capsys.readouterr().out
+    code, out = run_with_loop(capsys, "steady_loop", "sine_50mm_0.25hz", 1.0, 3000.0)
     assert code == daemon.EXIT_OK, out
     assert "did not finish" not in out
 
@@ -315,11 +323,7 @@ def test_a_shutdown_is_judged_on_loop_time_a_park_slower_than_its_wall_limit_exi
     """A park of 500 ticks that takes more wall time than park_timeout_s + 5 s (a clock 100
     times fast: 35 s of it is 0.35 s) ends in exit 0: the old wall limit killed the loop."""
     fast_clock(monkeypatch, 100, real_guards=True)
-    code = daemon.run(
-        SIM, motion=None, duration_s=0.01, loop_main=f"{__name__}:slow_park_loop",
-        stall_timeout_s=None, start_timeout_s=30000.0,
-    )  # fmt: skip
-    out = capsys.readouterr().out
+    code, out = run_with_loop(capsys, "slow_park_loop", None, 0.01, 30000.0)
     assert code == daemon.EXIT_OK, out
     assert "did not exit" not in out
 
@@ -330,11 +334,7 @@ def test_a_loop_hung_at_shutdown_is_killed_once_its_heartbeat_stood_still(
     """A loop that stops beating at SHUTDOWN and never ends is killed after NO_TICK_S (30 s of a
     clock 100 times fast: 0.3 s), valves nulled, exit 1: the wait is not for ever."""
     fast_clock(monkeypatch, 100, real_guards=False)
-    code = daemon.run(
-        SIM, motion=None, duration_s=0.01, loop_main=f"{__name__}:hung_loop",
-        stall_timeout_s=None, start_timeout_s=30000.0,
-    )  # fmt: skip
-    out = capsys.readouterr().out
+    code, out = run_with_loop(capsys, "hung_loop", None, 0.01, 30000.0)
     assert code == daemon.EXIT_FAULT, out
     assert "loop_exit_timeout" in out and "heartbeat stopped" in out
 
