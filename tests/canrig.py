@@ -4,6 +4,7 @@ emulated nodes (:mod:`controller.emulate.can`) on the simulated rig, stepped in 
 
 from __future__ import annotations
 
+import re
 import uuid
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -13,6 +14,7 @@ import numpy as np
 
 from controller.config.backend import rig_io
 from controller.config.load import load
+from controller.config.records import RigConfig
 from controller.emulate.can import VirtualPeer, plant_for
 from controller.loop.clock import SimClock
 from hal.base import Status
@@ -31,6 +33,27 @@ PRESSURE_NODE = 3
 PRESSURE_TPDOS = (0x183, 0x283, 0x383)
 """The transducers on a CiA 401 analog input module of their own (node 3), 0x6401:1–12
 four to a TPDO: cap sides of legs 1–6, then rod sides."""
+
+
+FASTEST_RAMP_M_S = 0.1
+"""``motion.ramp_speed_m_s``'s bound."""
+SHORT_PARK_M = -0.03
+"""``stroke.park_m`` 30 mm below home, not the CAN rig files' 120 mm."""
+
+
+def short_park(path: Path, text: str) -> RigConfig:
+    """Write ``text`` (a CAN rig file's) to ``path`` with the fastest ramps allowed and the
+    park 30 mm below home, and load it: the park from home is ~0.5 s of the loop and the nodes,
+    not 2.4-9.4 s (the files' 0.02-0.05 m/s to -120 mm). For the tests that judge what the bus
+    carries, or what happens before the park, not the park's length."""
+    for key, value in (("ramp_speed_m_s", FASTEST_RAMP_M_S), ("park_m", SHORT_PARK_M)):
+        text, count = re.subn(rf"^(\s*{key}:)[^#\n]*", rf"\g<1> {value} ", text, count=1,
+                              flags=re.M)  # fmt: skip
+        assert count == 1, f"{key}: not in {path.name}'s text"
+    path.write_text(text)
+    config = load(path)
+    assert (config.motion.ramp_speed_m_s, config.stroke.park_m) == (FASTEST_RAMP_M_S, SHORT_PARK_M)
+    return config
 
 
 def pressure_map(**fields: Any) -> tuple[PressureChannel, ...]:

@@ -21,10 +21,10 @@ from controller.config.load import load
 from hal.base import Status
 from hal.can import CanBackend
 
+from canrig import short_park
+
 ROOT = Path(__file__).resolve().parents[2]
 EMULATED = ROOT / "config" / "can-emulated.yaml"
-FAST_RAMP_M_S = 0.1
-SHORT_PARK_M = -0.03
 CLI = [sys.executable, "-c", "import sys; from controller.cli import main; sys.exit(main())"]
 
 
@@ -50,10 +50,7 @@ def _emulator(tmp_path: Path, *options: str) -> Iterator[tuple[Path, subprocess.
     text = EMULATED.read_text().replace("port: 29536", f"port: {port}")
     text = text.replace("\nloop:\n", "\nloop:\n  spin_s: 0.0\n", 1)
     assert "spin_s: 0.0" in text
-    text = text.replace("ramp_speed_m_s: 0.020", f"ramp_speed_m_s: {FAST_RAMP_M_S}")
-    rig.write_text(text.replace("park_m: -0.120", f"park_m: {SHORT_PARK_M}", 1))
-    config = load(rig)
-    assert (config.motion.ramp_speed_m_s, config.stroke.park_m) == (FAST_RAMP_M_S, SHORT_PARK_M)
+    short_park(rig, text)
     cmd = [*CLI, "emulate", "can", "--config", str(rig), "--rt-priority", "40", *options]
     proc = subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True

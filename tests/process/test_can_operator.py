@@ -24,7 +24,7 @@ from controller.ipc.region import Shared
 from controller.loop.cycle import Loop
 from hal.can import events as ev
 
-from canrig import CAN_YAML, PumpClock
+from canrig import CAN_YAML, PumpClock, short_park
 
 EMCY_NODE, EMCY_CODE, EMCY_REGISTER = 2, 0x2310, 0x03
 EMCY_TEXT = (
@@ -88,12 +88,8 @@ def virtual_rig(tmp_path: Path) -> Path:
     text = CAN_YAML.read_text()
     text = text.replace("interface: socketcan", "interface: virtual", 1)
     text = text.replace("channel: can0", f"channel: op-{uuid.uuid4().hex}", 1)
-    text = text.replace("ramp_speed_m_s: 0.020", "ramp_speed_m_s: 0.1", 1)
-    text = text.replace("park_m: -0.120", "park_m: -0.03", 1)
     rig = tmp_path / "can-virtual.yaml"
-    rig.write_text(text)
-    config = load(rig)
-    assert (config.motion.ramp_speed_m_s, config.stroke.park_m) == (0.1, -0.03)
+    short_park(rig, text)
     return rig
 
 

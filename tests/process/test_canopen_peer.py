@@ -18,7 +18,6 @@ from pathlib import Path
 import pytest
 
 from controller.bench.can_kill import (
-    FAST_RAMP_M_S,
     ROOT,
     Daemon,
     Kill,
@@ -35,6 +34,8 @@ from controller.bench.can_kill import (
 from controller.companion.lock import lock_key
 from controller.config.load import load
 from controller.ipc.region import remove_stale
+
+from canrig import short_park
 
 pytestmark = pytest.mark.skipif(bool(netns_problem()), reason=netns_problem() or "ok")
 
@@ -67,29 +68,14 @@ def make_rig(tmp_path: Path) -> Iterator[Callable[..., Path]]:
         remove_stale(lock_key(load(path)))
 
 
-FASTEST_RAMP_M_S = 0.1  # motion.ramp_speed_m_s's bound
-SHORT_PARK_M = -0.03  # stroke.park_m 30 mm below home, not 120
-
-
-def _short_park(text: str) -> str:
-    """A rig file's text with the fastest ramps allowed (0.1 m/s) and the park 30 mm below
-    home: the park from home is 0.5 s of the daemon and the peer at 1 kHz, not 3.8 s (the
-    file's copy at 0.05 m/s to -120 mm). For the tests that judge what the bus carries, or
-    what happens before the park, not the park's length."""
-    text = text.replace(f"ramp_speed_m_s: {FAST_RAMP_M_S}", f"ramp_speed_m_s: {FASTEST_RAMP_M_S}")
-    return text.replace("park_m: -0.120", f"park_m: {SHORT_PARK_M}", 1)
-
-
 @pytest.fixture
 def rig(make_rig: Callable[..., Path]) -> Path:
     """For the tests of what the bus carries: the loop without its spin before each deadline
     (``loop.spin_s: 0``; it held ~30 % of a core for nothing), and the short park."""
     path = make_rig()
-    text = _short_park(path.read_text().replace("\nloop:\n", "\nloop:\n  spin_s: 0.0\n", 1))
+    text = path.read_text().replace("\nloop:\n", "\nloop:\n  spin_s: 0.0\n", 1)
     assert "spin_s: 0.0" in text
-    path.write_text(text)
-    config = load(path)
-    assert (config.motion.ramp_speed_m_s, config.stroke.park_m) == (FASTEST_RAMP_M_S, SHORT_PARK_M)
+    short_park(path, text)
     return path
 
 
@@ -327,12 +313,10 @@ def test_a_starved_peer_is_a_late_tpdo_not_a_leg_s_tracking_error(ns, make_rig):
     grace to 1, and the leg was judged while the law still recovered from the stall. The
     grace is now the longest hold's (test_safety, failing on the old code)."""
     rig = make_rig()
-    rig.write_text(_short_park(rig.read_text().replace(  # the stalls are over by the park
+    short_park(rig, rig.read_text().replace(  # the stalls are over by the park
         "tracking_error_max_m: 0.010",
         "tracking_error_max_m: 0.003\n  follow_separation_m: 0.002",  # under the tracking limit
-    )))  # fmt: skip
-    config = load(rig)
-    assert (config.motion.ramp_speed_m_s, config.stroke.park_m) == (FASTEST_RAMP_M_S, SHORT_PARK_M)
+    ))  # fmt: skip
     outs = []
     for _ in range(3):
         code, out, made = _starved_run(ns, rig)
