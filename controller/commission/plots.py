@@ -18,8 +18,7 @@ __all__ = ["write_plots"]
 
 def write_plots(out: Path, result: Result) -> list[str]:
     """Write ``bode_legN.png``, ``gain_legN.png`` and ``ramps_legN.png`` where the tests
-    ran; the names written
-    (empty without matplotlib: ``pip install 'stewartd[plot]'``)."""
+    ran; the names written (empty without matplotlib: ``pip install 'stewartd[plot]'``)."""
     try:
         import matplotlib  # optional extra: only here
 
